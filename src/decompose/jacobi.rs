@@ -1,0 +1,139 @@
+//! Over-relaxed Jacobi with clamping, §4.3.3, Eqs. 4.8–4.9, Appendix 4.8 (Eq. 4.16–4.19),
+//! and the blur-gradient system of §4.4.2, Eqs. 4.12–4.15.
+//!
+//! `x ← clamp((1 − α)x + αΛ⁻¹(r̄ + Λx − C̄x)) = clamp(x + αΛ⁻¹(r̄ − C̄x))`.
+//! With non-negative unit-sum kernels `ρ(Λ⁻¹C̄) = Σ_d F/λ_d`, so the iteration
+//! converges for `α < 2/Σ_d(F/λ_d)`; Eq. 4.9's `α̂ = 1/Σ_d(F/λ_d)` is conservative.
+
+use super::kernels::Kernel;
+use super::log::{SolveLog, StopReason};
+use super::system::{NormalSystem, Row, Workspace};
+use crate::math::{det_sum, Real};
+use crate::raster::Plane;
+
+/// `α̂` of Eq. 4.9 for a system (generalised to any rows through `ρ(Λ⁻¹M)`).
+pub fn alpha_hat(sys: &NormalSystem) -> Real {
+    1.0 / sys.rho_bound()
+}
+
+/// Run `iterations` Jacobi steps from `x`, appending to `log`. Stops early when the
+/// RMS step falls below `tolerance` or divergence is detected.
+pub fn iterate(
+    sys: &NormalSystem,
+    x: &mut [Plane],
+    alpha: Real,
+    iterations: usize,
+    tolerance: Real,
+    log: &mut SolveLog,
+    ws: &mut Workspace,
+) {
+    let d = sys.displays;
+    let mut g: Vec<Plane> = x.iter().map(|p| Plane::zeros(p.width, p.height)).collect();
+    let n = (x[0].len() * d) as Real;
+    for _ in 0..iterations {
+        sys.residual(x, &mut g, ws);
+        if log.push_objective(sys.objective(x, &g)) {
+            log.stop_reason = StopReason::Diverged;
+            return;
+        }
+        let mut sq = 0.0;
+        for i in 0..d {
+            let s = alpha / sys.lambda[i];
+            let (xi, gi) = (&mut x[i].data, &g[i].data);
+            // Clamp to the display range [0, 1] (Eq. 4.2).
+            sq += step_and_clamp(xi, gi, s);
+        }
+        let step = (sq / n).sqrt();
+        log.step_rms.push(step);
+        log.iterations += 1;
+        if step < tolerance {
+            log.stop_reason = StopReason::Converged;
+            return;
+        }
+    }
+}
+
+/// `x ← clamp(x + s·g, 0, 1)`, returning `Σ (Δx)²` (deterministic).
+pub fn step_and_clamp(x: &mut [Real], g: &[Real], s: Real) -> Real {
+    use rayon::prelude::*;
+    let sums: Vec<Real> = x
+        .par_chunks_mut(crate::math::REDUCE_CHUNK)
+        .zip(g.par_chunks(crate::math::REDUCE_CHUNK))
+        .map(|(xc, gc)| {
+            let mut acc = 0.0;
+            for (a, b) in xc.iter_mut().zip(gc) {
+                let new = (*a + s * b).clamp(0.0, 1.0);
+                acc += (new - *a) * (new - *a);
+                *a = new;
+            }
+            acc
+        })
+        .collect();
+    sums.iter().sum()
+}
+
+/// The objective of the current iterate (one residual evaluation).
+pub fn objective_of(sys: &NormalSystem, x: &[Plane], ws: &mut Workspace) -> Real {
+    let mut g: Vec<Plane> = x.iter().map(|p| Plane::zeros(p.width, p.height)).collect();
+    sys.residual(x, &mut g, ws);
+    sys.objective(x, &g)
+}
+
+/// Rows of the blur-gradient system (Eq. 4.15): the plain rows, plus `β`-weighted
+/// rows with kernels `K̄_{f+1,d} − K̄_{f,d}` (Eq. 4.13) and targets `b_{f+1} − b_f`
+/// (Eq. 4.14), for `f = 1 … F−1` (the slices sorted by diopter).
+pub fn blur_gradient_rows<'a>(
+    kernels: &[Vec<Kernel>],
+    targets: &'a [Plane],
+    diffs: &'a [Plane],
+    beta: Real,
+) -> Vec<Row<'a>> {
+    let mut rows: Vec<Row<'a>> = kernels
+        .iter()
+        .zip(targets)
+        .map(|(k, t)| Row {
+            weight: 1.0,
+            kernels: k.clone(),
+            target: t,
+        })
+        .collect();
+    for f in 0..kernels.len().saturating_sub(1) {
+        let k = kernels[f + 1]
+            .iter()
+            .zip(&kernels[f])
+            .map(|(a, b)| a.combine(1.0, b, -1.0))
+            .collect();
+        rows.push(Row {
+            weight: beta,
+            kernels: k,
+            target: &diffs[f],
+        });
+    }
+    rows
+}
+
+/// `b_{f+1} − b_f` for consecutive planes.
+pub fn differences(planes: &[Plane]) -> Vec<Plane> {
+    planes
+        .windows(2)
+        .map(|w| Plane {
+            data: w[1]
+                .data
+                .iter()
+                .zip(&w[0].data)
+                .map(|(a, b)| a - b)
+                .collect(),
+            ..w[0].clone()
+        })
+        .collect()
+}
+
+/// RMS of a set of planes (deterministic).
+pub fn rms(planes: &[Plane]) -> Real {
+    let n: usize = planes.iter().map(|p| p.len()).sum();
+    let s: Real = planes
+        .iter()
+        .map(|p| det_sum(p.len(), |i| p.data[i] * p.data[i]))
+        .sum();
+    (s / n.max(1) as Real).sqrt()
+}

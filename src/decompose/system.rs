@@ -1,0 +1,416 @@
+//! The normal equations in image form, §4.3.1–4.3.2, Eqs. 4.3–4.7
+//! (and the blur-gradient system of Eq. 4.15, built from the same machinery).
+//!
+//! A system is a list of *rows*: each row is one focal slice (or one blur-gradient
+//! difference) with a kernel per display, a weight and a target image `b`. Then
+//! `C̄_ij = Σ_rows w·K_i ∗ K_j` and `r̄_i = Σ_rows w·K_i ∗ b` (the normal-equation
+//! right-hand side Kᵀb; the extracted Eq. 4.6 garbles it). Two domains:
+//!
+//! * `Padded` (the paper's §4.3.2 model): `x` lives on the `w × h` image and is zero
+//!   outside; targets are given on the image plus a black band of `pad ≥` every
+//!   kernel radius. The objective `½‖Kx − b‖²` is then an exact *linear* convolution
+//!   problem, evaluated directly or on a torus of size `≥ w + 2·pad` (no wrap-around).
+//! * `Periodic` (the Narain et al. baseline and ADMM): `x` lives on the whole torus.
+
+use super::conv::conv_accumulate;
+use super::kernels::Kernel;
+use crate::fft2::{good_size, Fft2, C64};
+use crate::math::{det_sum, dot, Real};
+use crate::raster::Plane;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// How convolutions by `C̄` are evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    Direct,
+    Fft,
+}
+
+/// One row block of `K` (Eq. 4.1): a kernel per display, a weight, a target.
+pub struct Row<'a> {
+    pub weight: Real,
+    pub kernels: Vec<Kernel>,
+    pub target: &'a Plane,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Domain {
+    /// `x` on `width × height`, zero outside; targets on the padded grid with `pad`.
+    Padded { pad: usize },
+    /// `x` on the whole torus (`width × height` is the torus); targets torus-sized.
+    Periodic,
+}
+
+struct FftData {
+    plan: Arc<Fft2>,
+    /// `Ĉ_ij` (real: kernels are symmetric), row-major `d × d`.
+    c_spec: Arc<Vec<Vec<Real>>>,
+    /// Kernel spectra per row and display, for right-hand sides.
+    k_spec: Arc<Vec<Vec<Vec<Real>>>>,
+    r_spec: Vec<Vec<C64>>,
+}
+
+/// Precomputed `C̄`, `r̄`, `λ` for one geometry and one set of targets.
+pub struct NormalSystem {
+    pub displays: usize,
+    pub width: usize,
+    pub height: usize,
+    pub domain: Domain,
+    pub backend: Backend,
+    /// `λ_d`: the centre value of `C̄_dd` (§4.3.3).
+    pub lambda: Vec<Real>,
+    /// Sum of row weights times the squared kernel masses, `M_ij = Σ w‖K_i‖₁‖K_j‖₁`,
+    /// which bounds `|Ĉ_ij(ω)|` at every frequency (equal at ω = 0 for non-negative kernels).
+    pub mass: Vec<Real>,
+    /// `r̄_d` on the x-domain.
+    pub r: Vec<Plane>,
+    /// `½ Σ w‖b‖²`, so that the objective is `½xᵀC̄x − xᵀr̄ + half_bb`.
+    pub half_bb: Real,
+    /// Spatial `C̄_ij` (direct backend only).
+    c_direct: Arc<Vec<Kernel>>,
+    /// Kernels per row and display (for new right-hand sides).
+    row_kernels: Arc<Vec<Vec<Kernel>>>,
+    row_weights: Vec<Real>,
+    fft: Option<FftData>,
+}
+
+/// Reusable buffers for [`NormalSystem::residual`].
+#[derive(Default)]
+pub struct Workspace {
+    x_spec: Vec<Vec<C64>>,
+    z_spec: Vec<C64>,
+}
+
+/// Torus size for a padded problem: big enough that neither `C̄ ⋆ x` nor `K ⋆ b` wraps
+/// onto the image.
+pub fn torus_size(width: usize, height: usize, pad: usize) -> (usize, usize) {
+    (good_size(width + 2 * pad), good_size(height + 2 * pad))
+}
+
+/// Estimated cost (arbitrary units ≈ multiply-adds) of one `C̄x` by each backend.
+pub fn cost_estimate(
+    displays: usize,
+    width: usize,
+    height: usize,
+    c_radius: usize,
+    pad: usize,
+) -> (f64, f64) {
+    let taps = ((2 * c_radius + 1) * (2 * c_radius + 1)) as f64;
+    // Disks fill π/4 of their square; C̄ kernels are smooth and fully populated.
+    let direct = (displays * displays) as f64 * (width * height) as f64 * taps;
+    let (mw, mh) = torus_size(width, height, pad);
+    let n = (mw * mh) as f64;
+    let fft = 2.0 * displays as f64 * 2.5 * n * n.log2() + (displays * displays) as f64 * n;
+    (direct, fft)
+}
+
+impl NormalSystem {
+    /// Build the system. `rows` must all have one kernel per display.
+    pub fn new(
+        rows: &[Row<'_>],
+        width: usize,
+        height: usize,
+        domain: Domain,
+        backend: Backend,
+    ) -> Self {
+        let d = rows[0].kernels.len();
+        let mut lambda = vec![0.0; d];
+        let mut mass = vec![0.0; d * d];
+        for row in rows {
+            debug_assert_eq!(row.kernels.len(), d);
+            for i in 0..d {
+                lambda[i] += row.weight * row.kernels[i].energy();
+                let mi: Real = row.kernels[i].data.iter().map(|v| v.abs()).sum();
+                for j in 0..d {
+                    let mj: Real = row.kernels[j].data.iter().map(|v| v.abs()).sum();
+                    mass[i * d + j] += row.weight * mi * mj;
+                }
+            }
+        }
+        let mut sys = NormalSystem {
+            displays: d,
+            width,
+            height,
+            domain,
+            backend,
+            lambda,
+            mass,
+            r: Vec::new(),
+            half_bb: 0.0,
+            c_direct: Arc::new(Vec::new()),
+            row_kernels: Arc::new(rows.iter().map(|r| r.kernels.clone()).collect()),
+            row_weights: rows.iter().map(|r| r.weight).collect(),
+            fft: None,
+        };
+        match backend {
+            Backend::Direct => {
+                assert!(
+                    matches!(domain, Domain::Padded { .. }),
+                    "periodic systems need the FFT backend"
+                );
+                let mut c: Vec<Kernel> = Vec::with_capacity(d * d);
+                for i in 0..d {
+                    for j in 0..d {
+                        if j < i {
+                            let k = c[j * d + i].clone();
+                            c.push(k);
+                            continue;
+                        }
+                        let mut acc = Kernel {
+                            radius: 0,
+                            data: vec![0.0],
+                        };
+                        for row in rows {
+                            let kk = row.kernels[i].convolve(&row.kernels[j]);
+                            acc = acc.combine(1.0, &kk, row.weight);
+                        }
+                        c.push(acc);
+                    }
+                }
+                sys.c_direct = Arc::new(c);
+            }
+            Backend::Fft => {
+                let (mw, mh) = match domain {
+                    Domain::Padded { pad } => torus_size(width, height, pad),
+                    Domain::Periodic => (width, height),
+                };
+                let plan = Fft2::new(mw, mh);
+                let n = plan.spectrum_len();
+                let k_spec: Vec<Vec<Vec<Real>>> = rows
+                    .iter()
+                    .map(|row| {
+                        row.kernels
+                            .iter()
+                            .map(|k| plan.kernel_spectrum(k))
+                            .collect()
+                    })
+                    .collect();
+                let mut c_spec = vec![Vec::new(); d * d];
+                for i in 0..d {
+                    for j in i..d {
+                        let mut acc = vec![0.0; n];
+                        for (row, ks) in rows.iter().zip(&k_spec) {
+                            let w = row.weight;
+                            acc.par_iter_mut()
+                                .zip(ks[i].par_iter().zip(ks[j].par_iter()))
+                                .for_each(|(a, (ki, kj))| *a += w * ki * kj);
+                        }
+                        if i != j {
+                            c_spec[j * d + i] = acc.clone();
+                        }
+                        c_spec[i * d + j] = acc;
+                    }
+                }
+                sys.fft = Some(FftData {
+                    plan: Arc::new(plan),
+                    c_spec: Arc::new(c_spec),
+                    k_spec: Arc::new(k_spec),
+                    r_spec: Vec::new(),
+                });
+            }
+        }
+        let targets: Vec<&Plane> = rows.iter().map(|r| r.target).collect();
+        sys.set_targets(&targets);
+        sys
+    }
+
+    /// The same operator `C̄` with new targets (one per row, in the original row
+    /// order): only `r̄` and `½‖b‖²` are recomputed. Used per colour channel.
+    pub fn retarget(&self, targets: &[&Plane]) -> NormalSystem {
+        let mut sys = NormalSystem {
+            displays: self.displays,
+            width: self.width,
+            height: self.height,
+            domain: self.domain,
+            backend: self.backend,
+            lambda: self.lambda.clone(),
+            mass: self.mass.clone(),
+            r: Vec::new(),
+            half_bb: 0.0,
+            c_direct: self.c_direct.clone(),
+            row_kernels: self.row_kernels.clone(),
+            row_weights: self.row_weights.clone(),
+            fft: self.fft.as_ref().map(|f| FftData {
+                plan: f.plan.clone(),
+                c_spec: f.c_spec.clone(),
+                k_spec: f.k_spec.clone(),
+                r_spec: Vec::new(),
+            }),
+        };
+        sys.set_targets(targets);
+        sys
+    }
+
+    fn set_targets(&mut self, targets: &[&Plane]) {
+        assert_eq!(targets.len(), self.row_weights.len());
+        let d = self.displays;
+        let (width, height) = (self.width, self.height);
+        let (tx, ty) = match self.domain {
+            Domain::Padded { pad } => (pad, pad),
+            Domain::Periodic => (0, 0),
+        };
+        self.half_bb = targets
+            .iter()
+            .zip(&self.row_weights)
+            .map(|(t, w)| 0.5 * w * dot(&t.data, &t.data))
+            .sum();
+        match &mut self.fft {
+            None => {
+                let rk = &self.row_kernels;
+                let rw = &self.row_weights;
+                self.r = (0..d)
+                    .map(|i| {
+                        let mut out = Plane::zeros(width, height);
+                        for ((t, ks), w) in targets.iter().zip(rk.iter()).zip(rw) {
+                            conv_accumulate(t, tx, ty, &ks[i], *w, &mut out);
+                        }
+                        out
+                    })
+                    .collect();
+            }
+            Some(f) => {
+                let plan = &f.plan;
+                let mut r_spec = vec![plan.zero_spectrum(); d];
+                let mut b_spec = plan.zero_spectrum();
+                for ((t, ks), &w) in targets.iter().zip(f.k_spec.iter()).zip(&self.row_weights) {
+                    plan.forward(t, tx as isize, ty as isize, &mut b_spec);
+                    for i in 0..d {
+                        r_spec[i]
+                            .par_iter_mut()
+                            .zip(b_spec.par_iter().zip(ks[i].par_iter()))
+                            .for_each(|(a, (b, k))| *a += b * (w * k));
+                    }
+                }
+                let r: Vec<Plane> = r_spec
+                    .iter()
+                    .map(|s| {
+                        let mut tmp = s.clone();
+                        let mut out = Plane::zeros(width, height);
+                        plan.inverse(&mut tmp, &mut out, 0, 0);
+                        out
+                    })
+                    .collect();
+                // Re-derive r̂ from r restricted to the domain, so r̄ − C̄x is exact there.
+                for (spec, plane) in r_spec.iter_mut().zip(&r) {
+                    plan.forward(plane, 0, 0, spec);
+                }
+                self.r = r;
+                f.r_spec = r_spec;
+            }
+        }
+    }
+
+    /// `ρ(Λ⁻¹M)`: an upper bound on the spectral radius of `Λ⁻¹C̄` (Appendix 4.8).
+    /// For non-negative, unit-sum kernels it equals `Σ_d F/λ_d` exactly.
+    pub fn rho_bound(&self) -> Real {
+        let d = self.displays;
+        let mut v = vec![1.0; d];
+        let mut rho = 0.0;
+        for _ in 0..200 {
+            let mut w = vec![0.0; d];
+            for i in 0..d {
+                for j in 0..d {
+                    w[i] += self.mass[i * d + j] * v[j] / self.lambda[i];
+                }
+            }
+            let norm = w.iter().cloned().fold(0.0, Real::max);
+            rho = norm;
+            v = w.iter().map(|x| x / norm).collect();
+        }
+        rho
+    }
+
+    /// Largest eigenvalue bound of `C̄` itself (Lipschitz constant of the gradient).
+    pub fn lipschitz_bound(&self) -> Real {
+        let d = self.displays;
+        let mut v = vec![1.0; d];
+        let mut l = 0.0;
+        for _ in 0..200 {
+            let mut w = vec![0.0; d];
+            for i in 0..d {
+                for j in 0..d {
+                    w[i] += self.mass[i * d + j] * v[j];
+                }
+            }
+            let norm = w.iter().cloned().fold(0.0, Real::max);
+            l = norm;
+            v = w.iter().map(|x| x / norm).collect();
+        }
+        l
+    }
+
+    /// The FFT plan, `Ĉ_ij` and `r̂_d` (FFT backend only), for spectral solvers.
+    pub fn spectra(&self) -> Option<(&Fft2, &[Vec<Real>], &[Vec<C64>])> {
+        self.fft
+            .as_ref()
+            .map(|f| (&*f.plan, f.c_spec.as_slice(), f.r_spec.as_slice()))
+    }
+
+    pub fn torus(&self) -> Option<(usize, usize)> {
+        self.fft.as_ref().map(|f| (f.plan.mw, f.plan.mh))
+    }
+
+    /// `out = r̄ − C̄x` (the negative gradient of the objective).
+    pub fn residual(&self, x: &[Plane], out: &mut [Plane], ws: &mut Workspace) {
+        let d = self.displays;
+        match &self.fft {
+            None => {
+                for i in 0..d {
+                    out[i].data.copy_from_slice(&self.r[i].data);
+                    for j in 0..d {
+                        conv_accumulate(&x[j], 0, 0, &self.c_direct[i * d + j], -1.0, &mut out[i]);
+                    }
+                }
+            }
+            Some(f) => {
+                if ws.x_spec.len() != d {
+                    ws.x_spec = vec![f.plan.zero_spectrum(); d];
+                    ws.z_spec = f.plan.zero_spectrum();
+                }
+                for j in 0..d {
+                    f.plan.forward(&x[j], 0, 0, &mut ws.x_spec[j]);
+                }
+                for i in 0..d {
+                    let xs = &ws.x_spec;
+                    let cs = &f.c_spec;
+                    let rs = &f.r_spec[i];
+                    ws.z_spec.par_iter_mut().enumerate().for_each(|(k, z)| {
+                        let mut acc = rs[k];
+                        for j in 0..d {
+                            acc -= xs[j][k] * cs[i * d + j][k];
+                        }
+                        *z = acc;
+                    });
+                    f.plan.inverse(&mut ws.z_spec, &mut out[i], 0, 0);
+                }
+            }
+        }
+    }
+
+    /// `C̄x` (for tests and diagnostics).
+    pub fn apply(&self, x: &[Plane]) -> Vec<Plane> {
+        let zero: Vec<Plane> = x.iter().map(|p| Plane::zeros(p.width, p.height)).collect();
+        let mut g = zero.clone();
+        let mut ws = Workspace::default();
+        self.residual(x, &mut g, &mut ws);
+        g.iter()
+            .zip(&self.r)
+            .map(|(g, r)| Plane {
+                data: r.data.iter().zip(&g.data).map(|(a, b)| a - b).collect(),
+                ..g.clone()
+            })
+            .collect()
+    }
+
+    /// `½‖Kx − b‖²` from `x` and `g = r̄ − C̄x`: `½xᵀC̄x − xᵀr̄ + ½‖b‖² = −½xᵀr̄ − ½xᵀg + ½‖b‖²`.
+    pub fn objective(&self, x: &[Plane], g: &[Plane]) -> Real {
+        let mut s = self.half_bb;
+        for i in 0..self.displays {
+            let (xi, ri, gi) = (&x[i].data, &self.r[i].data, &g[i].data);
+            s -= 0.5 * det_sum(xi.len(), |k| xi[k] * (ri[k] + gi[k]));
+        }
+        s
+    }
+}

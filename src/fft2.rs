@@ -1,0 +1,260 @@
+//! Real 2-D FFTs on a torus, for convolutions with small symmetric kernels.
+//!
+//! Rows are transformed real-to-complex (`realfft`), then columns complex
+//! (`rustfft`). Spectra are kept in the transposed layout (`wc` rows of `mh`
+//! samples, `wc = mw/2 + 1`) because they are only multiplied pointwise and
+//! transformed back, so the second transpose is never needed. Images smaller
+//! than the torus are placed with a cyclic offset and zero elsewhere; rows that
+//! are entirely zero are skipped in the row pass. Every transform is a fixed
+//! sequence of operations per row or column, so results do not depend on the
+//! number of threads.
+
+use crate::math::Real;
+use crate::raster::Plane;
+use rayon::prelude::*;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
+use std::sync::Arc;
+
+pub type C64 = Complex<Real>;
+
+/// Rows handled per parallel task (fixed, so the work split is thread-count independent).
+const BLOCK: usize = 8;
+
+/// Smallest `m ≥ n` whose prime factors are 2, 3 and 5 (fast mixed-radix sizes).
+pub fn good_size(n: usize) -> usize {
+    let mut m = n.max(1);
+    loop {
+        let mut k = m;
+        for p in [2, 3, 5] {
+            while k % p == 0 {
+                k /= p;
+            }
+        }
+        if k == 1 {
+            return m;
+        }
+        m += 1;
+    }
+}
+
+/// Plans for one torus size.
+pub struct Fft2 {
+    pub mw: usize,
+    pub mh: usize,
+    pub wc: usize,
+    r2c: Arc<dyn RealToComplex<Real>>,
+    c2r: Arc<dyn ComplexToReal<Real>>,
+    col_fwd: Arc<dyn Fft<Real>>,
+    col_inv: Arc<dyn Fft<Real>>,
+}
+
+impl std::fmt::Debug for Fft2 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Fft2({}x{})", self.mw, self.mh)
+    }
+}
+
+fn wrap(i: isize, m: usize) -> usize {
+    i.rem_euclid(m as isize) as usize
+}
+
+impl Fft2 {
+    pub fn new(mw: usize, mh: usize) -> Self {
+        let mut rp = RealFftPlanner::<Real>::new();
+        let mut cp = FftPlanner::<Real>::new();
+        Fft2 {
+            mw,
+            mh,
+            wc: mw / 2 + 1,
+            r2c: rp.plan_fft_forward(mw),
+            c2r: rp.plan_fft_inverse(mw),
+            col_fwd: cp.plan_fft_forward(mh),
+            col_inv: cp.plan_fft_inverse(mh),
+        }
+    }
+
+    /// Number of complex samples in a spectrum.
+    pub fn spectrum_len(&self) -> usize {
+        self.wc * self.mh
+    }
+
+    pub fn zero_spectrum(&self) -> Vec<C64> {
+        vec![C64::new(0.0, 0.0); self.spectrum_len()]
+    }
+
+    /// Spectrum of `src` placed on the torus so that pixel `(x, y)` sits at
+    /// `((x − ox) mod mw, (y − oy) mod mh)`; the rest of the torus is zero.
+    pub fn forward(&self, src: &Plane, ox: isize, oy: isize, out: &mut [C64]) {
+        assert!(src.width <= self.mw && src.height <= self.mh);
+        assert_eq!(out.len(), self.spectrum_len());
+        let (mw, mh, wc) = (self.mw, self.mh, self.wc);
+        // Row pass over the source rows only.
+        let mut rows = vec![C64::new(0.0, 0.0); src.height * wc];
+        rows.par_chunks_mut(wc * BLOCK)
+            .enumerate()
+            .for_each(|(b, chunk)| {
+                let mut line = vec![0.0; mw];
+                let mut scratch = self.r2c.make_scratch_vec();
+                for (k, spec) in chunk.chunks_mut(wc).enumerate() {
+                    let y = b * BLOCK + k;
+                    line.iter_mut().for_each(|v| *v = 0.0);
+                    let row = &src.data[y * src.width..(y + 1) * src.width];
+                    for (x, &v) in row.iter().enumerate() {
+                        line[wrap(x as isize - ox, mw)] = v;
+                    }
+                    self.r2c
+                        .process_with_scratch(&mut line, spec, &mut scratch)
+                        .expect("r2c sizes are fixed by the plan");
+                }
+            });
+        // Transpose into `wc` rows of `mh`, then column transforms.
+        let height = src.height;
+        out.par_chunks_mut(mh * BLOCK)
+            .enumerate()
+            .for_each(|(b, chunk)| {
+                chunk.iter_mut().for_each(|v| *v = C64::new(0.0, 0.0));
+                let kx0 = b * BLOCK;
+                let nk = chunk.len() / mh;
+                for y in 0..height {
+                    let ty = wrap(y as isize - oy, mh);
+                    let src_row = &rows[y * wc + kx0..y * wc + kx0 + nk];
+                    for (k, &v) in src_row.iter().enumerate() {
+                        chunk[k * mh + ty] = v;
+                    }
+                }
+                let mut scratch = vec![C64::new(0.0, 0.0); self.col_fwd.get_inplace_scratch_len()];
+                self.col_fwd.process_with_scratch(chunk, &mut scratch);
+            });
+    }
+
+    /// Inverse of [`forward`](Self::forward): fills `out` (any size ≤ the torus) with the
+    /// torus samples at `((x − ox) mod mw, (y − oy) mod mh)`, normalised. `spec` is
+    /// used as scratch and left in an unspecified state.
+    pub fn inverse(&self, spec: &mut [C64], out: &mut Plane, ox: isize, oy: isize) {
+        assert!(out.width <= self.mw && out.height <= self.mh);
+        assert_eq!(spec.len(), self.spectrum_len());
+        let (mw, mh, wc) = (self.mw, self.mh, self.wc);
+        spec.par_chunks_mut(mh * BLOCK).for_each(|chunk| {
+            let mut scratch = vec![C64::new(0.0, 0.0); self.col_inv.get_inplace_scratch_len()];
+            self.col_inv.process_with_scratch(chunk, &mut scratch);
+        });
+        let scale = 1.0 / (mw * mh) as Real;
+        let width = out.width;
+        let spec: &[C64] = spec;
+        out.data
+            .par_chunks_mut(width * BLOCK)
+            .enumerate()
+            .for_each(|(b, chunk)| {
+                let mut line = vec![C64::new(0.0, 0.0); wc];
+                let mut real = vec![0.0; mw];
+                let mut scratch = self.c2r.make_scratch_vec();
+                for (k, orow) in chunk.chunks_mut(width).enumerate() {
+                    let y = b * BLOCK + k;
+                    let ty = wrap(y as isize - oy, mh);
+                    for (kx, v) in line.iter_mut().enumerate() {
+                        *v = spec[kx * mh + ty];
+                    }
+                    line[0].im = 0.0;
+                    if mw % 2 == 0 {
+                        line[wc - 1].im = 0.0;
+                    }
+                    self.c2r
+                        .process_with_scratch(&mut line, &mut real, &mut scratch)
+                        .expect("c2r sizes are fixed by the plan");
+                    for (x, o) in orow.iter_mut().enumerate() {
+                        *o = real[wrap(x as isize - ox, mw)] * scale;
+                    }
+                }
+            });
+    }
+
+    /// Real spectrum of a centred symmetric kernel (its imaginary part vanishes).
+    pub fn kernel_spectrum(&self, k: &crate::decompose::kernels::Kernel) -> Vec<Real> {
+        let size = k.size();
+        let plane = Plane {
+            width: size,
+            height: size,
+            data: k.data.clone(),
+        };
+        let mut spec = self.zero_spectrum();
+        self.forward(&plane, k.radius as isize, k.radius as isize, &mut spec);
+        spec.iter().map(|c| c.re).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::decompose::kernels::disk_kernel;
+
+    fn lcg(seed: &mut u64) -> Real {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as Real) / ((1u64 << 53) as Real)
+    }
+
+    #[test]
+    fn good_sizes() {
+        assert_eq!(good_size(512), 512);
+        assert_eq!(good_size(519), 540);
+        assert_eq!(good_size(7), 8);
+        assert_eq!(good_size(1), 1);
+    }
+
+    #[test]
+    fn round_trip_with_offsets() {
+        let mut s = 7;
+        let p = Plane::from_fn(13, 9, |_, _| lcg(&mut s.clone()) + 0.0);
+        let p = Plane {
+            data: p.data.iter().map(|_| lcg(&mut s)).collect(),
+            ..p
+        };
+        let f = Fft2::new(20, 15);
+        let mut spec = f.zero_spectrum();
+        f.forward(&p, -3, 4, &mut spec);
+        let mut back = Plane::zeros(13, 9);
+        f.inverse(&mut spec, &mut back, -3, 4);
+        for (a, b) in p.data.iter().zip(&back.data) {
+            assert!((a - b).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn fft_convolution_matches_direct_linear_convolution() {
+        let mut s = 11;
+        let (w, h) = (17, 12);
+        let img = Plane::from_fn(w, h, |_, _| 0.0);
+        let img = Plane {
+            data: img.data.iter().map(|_| lcg(&mut s)).collect(),
+            ..img
+        };
+        let k = disk_kernel(2.6);
+        let r = k.radius;
+        let f = Fft2::new(good_size(w + r), good_size(h + r));
+        let ks = f.kernel_spectrum(&k);
+        let mut spec = f.zero_spectrum();
+        f.forward(&img, 0, 0, &mut spec);
+        for (c, &kv) in spec.iter_mut().zip(&ks) {
+            *c *= kv;
+        }
+        let mut out = Plane::zeros(w, h);
+        f.inverse(&mut spec, &mut out, 0, 0);
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let mut acc = 0.0;
+                for dy in -(r as isize)..=r as isize {
+                    for dx in -(r as isize)..=r as isize {
+                        let (sx, sy) = (x - dx, y - dy);
+                        if sx >= 0 && sy >= 0 && sx < w as isize && sy < h as isize {
+                            acc += k.tap(dx, dy) * img.at(sx as usize, sy as usize);
+                        }
+                    }
+                }
+                assert!((acc - out.at(x as usize, y as usize)).abs() < 1e-13);
+            }
+        }
+    }
+}

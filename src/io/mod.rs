@@ -1,0 +1,11 @@
+//! Files in and out: typed errors that name the path, atomic writes, PNG and EXR images.
+//!
+//! Every fallible function here returns [`IoError`], whose message is one line that starts
+//! with the file's path. Outputs go through [`atomic::write_atomic`], so a file that exists
+//! under its final name is complete (what `--resume` relies on).
+
+pub mod atomic;
+pub mod error;
+pub mod image;
+
+pub use error::IoError;

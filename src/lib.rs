@@ -1,0 +1,12 @@
+//! iterfx: iterative solvers for physics-based simulations and displays
+//! (O. Mercier, 2018) as batch frame processors.
+//!
+//! The binary `iterfx` forwards its arguments to [`cli::main`]. Solver cores
+//! (`decompose`, later `upres` and `smoke`) are in-memory and never touch files;
+//! `pipeline` and `io` wrap them with frame sequences, reports and atomic outputs.
+
+pub mod decompose;
+pub mod fft2;
+pub mod io;
+pub mod math;
+pub mod raster;

@@ -1,0 +1,65 @@
+//! Scalar type and deterministic reductions shared by every solver.
+//!
+//! Results must not depend on the number of threads, so every floating-point sum
+//! over a large array goes through [`det_sum`]: fixed-size chunks are summed in
+//! parallel, then the partial sums are folded in order.
+
+use rayon::prelude::*;
+
+/// The one floating-point type of the solvers.
+pub type Real = f64;
+
+/// Chunk length for deterministic parallel reductions (independent of thread count).
+pub const REDUCE_CHUNK: usize = 4096;
+
+/// Sum of `f(i)` for `i in 0..n`, identical for any rayon pool size.
+pub fn det_sum<F>(n: usize, f: F) -> Real
+where
+    F: Fn(usize) -> Real + Sync,
+{
+    let chunks = n.div_ceil(REDUCE_CHUNK);
+    let partials: Vec<Real> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let lo = c * REDUCE_CHUNK;
+            let hi = (lo + REDUCE_CHUNK).min(n);
+            let mut s = 0.0;
+            for i in lo..hi {
+                s += f(i);
+            }
+            s
+        })
+        .collect();
+    partials.iter().sum()
+}
+
+/// Deterministic dot product.
+pub fn dot(a: &[Real], b: &[Real]) -> Real {
+    debug_assert_eq!(a.len(), b.len());
+    det_sum(a.len(), |i| a[i] * b[i])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn det_sum_is_thread_count_independent() {
+        let v: Vec<Real> = (0..100_003)
+            .map(|i| ((i as Real) * 0.37).sin() * 1e-3)
+            .collect();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let four = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
+        let a = one.install(|| det_sum(v.len(), |i| v[i]));
+        let b = four.install(|| det_sum(v.len(), |i| v[i]));
+        assert_eq!(a.to_bits(), b.to_bits());
+        let naive: Real = v.iter().sum();
+        assert!((a - naive).abs() < 1e-12);
+    }
+}

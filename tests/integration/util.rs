@@ -1,0 +1,66 @@
+//! Shared helpers: deterministic random numbers, fixture paths, running the binary.
+#![allow(dead_code)]
+
+use iterfx::math::Real;
+use iterfx::raster::Plane;
+use std::path::PathBuf;
+use std::process::Command;
+
+pub struct Lcg(pub u64);
+
+impl Lcg {
+    pub fn next(&mut self) -> Real {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as Real) / ((1u64 << 53) as Real)
+    }
+    pub fn plane(&mut self, w: usize, h: usize) -> Plane {
+        let data = (0..w * h).map(|_| self.next()).collect();
+        Plane {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+}
+
+pub fn fixture(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
+}
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_iterfx"))
+}
+
+pub struct Run {
+    pub code: i32,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+pub fn run(cmd: &mut Command) -> Run {
+    let out = cmd.output().expect("binary runs");
+    Run {
+        code: out.status.code().unwrap_or(-1),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    }
+}
+
+/// Assert a failed run printed one error line naming `needle`, and did not panic.
+pub fn assert_one_line_error(r: &Run, code: i32, needle: &str) {
+    assert_eq!(r.code, code, "exit code; stderr: {}", r.stderr);
+    assert!(!r.stderr.contains("panicked"), "panic: {}", r.stderr);
+    let lines: Vec<&str> = r.stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one error line expected, got: {:?}", lines);
+    assert!(
+        lines[0].contains(needle),
+        "error {:?} should name {:?}",
+        lines[0],
+        needle
+    );
+}
