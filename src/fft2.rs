@@ -48,6 +48,8 @@ pub struct Fft2 {
     c2r: Arc<dyn ComplexToReal<Real>>,
     col_fwd: Arc<dyn Fft<Real>>,
     col_inv: Arc<dyn Fft<Real>>,
+    /// Reused row-spectrum buffers (avoids page-faulting fresh memory every call).
+    pool: std::sync::Mutex<Vec<Vec<C64>>>,
 }
 
 impl std::fmt::Debug for Fft2 {
@@ -72,6 +74,7 @@ impl Fft2 {
             c2r: rp.plan_fft_inverse(mw),
             col_fwd: cp.plan_fft_forward(mh),
             col_inv: cp.plan_fft_inverse(mh),
+            pool: std::sync::Mutex::new(Vec::new()),
         }
     }
 
@@ -91,7 +94,14 @@ impl Fft2 {
         assert_eq!(out.len(), self.spectrum_len());
         let (mw, mh, wc) = (self.mw, self.mh, self.wc);
         // Row pass over the source rows only.
-        let mut rows = vec![C64::new(0.0, 0.0); src.height * wc];
+        let mut rows = self
+            .pool
+            .lock()
+            .map(|mut p| p.pop())
+            .ok()
+            .flatten()
+            .unwrap_or_default();
+        rows.resize(src.height * wc, C64::new(0.0, 0.0));
         rows.par_chunks_mut(wc * BLOCK)
             .enumerate()
             .for_each(|(b, chunk)| {
@@ -255,6 +265,153 @@ mod tests {
                 }
                 assert!((acc - out.at(x as usize, y as usize)).abs() < 1e-13);
             }
+        }
+    }
+}
+
+/// Row-spectrum buffers reused by [`Fft2::apply_operator`].
+#[derive(Default)]
+pub struct OperatorWork {
+    rows: Vec<Vec<C64>>,
+}
+
+/// A raw pointer that tasks use to write disjoint column stripes of a row-major buffer.
+#[derive(Clone, Copy)]
+struct StripePtr(*mut C64);
+unsafe impl Send for StripePtr {}
+unsafe impl Sync for StripePtr {}
+
+impl Fft2 {
+    /// `out_i = F⁻¹( b_i + Σ_j M_ij · F(x_j) )` for `D` images at once, with the
+    /// real `D × D` matrix `M` given per frequency (`m[k·D² + i·D + j]`, `k` in
+    /// spectrum order) and `b_i` spectra (or none). The column transforms, the
+    /// per-frequency mixing and the inverse column transforms run block by block
+    /// while the block is in cache; spectra never go to memory in full.
+    pub fn apply_operator(
+        &self,
+        x: &[&Plane],
+        m: &[Real],
+        b: Option<&[Vec<C64>]>,
+        out: &mut [Plane],
+        work: &mut OperatorWork,
+    ) {
+        let d = x.len();
+        let (mw, mh, wc) = (self.mw, self.mh, self.wc);
+        let h_in = x[0].height;
+        let h_out = out[0].height;
+        let h_rows = h_in.max(h_out);
+        assert_eq!(m.len(), self.spectrum_len() * d * d);
+        work.rows.resize_with(d, Vec::new);
+        // Row pass: real-to-complex on the input rows; rows beyond the input are zero.
+        for (j, xj) in x.iter().enumerate() {
+            let rows = &mut work.rows[j];
+            rows.resize(h_rows * wc, C64::new(0.0, 0.0));
+            rows.par_chunks_mut(wc * BLOCK)
+                .enumerate()
+                .for_each(|(bi, chunk)| {
+                    let mut line = vec![0.0; mw];
+                    let mut scratch = self.r2c.make_scratch_vec();
+                    for (k, spec) in chunk.chunks_mut(wc).enumerate() {
+                        let y = bi * BLOCK + k;
+                        if y >= xj.height {
+                            spec.iter_mut().for_each(|v| *v = C64::new(0.0, 0.0));
+                            continue;
+                        }
+                        line[..xj.width]
+                            .copy_from_slice(&xj.data[y * xj.width..(y + 1) * xj.width]);
+                        line[xj.width..].iter_mut().for_each(|v| *v = 0.0);
+                        self.r2c
+                            .process_with_scratch(&mut line, spec, &mut scratch)
+                            .expect("fixed plan sizes");
+                    }
+                });
+        }
+        // Column blocks: gather, forward FFT, mix, inverse FFT, scatter back in place.
+        let ptrs: Vec<StripePtr> = work
+            .rows
+            .iter_mut()
+            .map(|r| StripePtr(r.as_mut_ptr()))
+            .collect();
+        let blocks = wc.div_ceil(BLOCK);
+        (0..blocks).into_par_iter().for_each(|bi| {
+            let kx0 = bi * BLOCK;
+            let nk = BLOCK.min(wc - kx0);
+            let mut cols: Vec<Vec<C64>> =
+                (0..d).map(|_| vec![C64::new(0.0, 0.0); nk * mh]).collect();
+            let mut mixed: Vec<Vec<C64>> =
+                (0..d).map(|_| vec![C64::new(0.0, 0.0); nk * mh]).collect();
+            let mut scratch = vec![
+                C64::new(0.0, 0.0);
+                self.col_fwd
+                    .get_inplace_scratch_len()
+                    .max(self.col_inv.get_inplace_scratch_len())
+            ];
+            for j in 0..d {
+                let p = ptrs[j].0;
+                for y in 0..h_in {
+                    for k in 0..nk {
+                        // SAFETY: this task alone touches columns kx0..kx0+nk of every row.
+                        cols[j][k * mh + y] = unsafe { *p.add(y * wc + kx0 + k) };
+                    }
+                }
+                self.col_fwd
+                    .process_with_scratch(&mut cols[j], &mut scratch);
+            }
+            for k in 0..nk {
+                for ty in 0..mh {
+                    let s = (kx0 + k) * mh + ty;
+                    let mk = &m[s * d * d..(s + 1) * d * d];
+                    for i in 0..d {
+                        let mut acc = match b {
+                            Some(b) => b[i][s],
+                            None => C64::new(0.0, 0.0),
+                        };
+                        for j in 0..d {
+                            acc += cols[j][k * mh + ty] * mk[i * d + j];
+                        }
+                        mixed[i][k * mh + ty] = acc;
+                    }
+                }
+            }
+            for i in 0..d {
+                self.col_inv
+                    .process_with_scratch(&mut mixed[i], &mut scratch);
+                let p = ptrs[i].0;
+                for y in 0..h_out {
+                    for k in 0..nk {
+                        // SAFETY: as above; inputs of this stripe were read before.
+                        unsafe { *p.add(y * wc + kx0 + k) = mixed[i][k * mh + y] };
+                    }
+                }
+            }
+        });
+        // Row pass back: complex-to-real on the output rows.
+        let scale = 1.0 / (mw * mh) as Real;
+        for (i, oi) in out.iter_mut().enumerate() {
+            let rows = &work.rows[i];
+            let width = oi.width;
+            oi.data
+                .par_chunks_mut(width * BLOCK)
+                .enumerate()
+                .for_each(|(bi, chunk)| {
+                    let mut line = vec![C64::new(0.0, 0.0); wc];
+                    let mut real = vec![0.0; mw];
+                    let mut scratch = self.c2r.make_scratch_vec();
+                    for (k, orow) in chunk.chunks_mut(width).enumerate() {
+                        let y = bi * BLOCK + k;
+                        line.copy_from_slice(&rows[y * wc..(y + 1) * wc]);
+                        line[0].im = 0.0;
+                        if mw % 2 == 0 {
+                            line[wc - 1].im = 0.0;
+                        }
+                        self.c2r
+                            .process_with_scratch(&mut line, &mut real, &mut scratch)
+                            .expect("fixed plan sizes");
+                        for (o, r) in orow.iter_mut().zip(&real) {
+                            *o = r * scale;
+                        }
+                    }
+                });
         }
     }
 }

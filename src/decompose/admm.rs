@@ -14,7 +14,7 @@
 use super::geometry::Geometry;
 use super::log::{SolveLog, StopReason};
 use super::system::{torus_size, Backend, Domain, NormalSystem, Row, Workspace};
-use crate::fft2::C64;
+use crate::fft2::{OperatorWork, C64};
 use crate::math::Real;
 use crate::raster::Plane;
 use rayon::prelude::*;
@@ -57,14 +57,14 @@ pub fn retarget(sys: &NormalSystem, stack: &[Plane]) -> NormalSystem {
 /// Per-frequency `(Ĉ(ω) + ρI)⁻¹`, `d²` reals per frequency.
 pub fn inverses(sys: &NormalSystem, rho: Real) -> Vec<Real> {
     let d = sys.displays;
-    let (plan, c, _) = sys.spectra().expect("ADMM needs the FFT backend");
+    let (plan, neg_c, _) = sys.spectra().expect("ADMM needs the FFT backend");
     let n = plan.spectrum_len();
     let mut out = vec![0.0; n * d * d];
     out.par_chunks_mut(d * d).enumerate().for_each(|(k, inv)| {
         let mut a = vec![0.0; d * d];
         for i in 0..d {
             for j in 0..d {
-                a[i * d + j] = c[i * d + j][k] + if i == j { rho } else { 0.0 };
+                a[i * d + j] = -neg_c[k * d * d + i * d + j] + if i == j { rho } else { 0.0 };
             }
         }
         invert_spd(&mut a, inv, d);
@@ -121,12 +121,27 @@ pub fn solve(
     let (plan, _, r_spec) = sys.spectra().expect("ADMM needs the FFT backend");
     let (mw, mh) = (sys.width, sys.height);
     let n = plan.spectrum_len();
+    // x-update in the spectral domain: X = S(r̂ + ρV̂) = q + (ρS)V̂ with q = S r̂.
+    let rho_s: Vec<Real> = inv.iter().map(|v| v * opt.rho).collect();
+    let q: Vec<Vec<C64>> = (0..d)
+        .map(|i| {
+            (0..n)
+                .into_par_iter()
+                .map(|k| {
+                    let mut acc = C64::new(0.0, 0.0);
+                    for j in 0..d {
+                        acc += r_spec[j][k] * inv[k * d * d + i * d + j];
+                    }
+                    acc
+                })
+                .collect()
+        })
+        .collect();
     let mut z: Vec<Plane> = (0..d).map(|_| Plane::zeros(mw, mh)).collect();
     let mut u = z.clone();
     let mut x = z.clone();
-    let mut v = Plane::zeros(mw, mh);
-    let mut v_spec: Vec<Vec<C64>> = vec![plan.zero_spectrum(); d];
-    let mut x_spec = plan.zero_spectrum();
+    let mut v = z.clone();
+    let mut work = OperatorWork::default();
     let mut ws = Workspace::default();
     let mut g = z.clone();
     let a = opt.relaxation;
@@ -141,25 +156,15 @@ pub fn solve(
             }
         }
         for j in 0..d {
-            v.data
+            v[j].data
                 .par_iter_mut()
                 .zip(z[j].data.par_iter().zip(u[j].data.par_iter()))
                 .for_each(|(o, (zz, uu))| {
-                    *o = opt.rho * (zz - uu);
+                    *o = zz - uu;
                 });
-            plan.forward(&v, 0, 0, &mut v_spec[j]);
         }
-        for i in 0..d {
-            x_spec.par_iter_mut().enumerate().for_each(|(k, o)| {
-                let mut acc = C64::new(0.0, 0.0);
-                for j in 0..d {
-                    acc += (r_spec[j][k] + v_spec[j][k]) * inv[k * d * d + i * d + j];
-                }
-                *o = acc;
-            });
-            plan.inverse(&mut x_spec, &mut x[i], 0, 0);
-        }
-        let _ = n;
+        let vr: Vec<&Plane> = v.iter().collect();
+        plan.apply_operator(&vr, &rho_s, Some(&q), &mut x, &mut work);
         let mut sq = 0.0;
         for i in 0..d {
             let (xi, zi, ui) = (&x[i].data, &mut z[i].data, &mut u[i].data);

@@ -105,10 +105,13 @@ pub fn disk_kernel(r: Real) -> Kernel {
     let size = 2 * radius + 1;
     let mut data = vec![0.0; size * size];
     let ri = radius as isize;
+    // Evaluate each tap once in canonical octant form so the kernel is exactly
+    // symmetric under flips and transposition (its spectrum is then real).
     for dy in -ri..=ri {
         for dx in -ri..=ri {
-            let x0 = dx as Real - 0.5;
-            let y0 = dy as Real - 0.5;
+            let (a, b) = (dx.abs().max(dy.abs()), dx.abs().min(dy.abs()));
+            let x0 = a as Real - 0.5;
+            let y0 = b as Real - 0.5;
             data[((dy + ri) as usize) * size + (dx + ri) as usize] =
                 disk_rect_area(r, x0, x0 + 1.0, y0, y0 + 1.0);
         }
@@ -227,7 +230,7 @@ mod tests {
                     let v = k.tap(dx, dy);
                     assert_eq!(v, k.tap(-dx, dy));
                     assert_eq!(v, k.tap(dx, -dy));
-                    assert!((v - k.tap(dy, dx)).abs() < 1e-15);
+                    assert_eq!(v, k.tap(dy, dx));
                 }
             }
             // Interior taps of a large disk all have the same weight 1/(πr²).

@@ -14,7 +14,7 @@
 
 use super::conv::conv_accumulate;
 use super::kernels::Kernel;
-use crate::fft2::{good_size, Fft2, C64};
+use crate::fft2::{good_size, Fft2, OperatorWork, C64};
 use crate::math::{det_sum, dot, Real};
 use crate::raster::Plane;
 use rayon::prelude::*;
@@ -45,8 +45,9 @@ pub enum Domain {
 
 struct FftData {
     plan: Arc<Fft2>,
-    /// `Ĉ_ij` (real: kernels are symmetric), row-major `d × d`.
-    c_spec: Arc<Vec<Vec<Real>>>,
+    /// `−Ĉ_ij(ω)` (real: kernels are symmetric), packed per frequency:
+    /// `neg_c[k·d² + i·d + j]`.
+    neg_c: Arc<Vec<Real>>,
     /// Kernel spectra per row and display, for right-hand sides.
     k_spec: Arc<Vec<Vec<Vec<Real>>>>,
     r_spec: Vec<Vec<C64>>,
@@ -79,8 +80,7 @@ pub struct NormalSystem {
 /// Reusable buffers for [`NormalSystem::residual`].
 #[derive(Default)]
 pub struct Workspace {
-    x_spec: Vec<Vec<C64>>,
-    z_spec: Vec<C64>,
+    op: OperatorWork,
 }
 
 /// Torus size for a padded problem: big enough that neither `C̄ ⋆ x` nor `K ⋆ b` wraps
@@ -187,25 +187,23 @@ impl NormalSystem {
                             .collect()
                     })
                     .collect();
-                let mut c_spec = vec![Vec::new(); d * d];
-                for i in 0..d {
-                    for j in i..d {
-                        let mut acc = vec![0.0; n];
-                        for (row, ks) in rows.iter().zip(&k_spec) {
-                            let w = row.weight;
-                            acc.par_iter_mut()
-                                .zip(ks[i].par_iter().zip(ks[j].par_iter()))
-                                .for_each(|(a, (ki, kj))| *a += w * ki * kj);
+                let mut neg_c = vec![0.0; n * d * d];
+                let weights: Vec<Real> = rows.iter().map(|r| r.weight).collect();
+                neg_c.par_chunks_mut(d * d).enumerate().for_each(|(k, m)| {
+                    for i in 0..d {
+                        for j in i..d {
+                            let mut acc = 0.0;
+                            for (w, ks) in weights.iter().zip(&k_spec) {
+                                acc += w * ks[i][k] * ks[j][k];
+                            }
+                            m[i * d + j] = -acc;
+                            m[j * d + i] = -acc;
                         }
-                        if i != j {
-                            c_spec[j * d + i] = acc.clone();
-                        }
-                        c_spec[i * d + j] = acc;
                     }
-                }
+                });
                 sys.fft = Some(FftData {
                     plan: Arc::new(plan),
-                    c_spec: Arc::new(c_spec),
+                    neg_c: Arc::new(neg_c),
                     k_spec: Arc::new(k_spec),
                     r_spec: Vec::new(),
                 });
@@ -234,7 +232,7 @@ impl NormalSystem {
             row_weights: self.row_weights.clone(),
             fft: self.fft.as_ref().map(|f| FftData {
                 plan: f.plan.clone(),
-                c_spec: f.c_spec.clone(),
+                neg_c: f.neg_c.clone(),
                 k_spec: f.k_spec.clone(),
                 r_spec: Vec::new(),
             }),
@@ -341,11 +339,12 @@ impl NormalSystem {
         l
     }
 
-    /// The FFT plan, `Ĉ_ij` and `r̂_d` (FFT backend only), for spectral solvers.
-    pub fn spectra(&self) -> Option<(&Fft2, &[Vec<Real>], &[Vec<C64>])> {
+    /// The FFT plan, `−Ĉ(ω)` packed per frequency (`d²` reals each) and `r̂_d`
+    /// (FFT backend only), for spectral solvers.
+    pub fn spectra(&self) -> Option<(&Fft2, &[Real], &[Vec<C64>])> {
         self.fft
             .as_ref()
-            .map(|f| (&*f.plan, f.c_spec.as_slice(), f.r_spec.as_slice()))
+            .map(|f| (&*f.plan, f.neg_c.as_slice(), f.r_spec.as_slice()))
     }
 
     pub fn torus(&self) -> Option<(usize, usize)> {
@@ -365,26 +364,9 @@ impl NormalSystem {
                 }
             }
             Some(f) => {
-                if ws.x_spec.len() != d {
-                    ws.x_spec = vec![f.plan.zero_spectrum(); d];
-                    ws.z_spec = f.plan.zero_spectrum();
-                }
-                for j in 0..d {
-                    f.plan.forward(&x[j], 0, 0, &mut ws.x_spec[j]);
-                }
-                for i in 0..d {
-                    let xs = &ws.x_spec;
-                    let cs = &f.c_spec;
-                    let rs = &f.r_spec[i];
-                    ws.z_spec.par_iter_mut().enumerate().for_each(|(k, z)| {
-                        let mut acc = rs[k];
-                        for j in 0..d {
-                            acc -= xs[j][k] * cs[i * d + j][k];
-                        }
-                        *z = acc;
-                    });
-                    f.plan.inverse(&mut ws.z_spec, &mut out[i], 0, 0);
-                }
+                let xr: Vec<&Plane> = x.iter().collect();
+                f.plan
+                    .apply_operator(&xr, &f.neg_c, Some(&f.r_spec), out, &mut ws.op);
             }
         }
     }
