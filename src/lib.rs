@@ -5,8 +5,12 @@
 //! (`decompose`, later `upres` and `smoke`) are in-memory and never touch files;
 //! `pipeline` and `io` wrap them with frame sequences, reports and atomic outputs.
 
+pub mod bench;
+pub mod cli;
 pub mod decompose;
 pub mod fft2;
 pub mod io;
 pub mod math;
+pub mod pipeline;
+pub mod plot;
 pub mod raster;

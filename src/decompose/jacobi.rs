@@ -16,6 +16,13 @@ pub fn alpha_hat(sys: &NormalSystem) -> Real {
     1.0 / sys.rho_bound()
 }
 
+/// Eq. 4.9 literally: `α̂ = 1/Σ_d(F/λ_d)`. Equal to [`alpha_hat`] for the plain system;
+/// for the blur-gradient system (whose kernels are not non-negative) it is the paper's
+/// recipe for its single first step, not a convergence bound.
+pub fn alpha_hat_eq_4_9(lambda: &[Real], focal_slices: usize) -> Real {
+    1.0 / lambda.iter().map(|l| focal_slices as Real / l).sum::<Real>()
+}
+
 /// Run `iterations` Jacobi steps from `x`, appending to `log`. Stops early when the
 /// RMS step falls below `tolerance` or divergence is detected.
 pub fn iterate(

@@ -16,6 +16,7 @@ pub mod linear;
 pub mod log;
 pub mod metrics;
 pub mod narain;
+pub mod params;
 pub mod scene;
 pub mod solve;
 pub mod synth;

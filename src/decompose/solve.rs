@@ -226,8 +226,11 @@ impl Decomposer {
                     let bg_rows =
                         jacobi::blur_gradient_rows(&kernels, &zeros, &diffs, dec.params.beta);
                     let bg = NormalSystem::new(&bg_rows, w, h, domain, backend);
-                    setup.alpha_blur_gradient =
-                        Some(dec.params.alpha_rel_hat * jacobi::alpha_hat(&bg));
+                    // Eq. 4.9 applied to the system of Eq. 4.15, as §4.4.2 prescribes
+                    // ("processed similarly"): α = rel / Σ_d(F/λ'_d), λ'_d the centre of C̄'_dd.
+                    setup.alpha_blur_gradient = Some(
+                        dec.params.alpha_rel_hat * jacobi::alpha_hat_eq_4_9(&bg.lambda, f),
+                    );
                     dec.blur = Some(bg);
                 }
                 dec.plain = Some(plain);

@@ -11,6 +11,11 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum IoError {
+    /// The file's content is valid syntax but wrong for its purpose (a sidecar naming a
+    /// missing slice, NaN depth, …): `stack.json: slice 3 (slice_03.png): not found`.
+    #[error("{}: {detail}", .path.display())]
+    Invalid { path: PathBuf, detail: String },
+
     /// The file (or a directory on its path) does not exist.
     #[error("{}: not found", .path.display())]
     NotFound { path: PathBuf },
@@ -104,6 +109,7 @@ impl IoError {
     pub fn path(&self) -> &Path {
         match self {
             IoError::NotFound { path }
+            | IoError::Invalid { path, .. }
             | IoError::Io { path, .. }
             | IoError::InvalidPath { path, .. }
             | IoError::UnsupportedExtension { path, .. }

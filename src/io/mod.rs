@@ -7,5 +7,6 @@
 pub mod atomic;
 pub mod error;
 pub mod image;
+pub mod stack;
 
 pub use error::IoError;

@@ -1,0 +1,107 @@
+//! `iterfx bench …`: benchmarks whose results (with the machine and commit) go into
+//! `docs/BENCHMARKS.md` (SPEC §5). Each benchmark is a library function returning a
+//! serialisable report and writing its CSV / JSON / PNG files; the CLI only parses
+//! flags and prints.
+
+pub mod decompose;
+
+use serde::Serialize;
+
+/// The machine and commit a benchmark ran on.
+#[derive(Clone, Debug, Serialize)]
+pub struct MachineInfo {
+    /// `std::thread::available_parallelism()`.
+    pub available_parallelism: Option<usize>,
+    /// `rayon::current_num_threads()`.
+    pub rayon_threads: usize,
+    /// `git rev-parse --short HEAD`, or `"unknown"`.
+    pub git_commit: String,
+    /// Whether tracked files differ from `HEAD` (`None` when git is unavailable).
+    pub git_dirty: Option<bool>,
+    pub os: String,
+    pub arch: String,
+    /// First `model name` of `/proc/cpuinfo`, or `"unknown"`.
+    pub cpu_model: String,
+    /// Seconds since the Unix epoch when the benchmark started.
+    pub unix_time: u64,
+    /// `"release"` or `"debug"` (`cfg!(debug_assertions)`).
+    pub build: String,
+}
+
+impl MachineInfo {
+    pub fn collect() -> Self {
+        let git = |args: &[&str]| -> Option<String> {
+            let out = std::process::Command::new("git").args(args).output().ok()?;
+            out.status
+                .success()
+                .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+        };
+        let git_commit = git(&["rev-parse", "--short", "HEAD"])
+            .filter(|s| !s.is_empty())
+            .unwrap_or_else(|| "unknown".to_string());
+        let git_dirty =
+            git(&["status", "--porcelain", "--untracked-files=no"]).map(|s| !s.is_empty());
+        let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown".to_string());
+        MachineInfo {
+            available_parallelism: std::thread::available_parallelism().ok().map(|n| n.get()),
+            rayon_threads: rayon::current_num_threads(),
+            git_commit,
+            git_dirty,
+            os: std::env::consts::OS.to_string(),
+            arch: std::env::consts::ARCH.to_string(),
+            cpu_model,
+            unix_time: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+            build: if cfg!(debug_assertions) {
+                "debug"
+            } else {
+                "release"
+            }
+            .to_string(),
+        }
+    }
+
+    /// One line for reports: commit, CPU, threads, OS.
+    pub fn one_line(&self) -> String {
+        format!(
+            "commit {}{}, {}, {} threads (available parallelism {}), {}/{}, {} build",
+            self.git_commit,
+            match self.git_dirty {
+                Some(true) => " (+ uncommitted changes)",
+                _ => "",
+            },
+            self.cpu_model,
+            self.rayon_threads,
+            self.available_parallelism
+                .map_or("unknown".to_string(), |n| n.to_string()),
+            self.os,
+            self.arch,
+            self.build,
+        )
+    }
+}
+
+/// Median of a non-empty sample (mean of the middle two for even counts).
+pub fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}

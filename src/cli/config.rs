@@ -1,0 +1,50 @@
+//! Parameter resolution: `Params::default()`, then `--config FILE`, then the flags.
+//! JSON keys are the flag names (snake_case); unknown keys are an error naming the key.
+
+use crate::pipeline::usage;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use serde_json::Value;
+use std::path::Path;
+
+fn merge(base: &mut Value, over: Value) {
+    if let (Value::Object(b), Value::Object(o)) = (base, over) {
+        for (k, v) in o {
+            b.insert(k, v);
+        }
+    }
+}
+
+/// Resolve parameters of type `P` from defaults, an optional config file and the flags
+/// (`flags` serialises only the options that were given).
+pub fn resolve<P>(config: Option<&Path>, flags: &impl Serialize) -> anyhow::Result<P>
+where
+    P: DeserializeOwned + Serialize + Default,
+{
+    let mut merged = serde_json::to_value(P::default()).expect("params serialise");
+    if let Some(path) = config {
+        let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => usage(format!("{}: config file not found", path.display())),
+            _ => usage(format!("{}: cannot read config: {e}", path.display())),
+        })?;
+        let v: Value =
+            serde_json::from_str(&text).map_err(|e| usage(format!("{}: invalid JSON: {e}", path.display())))?;
+        if !v.is_object() {
+            return Err(usage(format!("{}: a config file must be a JSON object", path.display())));
+        }
+        // Checks unknown keys and types with the file's own name in the message.
+        let _: P = serde_json::from_value(v.clone()).map_err(|e| usage(format!("{}: {e}", path.display())))?;
+        merge(&mut merged, v);
+    }
+    let flags = serde_json::to_value(flags).expect("flags serialise");
+    merge(&mut merged, flags);
+    serde_json::from_value(merged).map_err(|e| usage(format!("parameters: {e}")))
+}
+
+/// Keys of a serialised struct (for tests that flags and config keys are one set).
+pub fn keys(v: &impl Serialize) -> Vec<String> {
+    match serde_json::to_value(v).expect("serialise") {
+        Value::Object(m) => m.keys().cloned().collect(),
+        _ => Vec::new(),
+    }
+}

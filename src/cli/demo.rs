@@ -1,0 +1,76 @@
+//! `iterfx demo` (every subcommand on its embedded scene) and `iterfx bench`.
+
+use crate::decompose::params::Params;
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Where to write the demo outputs.
+    #[arg(short, long, default_value = "iterfx-out", value_name = "DIR")]
+    pub output: PathBuf,
+}
+
+pub fn run(a: &Args) -> Result<()> {
+    let dir = a.output.join("decompose");
+    let p = Params {
+        output: Some(dir.display().to_string()),
+        write_reconstruction: true,
+        report: Some(dir.join("report.json").display().to_string()),
+        ..Params::default()
+    };
+    let t = std::time::Instant::now();
+    let report = super::decompose::run_params(&p)?;
+    let rmse = report.frames[0]["ground_truth"]["rmse_mean"].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "decompose: embedded layered scene, 3 displays (0.6/1.2/1.8 D), 12 focal slices, {} Jacobi iterations: \
+         mean RMSE {rmse:.4} against a 23-slice ground truth; {:.1} s",
+        p.iterations,
+        t.elapsed().as_secs_f64()
+    );
+    println!("  displays and reconstructions: {}", dir.display());
+    println!("  report: {}", dir.join("report.json").display());
+    println!("upres, smoke: not implemented yet (issues 3 and 4)");
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// What to benchmark.
+    #[arg(value_enum, default_value = "decompose")]
+    pub what: BenchWhat,
+    /// Image size (pixels per side).
+    #[arg(long, default_value_t = 512)]
+    pub size: usize,
+    /// Output directory for CSV, JSON and the plot.
+    #[arg(short, long, default_value = "iterfx-out/bench", value_name = "DIR")]
+    pub output: PathBuf,
+    /// Small and fast (for smoke tests).
+    #[arg(long)]
+    pub quick: bool,
+    /// Timed repeats per measurement (medians are reported).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum BenchWhat {
+    Decompose,
+}
+
+pub fn bench(a: &BenchArgs) -> Result<()> {
+    match a.what {
+        BenchWhat::Decompose => {
+            let opts = crate::bench::decompose::BenchOptions {
+                size: a.size,
+                out_dir: a.output.clone(),
+                quick: a.quick,
+                repeats: a.repeats,
+            };
+            let report = crate::bench::decompose::run(&opts)?;
+            println!("{}", crate::bench::decompose::markdown(&report));
+            println!("wrote {}", a.output.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,95 @@
+//! Command line: clap definitions per subcommand, logging/progress setup, and the one
+//! exit-code policy: 0 success, 1 runtime failure, 2 usage/config error. Every error
+//! prints as one line, its causes joined with `: `.
+
+pub mod config;
+pub mod decompose;
+pub mod demo;
+pub mod focal_stack;
+pub mod progress;
+
+use crate::pipeline::UsageError;
+use clap::{Parser, Subcommand};
+use std::ffi::OsString;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "iterfx",
+    version = concat!(env!("CARGO_PKG_VERSION"), " (", env!("ITERFX_GIT_HASH"), ")"),
+    about = "Iterative solvers for physics-based effects and multifocal displays",
+    long_about = "Iterative solvers for physics-based effects and multifocal displays \
+                  (O. Mercier, 2018), as batch processors of frame directories.\n\n\
+                  Run a subcommand without inputs to process its embedded default scene."
+)]
+pub struct Cli {
+    /// No progress bars or info messages (errors and warnings still print).
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// More messages (-v: debug).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Split a focal stack (or RGB-D) onto the planes of a multifocal display (thesis ch. 4).
+    Decompose(Box<decompose::Args>),
+    /// Synthesise a focal stack from RGB + depth with thin-lens defocus (ground truths).
+    FocalStack(focal_stack::Args),
+    /// Run every subcommand on its embedded default scene and print where outputs went.
+    Demo(demo::Args),
+    /// Benchmarks and speed–accuracy curves (results for docs/BENCHMARKS.md).
+    Bench(demo::BenchArgs),
+}
+
+/// Parse, run, and map the result to an exit code.
+pub fn main<I, T>(args: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    progress::init_logging(cli.quiet, cli.verbose);
+    log::debug!("iterfx {} ({})", env!("CARGO_PKG_VERSION"), env!("ITERFX_GIT_HASH"));
+    let result = match cli.command {
+        Command::Decompose(a) => decompose::run(&a),
+        Command::FocalStack(a) => focal_stack::run(&a),
+        Command::Demo(a) => demo::run(&a),
+        Command::Bench(a) => demo::bench(&a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e));
+            ExitCode::from(exit_code(&e))
+        }
+    }
+}
+
+/// The error chain on one line.
+pub fn one_line(e: &anyhow::Error) -> String {
+    let parts: Vec<String> = e.chain().map(|c| c.to_string().replace(['\n', '\r'], " ")).collect();
+    parts.join(": ")
+}
+
+/// 2 for usage/config errors anywhere in the chain, else 1.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    let usage = e.chain().any(|c| {
+        c.downcast_ref::<UsageError>().is_some() || c.downcast_ref::<crate::decompose::solve::SolveError>().is_some()
+    });
+    if usage {
+        2
+    } else {
+        1
+    }
+}

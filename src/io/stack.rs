@@ -1,0 +1,231 @@
+//! Focal-stack directories: images plus a `stack.json` sidecar, and depth maps.
+//!
+//! ```json
+//! {"focal_slices": [{"file": "slice_00.png", "diopters": 0.6}, …],
+//!  "fov_deg": 20, "pupil_mm": 4, "color_space": "linear" | "srgb",
+//!  "depth": {"file": "depth.exr", "unit": "metres" | "diopters", "scale": 0.001},
+//!  "all_in_focus": "color.png"}
+//! ```
+//! `depth` (an all-in-focus depth map) and `all_in_focus` are optional and only the
+//! `linear` solver needs them. A 16-bit PNG depth stores `value · scale` in `unit`
+//! (default scale 0.001: millimetres or millidiopters); EXR depth is read as is.
+
+use super::image::{read_image, read_image_with_format, srgb_to_linear};
+use super::IoError;
+use crate::math::Real;
+use crate::raster::{Image, Plane};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+pub const SIDECAR: &str = "stack.json";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ColorSpace {
+    Linear,
+    Srgb,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthUnit {
+    Metres,
+    Diopters,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SliceEntry {
+    pub file: String,
+    pub diopters: Real,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthEntry {
+    pub file: String,
+    pub unit: DepthUnit,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<Real>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sidecar {
+    pub focal_slices: Vec<SliceEntry>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fov_deg: Option<Real>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pupil_mm: Option<Real>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub color_space: Option<ColorSpace>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<DepthEntry>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub all_in_focus: Option<String>,
+}
+
+/// A loaded focal stack, slices sorted by diopters, colour in linear light.
+#[derive(Clone, Debug)]
+pub struct FocalStack {
+    pub dir: PathBuf,
+    pub sidecar: Sidecar,
+    pub diopters: Vec<Real>,
+    pub files: Vec<PathBuf>,
+    pub slices: Vec<Image>,
+    /// Depth in diopters, if the sidecar has one.
+    pub depth: Option<Plane>,
+    pub all_in_focus: Option<Image>,
+}
+
+fn invalid(path: &Path, detail: impl Into<String>) -> IoError {
+    IoError::Invalid { path: path.to_path_buf(), detail: detail.into() }
+}
+
+pub fn read_sidecar(dir: &Path) -> Result<Sidecar, IoError> {
+    let path = dir.join(SIDECAR);
+    if !dir.is_dir() {
+        return Err(IoError::NotFound { path: dir.to_path_buf() });
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => invalid(&path, "not found (a focal stack directory needs a stack.json sidecar)"),
+        _ => IoError::Io { path: path.clone(), action: "read", cause: e },
+    })?;
+    let sc: Sidecar = serde_json::from_str(&text).map_err(|e| invalid(&path, e.to_string()))?;
+    if sc.focal_slices.is_empty() {
+        return Err(invalid(&path, "\"focal_slices\" is empty"));
+    }
+    for (i, s) in sc.focal_slices.iter().enumerate() {
+        if !s.diopters.is_finite() {
+            return Err(invalid(&path, format!("slice {i} ({}): diopters must be finite", s.file)));
+        }
+    }
+    Ok(sc)
+}
+
+/// Convert colour to linear light in place.
+pub fn linearise(img: &mut Image, space: ColorSpace) {
+    if space == ColorSpace::Srgb {
+        super::image::map_image(img, srgb_to_linear);
+    }
+}
+
+/// Read a depth map and return it in diopters. Refuses NaN/Inf and negative values,
+/// naming the file and the first bad pixel.
+pub fn read_depth(path: &Path, unit: DepthUnit, png_scale: Real) -> Result<Plane, IoError> {
+    let (img, fmt) = read_image_with_format(path)?;
+    if img.num_channels() != 1 {
+        return Err(IoError::Format {
+            path: path.to_path_buf(),
+            expected: "a single-channel depth map (EXR or 16-bit PNG)".into(),
+            found: fmt.to_string(),
+        });
+    }
+    let is_png = !fmt.float;
+    if is_png && fmt.bits != 16 {
+        return Err(IoError::Format {
+            path: path.to_path_buf(),
+            expected: "a 16-bit single-channel PNG depth map".into(),
+            found: fmt.to_string(),
+        });
+    }
+    let mut plane = img.channels.into_iter().next().expect("one channel");
+    for (k, v) in plane.data.iter_mut().enumerate() {
+        let raw = if is_png { (*v * 65535.0).round() * png_scale } else { *v };
+        let (x, y) = (k % plane.width, k / plane.width);
+        if !raw.is_finite() {
+            return Err(invalid(path, format!("depth is not finite at pixel ({x}, {y})")));
+        }
+        if raw < 0.0 {
+            return Err(invalid(path, format!("depth is negative ({raw}) at pixel ({x}, {y})")));
+        }
+        *v = match unit {
+            DepthUnit::Diopters => raw,
+            DepthUnit::Metres => {
+                if raw == 0.0 {
+                    return Err(invalid(path, format!("depth is 0 metres at pixel ({x}, {y}) (infinitely near)")));
+                }
+                1.0 / raw
+            }
+        };
+    }
+    Ok(plane)
+}
+
+/// Read the images of a focal stack directory; all must share one size and channel count.
+pub fn read_focal_stack(dir: &Path, color_space: Option<ColorSpace>) -> Result<FocalStack, IoError> {
+    let sidecar = read_sidecar(dir)?;
+    let sc_path = dir.join(SIDECAR);
+    let space = color_space.or(sidecar.color_space).unwrap_or(ColorSpace::Linear);
+    let mut entries: Vec<&SliceEntry> = sidecar.focal_slices.iter().collect();
+    entries.sort_by(|a, b| a.diopters.partial_cmp(&b.diopters).expect("finite"));
+    if entries.windows(2).any(|w| w[0].diopters == w[1].diopters) {
+        return Err(invalid(&sc_path, "two focal slices have the same diopters"));
+    }
+    let mut slices = Vec::with_capacity(entries.len());
+    let mut files: Vec<PathBuf> = Vec::with_capacity(entries.len());
+    for e in &entries {
+        let path = dir.join(&e.file);
+        if !path.is_file() {
+            return Err(invalid(&sc_path, format!("slice at {} D names {}, which does not exist", e.diopters, path.display())));
+        }
+        let mut img = read_image(&path)?;
+        if let Some(first) = slices.first() {
+            let first: &Image = first;
+            if img.width != first.width || img.height != first.height || img.num_channels() != first.num_channels() {
+                return Err(invalid(
+                    &path,
+                    format!(
+                        "image is {}×{} with {} channel(s) but {} is {}×{} with {}",
+                        img.width,
+                        img.height,
+                        img.num_channels(),
+                        files[0].display(),
+                        first.width,
+                        first.height,
+                        first.num_channels()
+                    ),
+                ));
+            }
+        }
+        linearise(&mut img, space);
+        slices.push(img);
+        files.push(path);
+    }
+    let (w, h) = (slices[0].width, slices[0].height);
+    let depth = match &sidecar.depth {
+        None => None,
+        Some(d) => {
+            let p = dir.join(&d.file);
+            if !p.is_file() {
+                return Err(invalid(&sc_path, format!("depth names {}, which does not exist", p.display())));
+            }
+            let plane = read_depth(&p, d.unit, d.scale.unwrap_or(0.001))?;
+            if plane.width != w || plane.height != h {
+                return Err(invalid(&p, format!("depth is {}×{} but the slices are {w}×{h}", plane.width, plane.height)));
+            }
+            Some(plane)
+        }
+    };
+    let all_in_focus = match &sidecar.all_in_focus {
+        None => None,
+        Some(f) => {
+            let p = dir.join(f);
+            let mut img = read_image(&p)?;
+            if img.width != w || img.height != h || img.num_channels() != slices[0].num_channels() {
+                return Err(invalid(&p, format!("all-in-focus image does not match the slices ({w}×{h})")));
+            }
+            linearise(&mut img, space);
+            Some(img)
+        }
+    };
+    Ok(FocalStack {
+        dir: dir.to_path_buf(),
+        diopters: entries.iter().map(|e| e.diopters).collect(),
+        sidecar,
+        files,
+        slices,
+        depth,
+        all_in_focus,
+    })
+}

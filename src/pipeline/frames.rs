@@ -1,0 +1,141 @@
+//! Frame patterns (`sim/fluid_{:04}.ply`, `stack/{:04}/`) and ranges (`--frames 1-240:2`).
+
+use std::path::PathBuf;
+
+/// A path with at most one frame placeholder: `{}`, `{:04}` (zero-padded width) or `{:4}`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FramePattern {
+    prefix: String,
+    suffix: String,
+    /// `None` when the path has no placeholder (a single file or directory).
+    width: Option<usize>,
+}
+
+impl FramePattern {
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let Some(open) = s.find('{') else {
+            if s.contains('}') {
+                return Err(format!("frame pattern {s:?}: unmatched '}}'"));
+            }
+            return Ok(FramePattern { prefix: s.to_string(), suffix: String::new(), width: None });
+        };
+        let close = s[open..].find('}').map(|i| open + i).ok_or_else(|| format!("frame pattern {s:?}: unmatched '{{'"))?;
+        let spec = &s[open + 1..close];
+        let width = if spec.is_empty() {
+            0
+        } else {
+            let digits = spec.strip_prefix(':').ok_or_else(|| {
+                format!("frame pattern {s:?}: placeholder must be {{}} or {{:04}}, got {{{spec}}}")
+            })?;
+            let digits = digits.strip_prefix('0').unwrap_or(digits);
+            if digits.is_empty() {
+                0
+            } else {
+                digits.parse::<usize>().map_err(|_| {
+                    format!("frame pattern {s:?}: placeholder must be {{}} or {{:04}}, got {{{spec}}}")
+                })?
+            }
+        };
+        let suffix = &s[close + 1..];
+        if suffix.contains('{') || suffix.contains('}') {
+            return Err(format!("frame pattern {s:?}: only one {{:04}} placeholder is allowed"));
+        }
+        Ok(FramePattern { prefix: s[..open].to_string(), suffix: suffix.to_string(), width: Some(width) })
+    }
+
+    pub fn is_sequence(&self) -> bool {
+        self.width.is_some()
+    }
+
+    pub fn path(&self, frame: i64) -> PathBuf {
+        match self.width {
+            None => PathBuf::from(&self.prefix),
+            Some(w) => {
+                let num = if frame < 0 { format!("-{:0w$}", -frame, w = w) } else { format!("{:0w$}", frame, w = w) };
+                PathBuf::from(format!("{}{}{}", self.prefix, num, self.suffix))
+            }
+        }
+    }
+
+    pub fn raw(&self) -> String {
+        match self.width {
+            None => self.prefix.clone(),
+            Some(0) => format!("{}{{}}{}", self.prefix, self.suffix),
+            Some(w) => format!("{}{{:0{}}}{}", self.prefix, w, self.suffix),
+        }
+    }
+}
+
+/// An inclusive frame range with a step: `a`, `a-b` or `a-b:s`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct FrameRange {
+    pub start: i64,
+    pub end: i64,
+    pub step: i64,
+}
+
+impl FrameRange {
+    pub fn single(frame: i64) -> Self {
+        FrameRange { start: frame, end: frame, step: 1 }
+    }
+
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let bad = || format!("--frames {s:?}: expected N, A-B or A-B:STEP (inclusive, A ≤ B, STEP ≥ 1)");
+        let (range, step) = match s.split_once(':') {
+            Some((r, st)) => (r, st.trim().parse::<i64>().map_err(|_| bad())?),
+            None => (s, 1),
+        };
+        // Allow a leading minus on the start (negative frame numbers exist in some pipelines).
+        let split = range.char_indices().skip(1).find(|&(_, c)| c == '-').map(|(i, _)| i);
+        let (a, b) = match split {
+            Some(i) => (&range[..i], &range[i + 1..]),
+            None => (range, range),
+        };
+        let start = a.trim().parse::<i64>().map_err(|_| bad())?;
+        let end = b.trim().parse::<i64>().map_err(|_| bad())?;
+        if end < start || step < 1 {
+            return Err(bad());
+        }
+        Ok(FrameRange { start, end, step })
+    }
+
+    pub fn frames(&self) -> Vec<i64> {
+        (self.start..=self.end).step_by(self.step as usize).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn patterns() {
+        let p = FramePattern::parse("sim/fluid_{:04}.ply").unwrap();
+        assert!(p.is_sequence());
+        assert_eq!(p.path(7), PathBuf::from("sim/fluid_0007.ply"));
+        assert_eq!(p.path(12345), PathBuf::from("sim/fluid_12345.ply"));
+        assert_eq!(p.raw(), "sim/fluid_{:04}.ply");
+        let d = FramePattern::parse("stack/{:04}/").unwrap();
+        assert_eq!(d.path(3), PathBuf::from("stack/0003/"));
+        let plain = FramePattern::parse("stack/").unwrap();
+        assert!(!plain.is_sequence());
+        assert_eq!(plain.path(9), PathBuf::from("stack/"));
+        assert_eq!(FramePattern::parse("f_{}.png").unwrap().path(42), PathBuf::from("f_42.png"));
+        assert_eq!(FramePattern::parse("f_{:3}.png").unwrap().path(4), PathBuf::from("f_004.png"));
+        assert!(FramePattern::parse("f_{:x}.png").is_err());
+        assert!(FramePattern::parse("f_{:04}_{:04}.png").is_err());
+        assert!(FramePattern::parse("f_{:04.png").is_err());
+    }
+
+    #[test]
+    fn ranges() {
+        assert_eq!(FrameRange::parse("1-5").unwrap().frames(), vec![1, 2, 3, 4, 5]);
+        assert_eq!(FrameRange::parse("10-20:5").unwrap().frames(), vec![10, 15, 20]);
+        assert_eq!(FrameRange::parse("10-19:5").unwrap().frames(), vec![10, 15]);
+        assert_eq!(FrameRange::parse("7").unwrap().frames(), vec![7]);
+        assert_eq!(FrameRange::parse("-2-1").unwrap().frames(), vec![-2, -1, 0, 1]);
+        for bad in ["5-1", "1-5:0", "a-b", "1-", ""] {
+            assert!(FrameRange::parse(bad).is_err(), "{bad}");
+        }
+    }
+}
