@@ -264,3 +264,227 @@ fn exactly_representable_stack_is_reconstructed() {
         );
     }
 }
+
+#[test]
+fn linear_blending_passes_a_plane_on_a_display_plane_unchanged() {
+    use iterfx::decompose::linear;
+    let mut rng = Lcg(4);
+    let g = geom(20, 14, &[0.6, 1.2, 1.8], 5);
+    let color = rng.plane(20, 14);
+    let depth = Plane::from_fn(20, 14, |_, _| 1.2);
+    let x = linear::blend(&g.displays, &color, &depth);
+    assert_eq!(x[1], color);
+    assert!(x[0].data.iter().chain(&x[2].data).all(|v| *v == 0.0));
+    // Seen focused on that plane, the reconstruction is the image itself.
+    assert_eq!(reconstruct(&g, &x, 1.2).data, color.data);
+    // Between planes the split is by dioptric distance and conserves radiance.
+    let w = linear::weights(&g.displays, 0.75);
+    assert!((w[0] - 0.75).abs() < 1e-15 && (w[1] - 0.25).abs() < 1e-15 && w[2] == 0.0);
+    assert_eq!(linear::weights(&g.displays, 0.1), vec![1.0, 0.0, 0.0]);
+    assert_eq!(linear::weights(&g.displays, 3.0), vec![0.0, 0.0, 1.0]);
+}
+
+/// Dense `K` (rows: padded pixels of every slice, columns: image pixels of every display)
+/// built pixel by pixel from the kernels, independent of the convolution code.
+fn dense_k(g: &Geometry, kernels: &[Vec<iterfx::decompose::kernels::Kernel>], pad: usize) -> Vec<Vec<Real>> {
+    let (w, h) = (g.width, g.height);
+    let (pw, ph) = (w + 2 * pad, h + 2 * pad);
+    let nd = g.displays.len();
+    let mut rows = vec![vec![0.0; nd * w * h]; kernels.len() * pw * ph];
+    for (f, ks) in kernels.iter().enumerate() {
+        for (d, k) in ks.iter().enumerate() {
+            for qy in 0..h {
+                for qx in 0..w {
+                    for py in 0..ph {
+                        for px in 0..pw {
+                            let dx = px as isize - (qx + pad) as isize;
+                            let dy = py as isize - (qy + pad) as isize;
+                            let v = k.tap(dx, dy);
+                            if v != 0.0 {
+                                rows[f * pw * ph + py * pw + px][d * w * h + qy * w + qx] = v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    rows
+}
+
+#[test]
+fn blur_gradient_step_changes_the_first_iterate_as_eq_4_15_predicts() {
+    let (w, h) = (7, 6);
+    let g = Geometry { pupil_m: 0.008, fov_x_deg: 1.0, ..geom(w, h, &[0.5, 1.5], 3) };
+    let pad = g.pad();
+    assert!(pad >= 1, "kernels must blur for the test to mean something");
+    let mut rng = Lcg(17);
+    let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(w, h)).collect();
+    let beta = 250.0;
+    let kernels: Vec<_> = g.focal.iter().map(|&f| g.kernels_at(f)).collect();
+    let grads: Vec<Vec<_>> = kernels
+        .windows(2)
+        .map(|p| p[1].iter().zip(&p[0]).map(|(a, b)| a.combine(1.0, b, -1.0)).collect())
+        .collect();
+    let k = dense_k(&g, &kernels, pad);
+    let kg = dense_k(&g, &grads, pad);
+    let b: Vec<Real> = stack.iter().flat_map(|p| p.padded(pad, 0.0).data).collect();
+    let bg: Vec<Real> = jacobi::differences(&stack).iter().flat_map(|p| p.padded(pad, 0.0).data).collect();
+    let n = 2 * w * h;
+    // r' = Kᵀb + βK'ᵀb', λ'_d = diag(KᵀK + βK'ᵀK') (constant per display).
+    let mut r = vec![0.0; n];
+    let mut diag = vec![0.0; n];
+    for (row, bv) in k.iter().zip(&b) {
+        for j in 0..n {
+            r[j] += row[j] * bv;
+            diag[j] += row[j] * row[j];
+        }
+    }
+    for (row, bv) in kg.iter().zip(&bg) {
+        for j in 0..n {
+            r[j] += beta * row[j] * bv;
+            diag[j] += beta * row[j] * row[j];
+        }
+    }
+    let lam = [diag[0], diag[w * h]];
+    let alpha = 0.75 / (3.0 / lam[0] + 3.0 / lam[1]);
+    let expected: Vec<Real> = (0..n).map(|j| (alpha / lam[j / (w * h)] * r[j]).clamp(0.0, 1.0)).collect();
+    for conv in [ConvChoice::Direct, ConvChoice::Fft] {
+        let p = SolveParams { iterations: 1, blur_gradient_steps: 1, beta, conv, ..SolveParams::default() };
+        let dec = Decomposer::new(g.clone(), p).unwrap();
+        let (x, _) = dec.solve_channel(&stack, None, None).unwrap();
+        let got: Vec<Real> = x.iter().flat_map(|p| p.data.clone()).collect();
+        for (a, e) in got.iter().zip(&expected) {
+            assert!((a - e).abs() < 1e-12, "{conv:?}: {a} vs {e}");
+        }
+        // And it is not the plain first step.
+        let plain = Decomposer::new(g.clone(), SolveParams { iterations: 1, blur_gradient_steps: 0, conv, ..SolveParams::default() })
+            .unwrap()
+            .solve_channel(&stack, None, None)
+            .unwrap()
+            .0;
+        let diff: Real = plain.iter().zip(&x).map(|(a, b)| a.data.iter().zip(&b.data).map(|(u, v)| (u - v).abs()).sum::<Real>()).sum();
+        assert!(diff > 1e-3);
+    }
+}
+
+#[test]
+fn synthesis_of_one_plane_is_exactly_the_disk_blur() {
+    use iterfx::decompose::conv::convolve;
+    use iterfx::decompose::synth::focal_stack;
+    let (w, h) = (33, 21);
+    let g = geom(w, h, &[0.6, 1.8], 7);
+    let mut rng = Lcg(8);
+    let c = rng.plane(w, h);
+    for z in [0.3, 1.0, 1.8] {
+        let depth = Plane::from_fn(w, h, |_, _| z);
+        let stack = focal_stack(std::slice::from_ref(&c), &depth, g.pupil_m, g.pitch(), &g.focal, 32);
+        for (&f, s) in g.focal.iter().zip(&stack) {
+            let expect = convolve(&c, &disk_kernel(g.radius_px(z, f)));
+            for (a, b) in s[0].data.iter().zip(&expect.data) {
+                assert!((a - b).abs() < 1e-12, "z={z} f={f}");
+            }
+        }
+    }
+}
+
+#[test]
+fn synthesis_respects_occlusion() {
+    use iterfx::decompose::synth::focal_stack;
+    // A near opaque square (value 1, 2 D) in front of a far wall (value 0.2, 0.5 D):
+    // focused on the square, its inside shows exactly 1 and nothing of the wall.
+    let (w, h) = (48, 48);
+    let g = Geometry { fov_x_deg: 5.0, ..geom(w, h, &[0.5, 2.0], 2) };
+    assert!(g.radius_px(2.0, 0.5) > 1.0);
+    let inside = |x: usize, y: usize| (12..36).contains(&x) && (12..36).contains(&y);
+    let c = Plane::from_fn(w, h, |x, y| if inside(x, y) { 1.0 } else { 0.2 });
+    let depth = Plane::from_fn(w, h, |x, y| if inside(x, y) { 2.0 } else { 0.5 });
+    let s = focal_stack(std::slice::from_ref(&c), &depth, g.pupil_m, g.pitch(), &[2.0, 0.5], 8);
+    for y in 12..36 {
+        for x in 12..36 {
+            assert!((s[0][0].at(x, y) - 1.0).abs() < 1e-12);
+        }
+    }
+    // Focused on the wall, the blurred square's edge covers the wall partially:
+    // values between 0.2 and 1 in a band around the square, never above 1.
+    assert!(s[1][0].data.iter().all(|v| *v <= 1.0 + 1e-12));
+    let edge = s[1][0].at(11, 24);
+    assert!(edge > 0.2 && edge < 1.0, "{edge}");
+}
+
+#[test]
+fn admm_and_jacobi_reach_the_same_constrained_optimum() {
+    let mut rng = Lcg(31);
+    let g = geom(24, 20, &[0.6, 1.2, 1.8], 6);
+    let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(24, 20)).collect();
+    let run = |solver, iterations| {
+        let dec = Decomposer::new(g.clone(), params(solver, iterations)).unwrap();
+        let (x, log) = dec.solve_channel(&stack, None, None).unwrap();
+        (x, *log.objective.last().unwrap())
+    };
+    let (xa, fa) = run(SolverKind::Admm, 600);
+    let (xj, fj) = run(SolverKind::Jacobi, 6000);
+    assert!((fa - fj).abs() < 1e-6 * fj, "ADMM {fa} vs Jacobi {fj}");
+    assert!(xa.iter().flat_map(|p| &p.data).all(|v| (0.0..=1.0).contains(v)));
+    let diff = xa.iter().zip(&xj).flat_map(|(a, b)| a.data.iter().zip(&b.data)).map(|(u, v)| (u - v).abs()).fold(0.0, Real::max);
+    assert!(diff < 1e-2, "max display difference {diff}");
+}
+
+#[test]
+fn narain_baseline_descends_and_stays_feasible() {
+    let mut rng = Lcg(12);
+    let g = geom(30, 26, &[0.6, 1.2, 1.8], 6);
+    let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(30, 26)).collect();
+    let dec = Decomposer::new(g, params(SolverKind::Narain, 40)).unwrap();
+    let (x, log) = dec.solve_channel(&stack, None, None).unwrap();
+    assert_eq!(log.stop_reason, StopReason::IterationLimit);
+    for w in log.objective.windows(2) {
+        assert!(w[1] <= w[0] * (1.0 + 1e-12));
+    }
+    assert!(x.iter().all(|p| p.width == 30 && p.height == 26));
+    assert!(x.iter().flat_map(|p| &p.data).all(|v| (0.0..=1.0).contains(v)));
+}
+
+#[test]
+fn extremes_of_slices_spacing_and_size() {
+    let mut rng = Lcg(2);
+    for (w, h, displays, f) in [
+        (1usize, 1usize, vec![0.6, 1.2, 1.8], 12usize),
+        (17, 5, vec![0.6, 1.2, 1.8], 1),
+        (16, 16, vec![0.6, 1.2, 1.8], 40),
+        (16, 16, vec![1.0, 1.1, 1.2], 5),
+        (16, 16, vec![0.2, 2.2, 4.2], 5),
+        (40, 17, vec![0.6, 1.2], 4),
+    ] {
+        let g = geom(w, h, &displays, f);
+        let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(w, h)).collect();
+        for solver in [SolverKind::Jacobi, SolverKind::Admm, SolverKind::Narain] {
+            let dec = Decomposer::new(g.clone(), params(solver, 10)).unwrap();
+            let (x, log) = dec.solve_channel(&stack, None, None).unwrap();
+            assert_ne!(log.stop_reason, StopReason::Diverged, "{w}x{h} F={f} {displays:?} {solver:?}");
+            assert!(x.iter().all(|p| p.width == w && p.height == h));
+            assert!(x.iter().flat_map(|p| &p.data).all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
+            let (first, last) = (log.objective[0], *log.objective.last().unwrap());
+            assert!(last <= first, "{w}x{h} F={f} {displays:?} {solver:?}: {first} → {last}");
+        }
+    }
+}
+
+#[test]
+fn channels_are_solved_independently() {
+    // The operator is shared between channels; solving one channel must not depend on
+    // which channels were solved before with the same decomposer.
+    let mut rng = Lcg(40);
+    let g = geom(20, 20, &[0.6, 1.2, 1.8], 5);
+    let a: Vec<Plane> = g.focal.iter().map(|_| rng.plane(20, 20)).collect();
+    let b: Vec<Plane> = g.focal.iter().map(|_| rng.plane(20, 20)).collect();
+    for solver in [SolverKind::Jacobi, SolverKind::Admm, SolverKind::Narain] {
+        let dec = Decomposer::new(g.clone(), params(solver, 6)).unwrap();
+        let first = dec.solve_channel(&a, None, None).unwrap().0;
+        let _ = dec.solve_channel(&b, None, None).unwrap();
+        let again = dec.solve_channel(&a, None, None).unwrap().0;
+        let fresh = Decomposer::new(g.clone(), params(solver, 6)).unwrap().solve_channel(&a, None, None).unwrap().0;
+        assert_eq!(first, again);
+        assert_eq!(first, fresh);
+    }
+}
