@@ -5,6 +5,9 @@
 //! (`decompose`, later `upres` and `smoke`) are in-memory and never touch files;
 //! `pipeline` and `io` wrap them with frame sequences, reports and atomic outputs.
 
+// Index loops over small fixed dimensions (displays, channels) read like the equations.
+#![allow(clippy::needless_range_loop)]
+
 pub mod bench;
 pub mod cli;
 pub mod decompose;

@@ -112,7 +112,7 @@ impl Axis {
 }
 
 impl Layout {
-    fn to_px(&self, x: Real, y: Real) -> Option<(Real, Real)> {
+    fn map(&self, x: Real, y: Real) -> Option<(Real, Real)> {
         let tx = self.x.t(x)?;
         let ty = self.y.t(y)?;
         Some((
@@ -140,7 +140,7 @@ impl LinePlot {
     /// data point `(x, y)`; `None` when it cannot be drawn (non-finite, ≤ 0 on a
     /// log axis). Points outside the range map outside the plot area.
     pub fn to_pixel(&self, w: usize, h: usize, x: Real, y: Real) -> Option<(Real, Real)> {
-        self.layout(w, h).to_px(x, y)
+        self.layout(w, h).map(x, y)
     }
 
     fn axis(&self, log: bool, fixed: Option<(Real, Real)>, values: Vec<Real>) -> Axis {
@@ -240,7 +240,7 @@ impl LinePlot {
         let ink = [0, 0, 0];
         // Grid and ticks.
         for tk in ticks(lay.x) {
-            let Some((px, _)) = lay.to_px(tk.value, lay.y.lo.max(Real::MIN_POSITIVE)) else {
+            let Some((px, _)) = lay.map(tk.value, lay.y.lo.max(Real::MIN_POSITIVE)) else {
                 continue;
             };
             if px < l - 0.5 || px > r + 0.5 {
@@ -255,7 +255,7 @@ impl LinePlot {
             }
         }
         for tk in ticks(lay.y) {
-            let Some((_, py)) = lay.to_px(lay.x.lo.max(Real::MIN_POSITIVE), tk.value) else {
+            let Some((_, py)) = lay.map(lay.x.lo.max(Real::MIN_POSITIVE), tk.value) else {
                 continue;
             };
             if py < t - 0.5 || py > b + 0.5 {
@@ -283,7 +283,7 @@ impl LinePlot {
             let pts: Vec<(Real, Real)> = sr
                 .points
                 .iter()
-                .filter_map(|&(x, y)| lay.to_px(x, y))
+                .filter_map(|&(x, y)| lay.map(x, y))
                 .collect();
             c.polyline(&pts, 1.5 * s, sr.color, sr.dashed, s);
             for &(px, py) in &pts {
@@ -519,7 +519,7 @@ impl Canvas {
         let (bx0, bx1) = (x0.min(x1) - pad, x0.max(x1) + pad);
         let (by0, by1) = (y0.min(y1) - pad, y0.max(y1) + pad);
         // Thin lines of width < 1 are drawn at width 1 with proportional alpha.
-        let strength = width.min(1.0).max(0.25);
+        let strength = width.clamp(0.25, 1.0);
         for y in by0.floor().max(-1.0) as isize..=by1.ceil().min(self.h as Real) as isize {
             for x in bx0.floor().max(-1.0) as isize..=bx1.ceil().min(self.w as Real) as isize {
                 let (px, py) = (x as Real + 0.5, y as Real + 0.5);
@@ -641,8 +641,9 @@ impl Canvas {
         let (x0, y0) = (x.round() as isize, y.round() as isize);
         let st = start.round() as isize;
         for (i, ch) in text.chars().enumerate() {
-            let g = glyph(ch);
+            let (g, drop) = glyph(ch);
             for (row, bits) in g.iter().enumerate() {
+                let row = row + drop;
                 for col in 0..5 {
                     if bits & (0x10 >> col) == 0 {
                         continue;
@@ -677,19 +678,22 @@ impl Canvas {
     }
 }
 
-/// Rows of a glyph (bit 4 = leftmost column); unknown characters draw as `?`.
-fn glyph(c: char) -> [u8; 7] {
+/// Rows of a glyph (bit 4 = leftmost column) and how many rows it is drawn below
+/// the line top (lower-case descenders); unknown characters draw as `?`.
+fn glyph(c: char) -> ([u8; 7], usize) {
     let code = c as u32;
-    if (32..127).contains(&code) {
-        FONT[(code - 32) as usize]
-    } else {
-        match c {
-            'α' => [0x00, 0x00, 0x0d, 0x12, 0x12, 0x12, 0x0d],
-            'β' => [0x0e, 0x11, 0x1e, 0x11, 0x11, 0x1e, 0x10],
-            'ρ' => [0x00, 0x00, 0x0e, 0x11, 0x11, 0x1e, 0x10],
-            '×' => [0x00, 0x11, 0x0a, 0x04, 0x0a, 0x11, 0x00],
-            _ => FONT[('?' as u32 - 32) as usize],
-        }
+    match c {
+        // Descenders: x-height body in the first five rows, two rows below the baseline.
+        'g' => ([0x0f, 0x11, 0x11, 0x11, 0x0f, 0x01, 0x0e], 2),
+        'p' => ([0x1e, 0x11, 0x11, 0x11, 0x1e, 0x10, 0x10], 2),
+        'q' => ([0x0f, 0x11, 0x11, 0x11, 0x0f, 0x01, 0x01], 2),
+        'y' => ([0x11, 0x11, 0x11, 0x11, 0x0f, 0x01, 0x0e], 2),
+        'α' => ([0x00, 0x00, 0x0d, 0x12, 0x12, 0x12, 0x0d], 0),
+        'β' => ([0x0e, 0x11, 0x1e, 0x11, 0x11, 0x1e, 0x10], 0),
+        'ρ' => ([0x0e, 0x11, 0x11, 0x11, 0x1e, 0x10, 0x10], 2),
+        '×' => ([0x00, 0x11, 0x0a, 0x04, 0x0a, 0x11, 0x00], 0),
+        _ if (32..127).contains(&code) => (FONT[(code - 32) as usize], 0),
+        _ => (FONT[('?' as u32 - 32) as usize], 0),
     }
 }
 

@@ -5,3 +5,9 @@ mod util;
 
 #[path = "integration/decompose_math.rs"]
 mod decompose_math;
+
+#[path = "integration/decompose_cli.rs"]
+mod decompose_cli;
+
+#[path = "integration/pipeline_cli.rs"]
+mod pipeline_cli;

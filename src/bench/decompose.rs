@@ -81,6 +81,8 @@ pub struct BenchReport {
     /// Error against time for each solver setting.
     pub curves: Vec<CurvePoint>,
     pub converged: Converged,
+    /// ADMM runs with the recommended and the default setting (`converged` is the lower).
+    pub converged_candidates: Vec<Converged>,
     pub admm_sweep: Vec<SweepRow>,
     pub admm_recommended: AdmmChoice,
     pub equal_time: EqualTime,
@@ -259,7 +261,7 @@ impl Plan {
                 direct_timing_iterations: 5,
                 counts: doubling(64),
                 converged_iterations: 500,
-                rhos: vec![0.03, 0.3, 1.0, 3.0],
+                rhos: vec![0.01, 0.1, 1.0],
                 relaxations: vec![1.0, 1.6],
                 sweep_iterations: vec![8, 32],
                 budget_s: 0.2,
@@ -272,7 +274,7 @@ impl Plan {
                 direct_timing_iterations: 10,
                 counts: doubling(1024),
                 converged_iterations: 2000,
-                rhos: vec![0.01, 0.03, 0.1, 0.3, 1.0, 3.0],
+                rhos: vec![0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0],
                 relaxations: vec![1.0, 1.6],
                 sweep_iterations: vec![8, 32],
                 budget_s: 0.2,
@@ -360,10 +362,10 @@ impl Problem {
 
 /// A solver setting ready to run.
 enum Runner {
-    Dec(Decomposer),
+    Dec(Box<Decomposer>),
     /// ADMM through `admm::solve` without objective tracking.
     Raw {
-        sys: NormalSystem,
+        sys: Box<NormalSystem>,
         inv: Vec<Real>,
         rho: Real,
         relaxation: Real,
@@ -380,7 +382,7 @@ impl Runner {
     fn decomposer(geom: &Geometry, params: SolveParams) -> anyhow::Result<(Runner, Real)> {
         let dec = Decomposer::new(geom.clone(), params)?;
         let t = dec.setup.precompute_s;
-        Ok((Runner::Dec(dec), t))
+        Ok((Runner::Dec(Box::new(dec)), t))
     }
 
     /// Same operator and inverses as `Decomposer::new` builds for ADMM.
@@ -393,7 +395,7 @@ impl Runner {
         let inv = admm::inverses(&sys, rho * geom.focal.len() as Real);
         (
             Runner::Raw {
-                sys,
+                sys: Box::new(sys),
                 inv,
                 rho,
                 relaxation,
@@ -710,69 +712,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         ));
         timing.push(row);
     }
-    let t_of = |label: &str| -> &TimingRow {
-        timing
-            .iter()
-            .find(|r| r.solver == label)
-            .expect("timed label")
-    };
-
-    let mut bench = Bench {
-        problem: &problem,
-        entries,
-        cache: HashMap::new(),
-    };
-    // The ADMM iterates do not depend on objective tracking; share the runs (the
-    // untracked runner is cheaper) and check that they agree once.
-    {
-        let n = 8;
-        let (a, _, _) = bench.rmse_at("admm", n)?;
-        let (b, _, _) = bench.rmse_at("admm-untracked", n)?;
-        anyhow::ensure!(
-            (a - b).abs() <= 1e-9 * a.max(1e-12),
-            "tracked and untracked ADMM differ after {n} iterations: {a} vs {b}"
-        );
-        bench.entry("admm").same_as = "admm-untracked";
-    }
-    let zero_rmse = bench.rmse_at("jacobi", 0)?.0;
-
-    // 2. Linear blending.
-    let linear = {
-        let (r, wall, _) = bench.rmse_at("linear", 1)?;
-        let t = t_of("linear");
-        CurvePoint {
-            solver: "linear".to_string(),
-            iterations: 0,
-            seconds: t.rhs_precompute_s + t.per_iteration_s,
-            measured_s: wall,
-            rmse: r,
-        }
-    };
-    say(format!("linear blending rmse {:.5}", linear.rmse));
-
-    // 3. Error-vs-time curves.
-    let mut curves = Vec::new();
-    for label in ["jacobi", "jacobi-nobg", "narain", "admm", "admm-untracked"] {
-        let t = t_of(label);
-        let (rhs, per) = (t.rhs_precompute_s + t.fixed_s, t.per_iteration_s);
-        for &n in &plan.counts {
-            let (r, wall, _) = bench.rmse_at(label, n)?;
-            curves.push(CurvePoint {
-                solver: label.to_string(),
-                iterations: n,
-                seconds: rhs + n as Real * per,
-                measured_s: wall,
-                rmse: r,
-            });
-        }
-        let last = curves.last().expect("counts are non-empty");
-        say(format!(
-            "curve {label}: rmse {:.5} at {} iterations",
-            last.rmse, last.iterations
-        ));
-    }
-
-    // 4. ADMM sweep (untracked runs; the iterates are those of the Decomposer).
+    // 2. ADMM sweep (untracked runs; the iterates are those of the Decomposer).
     let mut admm_sweep = Vec::new();
     for &rho in &plan.rhos {
         for &relaxation in &plan.relaxations {
@@ -831,26 +771,135 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         "admm sweep: best rho {best_rho}, relaxation {best_relax}"
     ));
 
-    // 5. Converged reference: ADMM with the recommended setting, many iterations.
-    let converged = {
-        let (mut runner, _) = Runner::raw_admm(&geom, best_rho, best_relax);
+    // The tuned ADMM: same cost per iteration as the untracked one.
+    {
+        let (runner, t) = Runner::raw_admm(&geom, best_rho, best_relax);
+        let mut row = timing
+            .iter()
+            .find(|r| r.solver == "admm-untracked")
+            .expect("timed")
+            .clone();
+        row.solver = "admm-tuned".to_string();
+        row.operator_precompute_s = t;
+        row.note = format!(
+            "admm-untracked with the sweep's best ρ = {best_rho}·F, relaxation {best_relax} (timing of admm-untracked)"
+        );
+        timing.push(row);
+        entries.push(Entry {
+            label: "admm-tuned",
+            runner,
+            same_as: "admm-tuned",
+            note: String::new(),
+            operator_s: vec![t],
+        });
+    }
+
+    let t_of = |label: &str| -> &TimingRow {
+        timing
+            .iter()
+            .find(|r| r.solver == label)
+            .expect("timed label")
+    };
+
+    let mut bench = Bench {
+        problem: &problem,
+        entries,
+        cache: HashMap::new(),
+    };
+    // The ADMM iterates do not depend on objective tracking; share the runs (the
+    // untracked runner is cheaper) and check that they agree once.
+    {
+        let n = 8;
+        let (a, _, _) = bench.rmse_at("admm", n)?;
+        let (b, _, _) = bench.rmse_at("admm-untracked", n)?;
+        anyhow::ensure!(
+            (a - b).abs() <= 1e-9 * a.max(1e-12),
+            "tracked and untracked ADMM differ after {n} iterations: {a} vs {b}"
+        );
+        bench.entry("admm").same_as = "admm-untracked";
+    }
+    let zero_rmse = bench.rmse_at("jacobi", 0)?.0;
+
+    // 3. Linear blending.
+    let linear = {
+        let (r, wall, _) = bench.rmse_at("linear", 1)?;
+        let t = t_of("linear");
+        CurvePoint {
+            solver: "linear".to_string(),
+            iterations: 0,
+            seconds: t.rhs_precompute_s + t.per_iteration_s,
+            measured_s: wall,
+            rmse: r,
+        }
+    };
+    say(format!("linear blending rmse {:.5}", linear.rmse));
+
+    // Converged reference: ADMM with the recommended and the default setting, many
+    // iterations; the lower error is the reference (their gap shows convergence).
+    let mut converged_candidates = Vec::new();
+    for (rho, relaxation) in [
+        (best_rho, best_relax),
+        (defaults.admm_rho, defaults.admm_relaxation),
+    ] {
+        if converged_candidates
+            .iter()
+            .any(|c: &Converged| c.rho == rho && c.relaxation == relaxation)
+        {
+            continue;
+        }
+        let (mut runner, _) = Runner::raw_admm(&geom, rho, relaxation);
         let run = runner.run(&problem, plan.converged_iterations)?;
-        Converged {
+        let c = Converged {
             solver: "admm".to_string(),
             iterations: run.log.iterations,
-            rho: best_rho,
-            relaxation: best_relax,
+            rho,
+            relaxation,
             rmse: problem.error(&run.x),
             last_step_rms: run.log.step_rms.last().copied().unwrap_or(0.0),
             seconds: run.wall_s,
-        }
-    };
-    say(format!(
-        "converged: admm {} iterations, rmse {:.5}, last step {:.2e}",
-        converged.iterations, converged.rmse, converged.last_step_rms
-    ));
+        };
+        say(format!(
+            "converged: admm rho {rho} relaxation {relaxation}, {} iterations, rmse {:.5}, last step {:.2e}",
+            c.iterations, c.rmse, c.last_step_rms
+        ));
+        converged_candidates.push(c);
+    }
+    let converged = converged_candidates
+        .iter()
+        .min_by(|a, b| a.rmse.total_cmp(&b.rmse))
+        .expect("candidates")
+        .clone();
 
-    // 6. Equal time at the budget (iterations only; precompute excluded).
+    // 4. Error-vs-time curves.
+    let mut curves = Vec::new();
+    for label in [
+        "jacobi",
+        "jacobi-nobg",
+        "narain",
+        "admm",
+        "admm-untracked",
+        "admm-tuned",
+    ] {
+        let t = t_of(label);
+        let (rhs, per) = (t.rhs_precompute_s + t.fixed_s, t.per_iteration_s);
+        for &n in &plan.counts {
+            let (r, wall, _) = bench.rmse_at(label, n)?;
+            curves.push(CurvePoint {
+                solver: label.to_string(),
+                iterations: n,
+                seconds: rhs + n as Real * per,
+                measured_s: wall,
+                rmse: r,
+            });
+        }
+        let last = curves.last().expect("counts are non-empty");
+        say(format!(
+            "curve {label}: rmse {:.5} at {} iterations",
+            last.rmse, last.iterations
+        ));
+    }
+
+    // 5. Equal time at the budget (iterations only; precompute excluded).
     let mut rows = Vec::new();
     for label in [
         "jacobi",
@@ -859,6 +908,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         "narain",
         "admm",
         "admm-untracked",
+        "admm-tuned",
     ] {
         let t = t_of(label).clone();
         let n = (plan.budget_s / t.per_iteration_s).floor() as usize;
@@ -893,7 +943,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         jacobi8_beats_linear: jacobi8_rmse < linear.rmse,
     };
 
-    // 7. Stretch: what each solver reaches in the time of 8 Jacobi iterations.
+    // 6. Stretch: what each solver reaches in the time of 8 Jacobi iterations.
     let jacobi8_seconds = 8.0 * t_of("jacobi").per_iteration_s;
     let mut srows = Vec::new();
     for label in [
@@ -903,6 +953,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         "narain",
         "admm",
         "admm-untracked",
+        "admm-tuned",
     ] {
         let per = t_of(label).per_iteration_s;
         let n = (jacobi8_seconds * (1.0 + 1e-9) / per).floor() as usize;
@@ -958,6 +1009,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         linear,
         curves,
         converged,
+        converged_candidates,
         admm_sweep,
         admm_recommended,
         equal_time,
@@ -1033,7 +1085,7 @@ fn observations(r: &BenchReport) -> Vec<String> {
             );
         }
     }
-    for label in ["jacobi", "jacobi-nobg", "narain", "admm"] {
+    for label in ["jacobi", "jacobi-nobg", "narain", "admm", "admm-tuned"] {
         match first_within(r, label, 1.1) {
             Some(p) => o.push(format!(
                 "{label}: within 10% of the converged RMSE ({c:.4}) after {} iterations ({:.3} s).",
@@ -1202,12 +1254,12 @@ pub fn error_plot(r: &BenchReport) -> LinePlot {
             "decompose: error vs time ({}x{}, green channel, D=3, F=12, {} threads)",
             r.config.size, r.config.size, r.machine.rayon_threads
         ),
-        "seconds per channel (rhs precompute + iterations x median time per iteration)",
+        "seconds per channel (rhs precompute + fixed cost + iterations x median time per iteration)",
         "mean RMSE over 23 depths",
     );
     p.log_x = true;
     p.log_y = true;
-    let styles: [(&str, &str, usize, Marker, bool); 5] = [
+    let styles: [(&str, &str, usize, Marker, bool); 6] = [
         ("jacobi", "jacobi + blur gradient", 0, Marker::Circle, false),
         (
             "jacobi-nobg",
@@ -1223,6 +1275,13 @@ pub fn error_plot(r: &BenchReport) -> LinePlot {
             "admm (no objective tracking)",
             4,
             Marker::Diamond,
+            true,
+        ),
+        (
+            "admm-tuned",
+            "admm, tuned rho (no tracking)",
+            6,
+            Marker::Circle,
             true,
         ),
     ];
@@ -1449,12 +1508,19 @@ pub fn markdown(r: &BenchReport) -> String {
         s,
         "#### Error against iterations (RMSE, time in parentheses)\n"
     );
-    let labels = ["jacobi", "jacobi-nobg", "narain", "admm", "admm-untracked"];
+    let labels = [
+        "jacobi",
+        "jacobi-nobg",
+        "narain",
+        "admm",
+        "admm-untracked",
+        "admm-tuned",
+    ];
     let _ = writeln!(
         s,
-        "| iterations | jacobi + blur gradient | jacobi, no blur gradient | narain | admm (as is) | admm (untracked time) |"
+        "| iterations | jacobi + blur gradient | jacobi, no blur gradient | narain | admm (as is) | admm (untracked time) | admm, tuned ρ (untracked time) |"
     );
-    let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|");
     for &n in &c.iteration_counts {
         let mut line = format!("| {n} |");
         for l in labels {

@@ -67,6 +67,30 @@ pub fn convolve(src: &Plane, k: &Kernel) -> Plane {
     out
 }
 
+/// `k ∗ src` on src's grid (zero outside), by direct summation for small kernels
+/// and by FFT on a non-wrapping torus for large ones.
+pub fn convolve_auto(src: &Plane, k: &Kernel) -> Plane {
+    let taps = (k.size() * k.size()) as f64;
+    let (mw, mh) = (
+        crate::fft2::good_size(src.width + k.radius),
+        crate::fft2::good_size(src.height + k.radius),
+    );
+    let n = (mw * mh) as f64;
+    if taps * (src.width * src.height) as f64 <= 2.0 * 2.5 * n * n.log2() + n {
+        return convolve(src, k);
+    }
+    let plan = crate::fft2::Fft2::new(mw, mh);
+    let ks = plan.kernel_spectrum(k);
+    let mut spec = plan.zero_spectrum();
+    plan.forward(src, 0, 0, &mut spec);
+    spec.par_iter_mut()
+        .zip(ks.par_iter())
+        .for_each(|(c, v)| *c *= *v);
+    let mut out = Plane::zeros(src.width, src.height);
+    plan.inverse(&mut spec, &mut out, 0, 0);
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,28 +121,4 @@ mod tests {
             }
         }
     }
-}
-
-/// `k ∗ src` on src's grid (zero outside), by direct summation for small kernels
-/// and by FFT on a non-wrapping torus for large ones.
-pub fn convolve_auto(src: &Plane, k: &Kernel) -> Plane {
-    let taps = (k.size() * k.size()) as f64;
-    let (mw, mh) = (
-        crate::fft2::good_size(src.width + k.radius),
-        crate::fft2::good_size(src.height + k.radius),
-    );
-    let n = (mw * mh) as f64;
-    if taps * (src.width * src.height) as f64 <= 2.0 * 2.5 * n * n.log2() + n {
-        return convolve(src, k);
-    }
-    let plan = crate::fft2::Fft2::new(mw, mh);
-    let ks = plan.kernel_spectrum(k);
-    let mut spec = plan.zero_spectrum();
-    plan.forward(src, 0, 0, &mut spec);
-    spec.par_iter_mut()
-        .zip(ks.par_iter())
-        .for_each(|(c, v)| *c *= *v);
-    let mut out = Plane::zeros(src.width, src.height);
-    plan.inverse(&mut spec, &mut out, 0, 0);
-    out
 }

@@ -77,6 +77,9 @@ pub struct NormalSystem {
     fft: Option<FftData>,
 }
 
+/// `(plan, −Ĉ packed per frequency, r̂_d)` of an FFT-backed system.
+pub type Spectra<'a> = (&'a Fft2, &'a [Real], &'a [Vec<C64>]);
+
 /// Reusable buffers for [`NormalSystem::residual`].
 #[derive(Default)]
 pub struct Workspace {
@@ -341,7 +344,7 @@ impl NormalSystem {
 
     /// The FFT plan, `−Ĉ(ω)` packed per frequency (`d²` reals each) and `r̂_d`
     /// (FFT backend only), for spectral solvers.
-    pub fn spectra(&self) -> Option<(&Fft2, &[Real], &[Vec<C64>])> {
+    pub fn spectra(&self) -> Option<Spectra<'_>> {
         self.fft
             .as_ref()
             .map(|f| (&*f.plan, f.neg_c.as_slice(), f.r_spec.as_slice()))
