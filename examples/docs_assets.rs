@@ -22,14 +22,24 @@ fn main() -> anyhow::Result<()> {
     let (c, d) = scene::layered(128, 128);
     let fx = root.join("tests/fixtures/decompose/rgbd");
     write_png8(&fx.join("color.png"), &srgb(&c))?;
-    let mm = Plane { data: d.data.iter().map(|z| (1000.0 / z).round() / 65535.0).collect(), ..d.clone() };
+    let mm = Plane {
+        data: d
+            .data
+            .iter()
+            .map(|z| (1000.0 / z).round() / 65535.0)
+            .collect(),
+        ..d.clone()
+    };
     write_png16(&fx.join("depth.png"), &Image::gray(mm))?;
 
     // Pictures of the default (embedded) scene, 256×256.
     let (c, d) = scene::layered(256, 256);
     let img = root.join("docs/images");
     write_png8(&img.join("scene_color.png"), &srgb(&c))?;
-    let dz = Plane { data: d.data.iter().map(|z| (z - 0.3) / 1.7).collect(), ..d.clone() };
+    let dz = Plane {
+        data: d.data.iter().map(|z| (z - 0.3) / 1.7).collect(),
+        ..d.clone()
+    };
     write_png8(&img.join("scene_depth.png"), &Image::gray(dz))?;
     let g = Geometry {
         displays: vec![0.6, 1.2, 1.8],
@@ -45,7 +55,14 @@ fn main() -> anyhow::Result<()> {
         (SolverKind::Linear, 1, "linear"),
         (SolverKind::Admm, 300, "converged"),
     ] {
-        let dec = Decomposer::new(g.clone(), SolveParams { solver, iterations: iters, ..SolveParams::default() })?;
+        let dec = Decomposer::new(
+            g.clone(),
+            SolveParams {
+                solver,
+                iterations: iters,
+                ..SolveParams::default()
+            },
+        )?;
         let mut x: Vec<Vec<Plane>> = Vec::new();
         for ch in 0..3 {
             let s: Vec<Plane> = stack.iter().map(|f| f[ch].clone()).collect();
@@ -53,12 +70,18 @@ fn main() -> anyhow::Result<()> {
         }
         for i in 0..3 {
             let planes: Vec<Plane> = x.iter().map(|ch| ch[i].clone()).collect();
-            write_png8(&img.join(format!("decompose_{tag}_display_{i}.png")), &srgb(&planes))?;
+            write_png8(
+                &img.join(format!("decompose_{tag}_display_{i}.png")),
+                &srgb(&planes),
+            )?;
         }
         // The reconstruction focused on the near discs (1.8 D) and on the wall side (0.6 D).
         for f in [0.6, 1.8] {
             let rec: Vec<Plane> = x.iter().map(|ch| reconstruct(&g, ch, f)).collect();
-            write_png8(&img.join(format!("decompose_{tag}_recon_{f:.1}D.png")), &srgb(&rec))?;
+            write_png8(
+                &img.join(format!("decompose_{tag}_recon_{f:.1}D.png")),
+                &srgb(&rec),
+            )?;
         }
     }
     let truth = focal_stack(&c, &d, g.pupil_m, g.pitch(), &[0.6, 1.8], 32);

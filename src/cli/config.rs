@@ -24,16 +24,22 @@ where
     let mut merged = serde_json::to_value(P::default()).expect("params serialise");
     if let Some(path) = config {
         let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => usage(format!("{}: config file not found", path.display())),
+            std::io::ErrorKind::NotFound => {
+                usage(format!("{}: config file not found", path.display()))
+            }
             _ => usage(format!("{}: cannot read config: {e}", path.display())),
         })?;
-        let v: Value =
-            serde_json::from_str(&text).map_err(|e| usage(format!("{}: invalid JSON: {e}", path.display())))?;
+        let v: Value = serde_json::from_str(&text)
+            .map_err(|e| usage(format!("{}: invalid JSON: {e}", path.display())))?;
         if !v.is_object() {
-            return Err(usage(format!("{}: a config file must be a JSON object", path.display())));
+            return Err(usage(format!(
+                "{}: a config file must be a JSON object",
+                path.display()
+            )));
         }
         // Checks unknown keys and types with the file's own name in the message.
-        let _: P = serde_json::from_value(v.clone()).map_err(|e| usage(format!("{}: {e}", path.display())))?;
+        let _: P = serde_json::from_value(v.clone())
+            .map_err(|e| usage(format!("{}: {e}", path.display())))?;
         merge(&mut merged, v);
     }
     let flags = serde_json::to_value(flags).expect("flags serialise");

@@ -6,7 +6,9 @@ use super::progress;
 use crate::decompose::gaze::{display_to_decomposed, warp_display, EyePose};
 use crate::decompose::geometry::{uniform_slices, Geometry};
 use crate::decompose::metrics::rmse;
-use crate::decompose::params::{FocalSlices, OutputFormat, Params, DEFAULT_FOCAL_SLICES, DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM};
+use crate::decompose::params::{
+    FocalSlices, OutputFormat, Params, DEFAULT_FOCAL_SLICES, DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM,
+};
 use crate::decompose::scene;
 use crate::decompose::solve::{reconstruct, ConvChoice, Decomposer, SolverKind};
 use crate::decompose::synth;
@@ -74,7 +76,12 @@ pub struct Args {
     pub color_space: Option<ColorSpace>,
 
     /// Display planes in diopters, strictly increasing [default: 0.6,1.2,1.8].
-    #[arg(long, value_delimiter = ',', value_name = "D1,D2,..", help_heading = "Display and eye")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "D1,D2,..",
+        help_heading = "Display and eye"
+    )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub displays: Option<Vec<Real>>,
     /// Focal slices: N spread uniformly over the display range, or a list of diopters.
@@ -92,11 +99,23 @@ pub struct Args {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fov_deg: Option<Real>,
     /// Tracked eye offset from the nominal eye, millimetres (x right, y up, z toward the displays).
-    #[arg(long, value_delimiter = ',', value_name = "X,Y,Z", allow_hyphen_values = true, help_heading = "Display and eye")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "X,Y,Z",
+        allow_hyphen_values = true,
+        help_heading = "Display and eye"
+    )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eye_offset_mm: Option<Vec<Real>>,
     /// Tracked gaze direction (normalised; nominal 0,0,1).
-    #[arg(long, value_delimiter = ',', value_name = "X,Y,Z", allow_hyphen_values = true, help_heading = "Display and eye")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "X,Y,Z",
+        allow_hyphen_values = true,
+        help_heading = "Display and eye"
+    )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gaze: Option<Vec<Real>>,
     /// Per-frame eye track: JSON list of {"frame": N, "eye_offset_mm": [x,y,z], "gaze": [x,y,z]}.
@@ -216,16 +235,22 @@ struct TrackEntry {
 
 fn pose_from(offset_mm: Option<[Real; 3]>, gaze: Option<[Real; 3]>) -> EyePose {
     let o = offset_mm.unwrap_or([0.0; 3]);
-    EyePose { offset_m: [o[0] * 1e-3, o[1] * 1e-3, o[2] * 1e-3], gaze: gaze.unwrap_or([0.0, 0.0, 1.0]) }
+    EyePose {
+        offset_m: [o[0] * 1e-3, o[1] * 1e-3, o[2] * 1e-3],
+        gaze: gaze.unwrap_or([0.0, 0.0, 1.0]),
+    }
 }
 
 fn load_track(path: &str) -> Result<std::collections::BTreeMap<i64, EyePose>> {
-    let text = std::fs::read_to_string(path).map_err(|e| usage(format!("{path}: cannot read gaze track: {e}")))?;
-    let entries: Vec<TrackEntry> = serde_json::from_str(&text).map_err(|e| usage(format!("{path}: {e}")))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| usage(format!("{path}: cannot read gaze track: {e}")))?;
+    let entries: Vec<TrackEntry> =
+        serde_json::from_str(&text).map_err(|e| usage(format!("{path}: {e}")))?;
     let mut map = std::collections::BTreeMap::new();
     for e in entries {
         let pose = pose_from(e.eye_offset_mm, e.gaze);
-        pose.validate().map_err(|m| usage(format!("{path}: frame {}: {m}", e.frame)))?;
+        pose.validate()
+            .map_err(|m| usage(format!("{path}: frame {}: {m}", e.frame)))?;
         map.insert(e.frame, pose);
     }
     Ok(map)
@@ -249,7 +274,10 @@ struct FrameData {
 }
 
 fn requested_foci(p: &Params, default_n: usize) -> Vec<Real> {
-    let (lo, hi) = (p.displays[0], *p.displays.last().expect("checked non-empty"));
+    let (lo, hi) = (
+        p.displays[0],
+        *p.displays.last().expect("checked non-empty"),
+    );
     match &p.focal_slices {
         Some(FocalSlices::List(l)) => {
             let mut l = l.clone();
@@ -273,7 +301,10 @@ enum Source {
 
 fn check_positive(v: Real, what: &str, file: &Path) -> Result<Real> {
     if !(v.is_finite() && v > 0.0) {
-        return Err(usage(format!("{}: {what} must be > 0, got {v}", file.display())));
+        return Err(usage(format!(
+            "{}: {what} must be > 0, got {v}",
+            file.display()
+        )));
     }
     Ok(v)
 }
@@ -286,13 +317,33 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
             let sc = dir.join(crate::io::stack::SIDECAR);
             let fov = match p.fov_deg {
                 Some(v) => v,
-                None => check_positive(st.sidecar.fov_deg.unwrap_or(DEFAULT_FOV_DEG), "fov_deg", &sc)?,
+                None => {
+                    let v = check_positive(
+                        st.sidecar.fov_deg.unwrap_or(DEFAULT_FOV_DEG),
+                        "fov_deg",
+                        &sc,
+                    )?;
+                    if v >= 180.0 {
+                        return Err(usage(format!(
+                            "{}: fov_deg must be in (0, 180) degrees, got {v}",
+                            sc.display()
+                        )));
+                    }
+                    v
+                }
             };
             let pupil = match p.pupil_mm {
                 Some(v) => v,
-                None => check_positive(st.sidecar.pupil_mm.unwrap_or(DEFAULT_PUPIL_MM), "pupil_mm", &sc)?,
+                None => check_positive(
+                    st.sidecar.pupil_mm.unwrap_or(DEFAULT_PUPIL_MM),
+                    "pupil_mm",
+                    &sc,
+                )?,
             };
-            let space = p.color_space.or(st.sidecar.color_space).unwrap_or(ColorSpace::Linear);
+            let space = p
+                .color_space
+                .or(st.sidecar.color_space)
+                .unwrap_or(ColorSpace::Linear);
             let (w, h) = (st.slices[0].width, st.slices[0].height);
             let mut index: Vec<usize> = (0..st.diopters.len()).collect();
             if p.focal_slices.is_some() {
@@ -317,13 +368,16 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
                     let mut aif: Vec<Plane> = (0..nc).map(|_| Plane::zeros(w, h)).collect();
                     for k in 0..w * h {
                         let z = depth.data[k];
-                        let (best, _) = st.diopters.iter().enumerate().fold((0, Real::INFINITY), |b, (i, &d)| {
-                            if (d - z).abs() < b.1 {
-                                (i, (d - z).abs())
-                            } else {
-                                b
-                            }
-                        });
+                        let (best, _) = st.diopters.iter().enumerate().fold(
+                            (0, Real::INFINITY),
+                            |b, (i, &d)| {
+                                if (d - z).abs() < b.1 {
+                                    (i, (d - z).abs())
+                                } else {
+                                    b
+                                }
+                            },
+                        );
                         for c in 0..nc {
                             aif[c].data[k] = st.slices[best].channels[c].data[k];
                         }
@@ -333,7 +387,10 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
                 _ => None,
             };
             Ok(FrameData {
-                slices: index.iter().map(|&i| st.slices[i].channels.clone()).collect(),
+                slices: index
+                    .iter()
+                    .map(|&i| st.slices[i].channels.clone())
+                    .collect(),
                 foci: index.iter().map(|&i| st.diopters[i]).collect(),
                 linear,
                 truth: None,
@@ -348,7 +405,11 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
         Source::Rgbd(cp, dp) => {
             let (cpath, dpath) = (cp.path(frame), dp.path(frame));
             let (img, fmt) = read_image_with_format(&cpath)?;
-            let space = p.color_space.unwrap_or(if fmt.float { ColorSpace::Linear } else { ColorSpace::Srgb });
+            let space = p.color_space.unwrap_or(if fmt.float {
+                ColorSpace::Linear
+            } else {
+                ColorSpace::Srgb
+            });
             let mut img = img;
             crate::io::stack::linearise(&mut img, space);
             let depth = read_depth(&dpath, p.depth_unit, p.depth_scale)?;
@@ -372,7 +433,8 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
             let (w, h) = (img.width, img.height);
             let pitch = 2.0 * (0.5 * fov.to_radians()).tan() / w as Real;
             let color = channels(img);
-            let slices = synth::focal_stack(&color, &depth, pupil * 1e-3, pitch, &foci, p.max_layers);
+            let slices =
+                synth::focal_stack(&color, &depth, pupil * 1e-3, pitch, &foci, p.max_layers);
             Ok(FrameData {
                 slices,
                 foci,
@@ -392,11 +454,19 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
             let fov = p.fov_deg.unwrap_or(DEFAULT_FOV_DEG);
             let pupil = p.pupil_mm.unwrap_or(DEFAULT_PUPIL_MM);
             let pitch = 2.0 * (0.5 * fov.to_radians()).tan() / 256.0;
-            let slices = synth::focal_stack(&color, &depth, pupil * 1e-3, pitch, &foci, p.max_layers);
+            let slices =
+                synth::focal_stack(&color, &depth, pupil * 1e-3, pitch, &foci, p.max_layers);
             // Ground truth at 2F−1 depths over the same range (§4.6.1).
             let (lo, hi) = (foci[0], *foci.last().expect("non-empty"));
             let gt_depths = uniform_slices(lo, hi, 2 * foci.len() - 1);
-            let gt = synth::focal_stack(&color, &depth, pupil * 1e-3, pitch, &gt_depths, p.max_layers);
+            let gt = synth::focal_stack(
+                &color,
+                &depth,
+                pupil * 1e-3,
+                pitch,
+                &gt_depths,
+                p.max_layers,
+            );
             Ok(FrameData {
                 slices,
                 foci,
@@ -439,7 +509,9 @@ fn ext(format: OutputFormat) -> &'static str {
 /// Output file names of one frame.
 fn output_files(dir: &Path, p: &Params, n_displays: usize, n_foci: usize) -> Vec<PathBuf> {
     let e = ext(p.format);
-    let mut v: Vec<PathBuf> = (0..n_displays).map(|i| dir.join(format!("display_{i}.{e}"))).collect();
+    let mut v: Vec<PathBuf> = (0..n_displays)
+        .map(|i| dir.join(format!("display_{i}.{e}")))
+        .collect();
     if p.write_reconstruction {
         v.extend((0..n_foci).map(|j| dir.join(format!("recon_{j:02}.{e}"))));
     }
@@ -452,7 +524,10 @@ pub const DEFAULT_OUTPUT: &str = "iterfx-out/decompose";
 pub fn run(args: &Args) -> Result<()> {
     let p = resolve(args)?;
     if args.print_config {
-        println!("{}", serde_json::to_string_pretty(&p).expect("params serialise"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&p).expect("params serialise")
+        );
         return Ok(());
     }
     run_params(&p).map(|_| ())
@@ -476,9 +551,19 @@ pub fn run_params(p: &Params) -> Result<Report> {
     let frames = match (&p.frames, sequence) {
         (Some(f), _) => FrameRange::parse(f).map_err(usage)?.frames(),
         (None, false) => vec![0],
-        (None, true) => return Err(usage("--frames A-B is required when an input is a frame pattern")),
+        (None, true) => {
+            return Err(usage(
+                "--frames A-B is required when an input is a frame pattern",
+            ))
+        }
     };
-    let out = p.output.clone().unwrap_or_else(|| DEFAULT_OUTPUT.to_string());
+    // Several frames from one input (e.g. a static stack under a moving eye) still get a
+    // directory each.
+    let sequence = sequence || frames.len() > 1;
+    let out = p
+        .output
+        .clone()
+        .unwrap_or_else(|| DEFAULT_OUTPUT.to_string());
     let out_pat = parse(&out)?;
     let out_dir = |frame: i64| -> PathBuf {
         if out_pat.is_sequence() {
@@ -494,10 +579,15 @@ pub fn run_params(p: &Params) -> Result<Report> {
         p.eye_offset_mm.as_ref().map(|v| [v[0], v[1], v[2]]),
         p.gaze.as_ref().map(|v| [v[0], v[1], v[2]]),
     );
-    fixed_pose.validate().map_err(|m| usage(format!("--gaze/--eye-offset-mm: {m}")))?;
+    fixed_pose
+        .validate()
+        .map_err(|m| usage(format!("--gaze/--eye-offset-mm: {m}")))?;
 
-    let mut report =
-        Report::new("iterfx decompose", serde_json::to_value(p).expect("params"), p.report.as_ref().map(PathBuf::from));
+    let mut report = Report::new(
+        "iterfx decompose",
+        serde_json::to_value(p).expect("params"),
+        p.report.as_ref().map(PathBuf::from),
+    );
     let bar = progress::frame_bar(frames.len() as u64, "decompose");
     let mut cached: Option<Decomposer> = None;
     let mut previous: Option<Vec<Vec<Plane>>> = None;
@@ -505,17 +595,10 @@ pub fn run_params(p: &Params) -> Result<Report> {
     let result: Result<()> = (|| {
         for &frame in &frames {
             let dir = out_dir(frame);
-            let expected_foci = match &p.focal_slices {
-                Some(FocalSlices::Count(n)) => Some(*n),
-                Some(FocalSlices::List(l)) => Some(l.len()),
-                None => None,
-            };
             if p.resume {
-                // Without an explicit slice count, resume checks the displays only.
-                let files = output_files(&dir, p, p.displays.len(), expected_foci.unwrap_or(0));
-                let check: Vec<&PathBuf> =
-                    if expected_foci.is_none() { files.iter().take(p.displays.len()).collect() } else { files.iter().collect() };
-                if check.iter().all(|f| f.is_file()) {
+                let n_foci = expected_focal_count(p, &src, frame);
+                let files = output_files(&dir, p, p.displays.len(), n_foci.unwrap_or(0));
+                if n_foci.is_some() && files.iter().all(|f| f.is_file()) {
                     report.frames.push(json!({"frame": frame, "skipped": "resume: outputs exist", "output_dir": dir}));
                     bar.inc(1);
                     continue;
@@ -525,7 +608,10 @@ pub fn run_params(p: &Params) -> Result<Report> {
             let data = match load_frame(p, &src, frame) {
                 Ok(d) => d,
                 Err(e) if p.skip_missing && is_missing(&e) => {
-                    report.warn(format!("frame {frame}: skipped, input missing: {}", super::one_line(&e)));
+                    report.warn(format!(
+                        "frame {frame}: skipped, input missing: {}",
+                        super::one_line(&e)
+                    ));
                     bar.inc(1);
                     continue;
                 }
@@ -534,7 +620,8 @@ pub fn run_params(p: &Params) -> Result<Report> {
             let mut data = data;
             if let Some(gp) = &gt_pat {
                 let dir = gp.path(frame);
-                let st = read_focal_stack(&dir, p.color_space.or(Some(data.space))).with_context(|| format!("frame {frame}"))?;
+                let st = read_focal_stack(&dir, p.color_space)
+                    .with_context(|| format!("frame {frame}"))?;
                 if st.slices[0].width != data.width || st.slices[0].height != data.height {
                     return Err(anyhow::anyhow!(
                         "{}: ground truth is {}×{} but the input is {}×{}",
@@ -546,7 +633,10 @@ pub fn run_params(p: &Params) -> Result<Report> {
                     )
                     .context(format!("frame {frame}")));
                 }
-                data.truth = Some((st.diopters.clone(), st.slices.iter().map(|s| s.channels.clone()).collect()));
+                data.truth = Some((
+                    st.diopters.clone(),
+                    st.slices.iter().map(|s| s.channels.clone()).collect(),
+                ));
             }
             let t_load = t0.elapsed().as_secs_f64();
             let geom = Geometry {
@@ -559,7 +649,10 @@ pub fn run_params(p: &Params) -> Result<Report> {
             };
             let t1 = Instant::now();
             if cached.as_ref().map(|d| d.geom != geom).unwrap_or(true) {
-                cached = Some(Decomposer::new(geom.clone(), p.solve_params()).with_context(|| format!("frame {frame}"))?);
+                cached = Some(
+                    Decomposer::new(geom.clone(), p.solve_params())
+                        .with_context(|| format!("frame {frame}"))?,
+                );
             }
             let dec = cached.as_ref().expect("built above");
             let t_pre = t1.elapsed().as_secs_f64();
@@ -570,12 +663,27 @@ pub fn run_params(p: &Params) -> Result<Report> {
             for c in 0..nc {
                 let stack: Vec<Plane> = data.slices.iter().map(|s| s[c].clone()).collect();
                 let lin = data.linear.as_ref().map(|(col, d)| (&col[c], d));
-                let init = if p.warm_start { previous.as_ref().and_then(|prev| prev.get(c)).map(|v| v.as_slice()) } else { None };
-                let (x, log) = dec.solve_channel(&stack, lin, init).with_context(|| format!("frame {frame}"))?;
+                let init = if p.warm_start {
+                    previous
+                        .as_ref()
+                        .and_then(|prev| prev.get(c))
+                        .map(|v| v.as_slice())
+                } else {
+                    None
+                };
+                let (x, log) = dec
+                    .solve_channel(&stack, lin, init)
+                    .with_context(|| format!("frame {frame}"))?;
                 if log.stop_reason == crate::decompose::log::StopReason::Diverged {
                     report.warn(format!(
-                        "frame {frame}: channel {c}: the iteration diverged at iteration {} (α beyond the bound)",
-                        log.diverged_at.unwrap_or(0)
+                        "frame {frame}: channel {c}: {} diverged at iteration {}{}",
+                        log.solver,
+                        log.diverged_at.unwrap_or(0),
+                        if log.solver == "jacobi" {
+                            " (α beyond the convergence bound)"
+                        } else {
+                            ""
+                        }
                     ));
                 }
                 logs.push(log);
@@ -600,7 +708,10 @@ pub fn run_params(p: &Params) -> Result<Report> {
             let t_eval = t3.elapsed().as_secs_f64();
             // Gaze correction (Eqs. 4.10–4.11): warp each display to its physical pixels.
             let t4 = Instant::now();
-            let pose = track.as_ref().map(|t| t.get(&frame).copied().unwrap_or_else(EyePose::nominal)).unwrap_or(fixed_pose);
+            let pose = track
+                .as_ref()
+                .map(|t| t.get(&frame).copied().unwrap_or_else(EyePose::nominal))
+                .unwrap_or(fixed_pose);
             let warped: Vec<Vec<Plane>> = if pose == EyePose::nominal() {
                 displays.clone()
             } else {
@@ -620,13 +731,19 @@ pub fn run_params(p: &Params) -> Result<Report> {
             let files = output_files(&dir, p, geom.displays.len(), geom.focal.len());
             for (i, f) in files.iter().enumerate().take(geom.displays.len()) {
                 let planes: Vec<Plane> = warped.iter().map(|ch| ch[i].clone()).collect();
-                write_image(f, &encode(&planes, data.space, p.format), p.format).with_context(|| format!("frame {frame}"))?;
+                write_image(f, &encode(&planes, data.space, p.format), p.format)
+                    .with_context(|| format!("frame {frame}"))?;
             }
             if p.write_reconstruction {
                 for (j, &f) in geom.focal.iter().enumerate() {
-                    let rec: Vec<Plane> = displays.iter().map(|x| reconstruct(&geom, x, f)).collect();
-                    write_image(&files[geom.displays.len() + j], &encode(&rec, data.space, p.format), p.format)
-                        .with_context(|| format!("frame {frame}"))?;
+                    let rec: Vec<Plane> =
+                        displays.iter().map(|x| reconstruct(&geom, x, f)).collect();
+                    write_image(
+                        &files[geom.displays.len() + j],
+                        &encode(&rec, data.space, p.format),
+                        p.format,
+                    )
+                    .with_context(|| format!("frame {frame}"))?;
                 }
             }
             let t_write = t5.elapsed().as_secs_f64();
@@ -664,12 +781,31 @@ pub fn run_params(p: &Params) -> Result<Report> {
     report.total_s = t_run.elapsed().as_secs_f64();
     report.save()?;
     result?;
-    log::info!("decompose: wrote {written} frame(s) under {}", out_pat.path(0).display());
+    log::info!(
+        "decompose: wrote {written} frame(s) under {}",
+        out_pat.path(0).display()
+    );
     Ok(report)
+}
+
+/// The number of focal slices a frame will have, without loading its images (`None`
+/// when it cannot be known, e.g. an unreadable sidecar: the frame is then recomputed).
+fn expected_focal_count(p: &Params, src: &Source, frame: i64) -> Option<usize> {
+    match (&p.focal_slices, src) {
+        (Some(FocalSlices::Count(n)), _) => Some(*n),
+        (Some(FocalSlices::List(l)), _) => Some(l.len()),
+        (None, Source::Stack(pat)) => crate::io::stack::read_sidecar(&pat.path(frame))
+            .ok()
+            .map(|s| s.focal_slices.len()),
+        (None, _) => Some(DEFAULT_FOCAL_SLICES),
+    }
 }
 
 fn is_missing(e: &anyhow::Error) -> bool {
     e.chain().any(|c| {
-        matches!(c.downcast_ref::<crate::io::IoError>(), Some(crate::io::IoError::NotFound { .. }))
+        matches!(
+            c.downcast_ref::<crate::io::IoError>(),
+            Some(crate::io::IoError::NotFound { .. })
+        )
     })
 }

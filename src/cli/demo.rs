@@ -21,7 +21,9 @@ pub fn run(a: &Args) -> Result<()> {
     };
     let t = std::time::Instant::now();
     let report = super::decompose::run_params(&p)?;
-    let rmse = report.frames[0]["ground_truth"]["rmse_mean"].as_f64().unwrap_or(f64::NAN);
+    let rmse = report.frames[0]["ground_truth"]["rmse_mean"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
     println!(
         "decompose: embedded layered scene, 3 displays (0.6/1.2/1.8 D), 12 focal slices, {} Jacobi iterations: \
          mean RMSE {rmse:.4} against a 23-slice ground truth; {:.1} s",

@@ -4,7 +4,9 @@
 use crate::decompose::params::{OutputFormat, DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM};
 use crate::decompose::synth;
 use crate::io::image::{linear_to_srgb, read_image_with_format, write_exr, write_png16};
-use crate::io::stack::{read_depth, ColorSpace, DepthEntry, DepthUnit, Sidecar, SliceEntry, SIDECAR};
+use crate::io::stack::{
+    read_depth, ColorSpace, DepthEntry, DepthUnit, Sidecar, SliceEntry, SIDECAR,
+};
 use crate::math::Real;
 use crate::pipeline::report::write_json;
 use crate::pipeline::{usage, FramePattern, FrameRange};
@@ -70,7 +72,9 @@ pub fn parse_slices(s: &str) -> Result<Vec<Real>, String> {
         }
         crate::decompose::geometry::uniform_slices(a, b, n)
     } else {
-        s.split(',').map(|t| t.trim().parse::<Real>().map_err(|_| bad())).collect::<Result<_, _>>()?
+        s.split(',')
+            .map(|t| t.trim().parse::<Real>().map_err(|_| bad()))
+            .collect::<Result<_, _>>()?
     };
     if v.is_empty() || v.iter().any(|x| !x.is_finite()) {
         return Err(bad());
@@ -84,7 +88,10 @@ pub fn run(a: &Args) -> Result<()> {
         return Err(usage(format!("--pupil-mm must be > 0, got {}", a.pupil_mm)));
     }
     if !(a.fov_deg > 0.0 && a.fov_deg < 180.0) {
-        return Err(usage(format!("--fov-deg must be in (0, 180), got {}", a.fov_deg)));
+        return Err(usage(format!(
+            "--fov-deg must be in (0, 180), got {}",
+            a.fov_deg
+        )));
     }
     let cp = FramePattern::parse(&a.rgbd[0]).map_err(usage)?;
     let dp = FramePattern::parse(&a.rgbd[1]).map_err(usage)?;
@@ -93,8 +100,13 @@ pub fn run(a: &Args) -> Result<()> {
     let frames = match (&a.frames, seq) {
         (Some(f), _) => FrameRange::parse(f).map_err(usage)?.frames(),
         (None, false) => vec![0],
-        (None, true) => return Err(usage("--frames A-B is required when an input is a frame pattern")),
+        (None, true) => {
+            return Err(usage(
+                "--frames A-B is required when an input is a frame pattern",
+            ))
+        }
     };
+    let seq = seq || frames.len() > 1;
     let ext = match a.format {
         OutputFormat::Png => "png",
         OutputFormat::Exr => "exr",
@@ -110,7 +122,11 @@ pub fn run(a: &Args) -> Result<()> {
         let (cpath, dpath) = (cp.path(frame), dp.path(frame));
         let ctx = || format!("frame {frame}");
         let (mut img, fmt) = read_image_with_format(&cpath).with_context(ctx)?;
-        let space = a.color_space.unwrap_or(if fmt.float { ColorSpace::Linear } else { ColorSpace::Srgb });
+        let space = a.color_space.unwrap_or(if fmt.float {
+            ColorSpace::Linear
+        } else {
+            ColorSpace::Srgb
+        });
         crate::io::stack::linearise(&mut img, space);
         let depth = read_depth(&dpath, a.depth_unit, a.depth_scale).with_context(ctx)?;
         if depth.width != img.width || depth.height != img.height {
@@ -125,7 +141,14 @@ pub fn run(a: &Args) -> Result<()> {
             .context(ctx()));
         }
         let pitch = 2.0 * (0.5 * a.fov_deg.to_radians()).tan() / img.width as Real;
-        let stack = synth::focal_stack(&img.channels, &depth, a.pupil_mm * 1e-3, pitch, &foci, a.max_layers);
+        let stack = synth::focal_stack(
+            &img.channels,
+            &depth,
+            a.pupil_mm * 1e-3,
+            pitch,
+            &foci,
+            a.max_layers,
+        );
         let encode = |planes: &[Plane]| {
             let mut im = Image::from_planes(planes.to_vec());
             if a.format == OutputFormat::Png && space == ColorSpace::Srgb {
@@ -145,7 +168,10 @@ pub fn run(a: &Args) -> Result<()> {
         for (j, (f, planes)) in foci.iter().zip(&stack).enumerate() {
             let name = format!("slice_{j:02}.{ext}");
             write(&name, &encode(planes)).with_context(ctx)?;
-            entries.push(SliceEntry { file: name, diopters: *f });
+            entries.push(SliceEntry {
+                file: name,
+                diopters: *f,
+            });
         }
         write(&format!("color.{ext}"), &encode(&img.channels)).with_context(ctx)?;
         write_exr(&dir.join("depth.exr"), &Image::gray(depth.clone())).with_context(ctx)?;
@@ -153,12 +179,24 @@ pub fn run(a: &Args) -> Result<()> {
             focal_slices: entries,
             fov_deg: Some(a.fov_deg),
             pupil_mm: Some(a.pupil_mm),
-            color_space: Some(if a.format == OutputFormat::Exr { ColorSpace::Linear } else { space }),
-            depth: Some(DepthEntry { file: "depth.exr".into(), unit: DepthUnit::Diopters, scale: None }),
+            color_space: Some(if a.format == OutputFormat::Exr {
+                ColorSpace::Linear
+            } else {
+                space
+            }),
+            depth: Some(DepthEntry {
+                file: "depth.exr".into(),
+                unit: DepthUnit::Diopters,
+                scale: None,
+            }),
             all_in_focus: Some(format!("color.{ext}")),
         };
         write_json(&dir.join(SIDECAR), &sc).with_context(ctx)?;
-        log::info!("focal-stack: frame {frame}: {} slices in {}", foci.len(), dir.display());
+        log::info!(
+            "focal-stack: frame {frame}: {} slices in {}",
+            foci.len(),
+            dir.display()
+        );
     }
     Ok(())
 }

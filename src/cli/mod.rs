@@ -60,7 +60,11 @@ where
         }
     };
     progress::init_logging(cli.quiet, cli.verbose);
-    log::debug!("iterfx {} ({})", env!("CARGO_PKG_VERSION"), env!("ITERFX_GIT_HASH"));
+    log::debug!(
+        "iterfx {} ({})",
+        env!("CARGO_PKG_VERSION"),
+        env!("ITERFX_GIT_HASH")
+    );
     let result = match cli.command {
         Command::Decompose(a) => decompose::run(&a),
         Command::FocalStack(a) => focal_stack::run(&a),
@@ -78,14 +82,19 @@ where
 
 /// The error chain on one line.
 pub fn one_line(e: &anyhow::Error) -> String {
-    let parts: Vec<String> = e.chain().map(|c| c.to_string().replace(['\n', '\r'], " ")).collect();
+    let parts: Vec<String> = e
+        .chain()
+        .map(|c| c.to_string().replace(['\n', '\r'], " "))
+        .collect();
     parts.join(": ")
 }
 
 /// 2 for usage/config errors anywhere in the chain, else 1.
 pub fn exit_code(e: &anyhow::Error) -> u8 {
     let usage = e.chain().any(|c| {
-        c.downcast_ref::<UsageError>().is_some() || c.downcast_ref::<crate::decompose::solve::SolveError>().is_some()
+        c.downcast_ref::<UsageError>().is_some()
+            || c.downcast_ref::<crate::decompose::solve::SolveError>()
+                .is_some()
     });
     if usage {
         2

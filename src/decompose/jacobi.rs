@@ -20,7 +20,10 @@ pub fn alpha_hat(sys: &NormalSystem) -> Real {
 /// for the blur-gradient system (whose kernels are not non-negative) it is the paper's
 /// recipe for its single first step, not a convergence bound.
 pub fn alpha_hat_eq_4_9(lambda: &[Real], focal_slices: usize) -> Real {
-    1.0 / lambda.iter().map(|l| focal_slices as Real / l).sum::<Real>()
+    1.0 / lambda
+        .iter()
+        .map(|l| focal_slices as Real / l)
+        .sum::<Real>()
 }
 
 /// Run `iterations` Jacobi steps from `x`, appending to `log`. Stops early when the

@@ -35,6 +35,11 @@ pub struct SolveLog {
     /// (blur-gradient steps minimise a different objective).
     #[serde(skip)]
     pub check_from: usize,
+    /// Whether the method is a descent method on the objective (Jacobi below the bound,
+    /// projected gradient). ADMM is not: there only non-finite values or an objective
+    /// beyond ten times the starting one count as divergence.
+    #[serde(skip)]
+    pub expect_descent: bool,
 }
 
 impl SolveLog {
@@ -51,6 +56,7 @@ impl SolveLog {
             precompute_s: 0.0,
             iterate_s: 0.0,
             check_from: 0,
+            expect_descent: true,
         }
     }
 
@@ -62,10 +68,13 @@ impl SolveLog {
         self.objective.push(value);
         let n = self.objective.len();
         let scale = self.objective[0].abs().max(Real::MIN_POSITIVE);
-        let rises = n >= 2
+        let blown =
+            !self.expect_descent && value > 10.0 * self.objective[0].abs().max(Real::MIN_POSITIVE);
+        let rises = self.expect_descent
+            && n >= 2
             && n - 2 >= self.check_from
             && self.objective[n - 1] > self.objective[n - 2] * (1.0 + 1e-9) + 1e-12 * scale;
-        let diverged = !value.is_finite() || rises;
+        let diverged = !value.is_finite() || rises || blown;
         if diverged && self.diverged_at.is_none() {
             self.diverged_at = Some(n - 1);
         }

@@ -25,7 +25,11 @@ impl std::str::FromStr for FocalSlices {
             }
         }
         s.split(',')
-            .map(|v| v.trim().parse::<Real>().map_err(|_| format!("{s:?}: expected N or a list of diopters")))
+            .map(|v| {
+                v.trim()
+                    .parse::<Real>()
+                    .map_err(|_| format!("{s:?}: expected N or a list of diopters"))
+            })
             .collect::<Result<Vec<_>, _>>()
             .map(FocalSlices::List)
     }
@@ -151,23 +155,33 @@ impl Params {
         }
         if let Some(r) = &self.rgbd {
             if r.len() != 2 {
-                p.push(format!("rgbd needs two paths (COLOR DEPTH), got {}", r.len()));
+                p.push(format!(
+                    "rgbd needs two paths (COLOR DEPTH), got {}",
+                    r.len()
+                ));
             }
         }
         if self.displays.is_empty() {
             p.push("--displays needs at least one plane".into());
         }
         if self.displays.iter().any(|d| !d.is_finite() || *d < 0.0) {
-            p.push(format!("--displays must be finite diopters ≥ 0, got {:?}", self.displays));
+            p.push(format!(
+                "--displays must be finite diopters ≥ 0, got {:?}",
+                self.displays
+            ));
         }
         if self.displays.windows(2).any(|w| w[1] <= w[0]) {
-            p.push(format!("--displays must be strictly increasing (diopters), got {:?}", self.displays));
+            p.push(format!(
+                "--displays must be strictly increasing (diopters), got {:?}",
+                self.displays
+            ));
         }
         match &self.focal_slices {
             Some(FocalSlices::Count(0)) => p.push("--focal-slices must be at least 1".into()),
-            Some(FocalSlices::List(l)) if l.is_empty() || l.iter().any(|v| !v.is_finite()) => {
-                p.push(format!("--focal-slices list must be finite diopters, got {l:?}"))
-            }
+            Some(FocalSlices::List(l)) if l.is_empty() || l.iter().any(|v| !v.is_finite()) => p
+                .push(format!(
+                    "--focal-slices list must be finite diopters, got {l:?}"
+                )),
             _ => {}
         }
         if let Some(v) = self.pupil_mm {
@@ -186,7 +200,10 @@ impl Params {
             }
         }
         if !(self.alpha_rel_hat.is_finite() && self.alpha_rel_hat > 0.0) {
-            p.push(format!("--alpha-rel-hat must be > 0, got {}", self.alpha_rel_hat));
+            p.push(format!(
+                "--alpha-rel-hat must be > 0, got {}",
+                self.alpha_rel_hat
+            ));
         }
         if !(self.beta.is_finite() && self.beta >= 0.0) {
             p.push(format!("--beta must be ≥ 0, got {}", self.beta));
@@ -198,15 +215,26 @@ impl Params {
             p.push(format!("--admm-rho must be > 0, got {}", self.admm_rho));
         }
         if !(self.admm_relaxation > 0.0 && self.admm_relaxation < 2.0) {
-            p.push(format!("--admm-relaxation must be in (0, 2), got {}", self.admm_relaxation));
+            p.push(format!(
+                "--admm-relaxation must be in (0, 2), got {}",
+                self.admm_relaxation
+            ));
         }
         if !(self.depth_scale.is_finite() && self.depth_scale > 0.0) {
-            p.push(format!("--depth-scale must be > 0, got {}", self.depth_scale));
+            p.push(format!(
+                "--depth-scale must be > 0, got {}",
+                self.depth_scale
+            ));
         }
-        for (name, v) in [("--eye-offset-mm", &self.eye_offset_mm), ("--gaze", &self.gaze)] {
+        for (name, v) in [
+            ("--eye-offset-mm", &self.eye_offset_mm),
+            ("--gaze", &self.gaze),
+        ] {
             if let Some(v) = v {
                 if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
-                    p.push(format!("{name} needs three finite numbers x,y,z, got {v:?}"));
+                    p.push(format!(
+                        "{name} needs three finite numbers x,y,z, got {v:?}"
+                    ));
                 }
             }
         }

@@ -228,9 +228,8 @@ impl Decomposer {
                     let bg = NormalSystem::new(&bg_rows, w, h, domain, backend);
                     // Eq. 4.9 applied to the system of Eq. 4.15, as §4.4.2 prescribes
                     // ("processed similarly"): α = rel / Σ_d(F/λ'_d), λ'_d the centre of C̄'_dd.
-                    setup.alpha_blur_gradient = Some(
-                        dec.params.alpha_rel_hat * jacobi::alpha_hat_eq_4_9(&bg.lambda, f),
-                    );
+                    setup.alpha_blur_gradient =
+                        Some(dec.params.alpha_rel_hat * jacobi::alpha_hat_eq_4_9(&bg.lambda, f));
                     dec.blur = Some(bg);
                 }
                 dec.plain = Some(plain);
@@ -346,6 +345,7 @@ impl Decomposer {
             }
             SolverKind::Admm => {
                 let mut log = SolveLog::new("admm");
+                log.expect_descent = false;
                 let (base, inv) = self.admm.as_ref().expect("built");
                 let sys = admm::retarget(base, stack);
                 let prep = t0.elapsed().as_secs_f64();

@@ -79,17 +79,29 @@ pub struct FocalStack {
 }
 
 fn invalid(path: &Path, detail: impl Into<String>) -> IoError {
-    IoError::Invalid { path: path.to_path_buf(), detail: detail.into() }
+    IoError::Invalid {
+        path: path.to_path_buf(),
+        detail: detail.into(),
+    }
 }
 
 pub fn read_sidecar(dir: &Path) -> Result<Sidecar, IoError> {
     let path = dir.join(SIDECAR);
     if !dir.is_dir() {
-        return Err(IoError::NotFound { path: dir.to_path_buf() });
+        return Err(IoError::NotFound {
+            path: dir.to_path_buf(),
+        });
     }
     let text = std::fs::read_to_string(&path).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => invalid(&path, "not found (a focal stack directory needs a stack.json sidecar)"),
-        _ => IoError::Io { path: path.clone(), action: "read", cause: e },
+        std::io::ErrorKind::NotFound => invalid(
+            &path,
+            "not found (a focal stack directory needs a stack.json sidecar)",
+        ),
+        _ => IoError::Io {
+            path: path.clone(),
+            action: "read",
+            cause: e,
+        },
     })?;
     let sc: Sidecar = serde_json::from_str(&text).map_err(|e| invalid(&path, e.to_string()))?;
     if sc.focal_slices.is_empty() {
@@ -97,7 +109,10 @@ pub fn read_sidecar(dir: &Path) -> Result<Sidecar, IoError> {
     }
     for (i, s) in sc.focal_slices.iter().enumerate() {
         if !s.diopters.is_finite() {
-            return Err(invalid(&path, format!("slice {i} ({}): diopters must be finite", s.file)));
+            return Err(invalid(
+                &path,
+                format!("slice {i} ({}): diopters must be finite", s.file),
+            ));
         }
     }
     Ok(sc)
@@ -131,19 +146,32 @@ pub fn read_depth(path: &Path, unit: DepthUnit, png_scale: Real) -> Result<Plane
     }
     let mut plane = img.channels.into_iter().next().expect("one channel");
     for (k, v) in plane.data.iter_mut().enumerate() {
-        let raw = if is_png { (*v * 65535.0).round() * png_scale } else { *v };
+        let raw = if is_png {
+            (*v * 65535.0).round() * png_scale
+        } else {
+            *v
+        };
         let (x, y) = (k % plane.width, k / plane.width);
         if !raw.is_finite() {
-            return Err(invalid(path, format!("depth is not finite at pixel ({x}, {y})")));
+            return Err(invalid(
+                path,
+                format!("depth is not finite at pixel ({x}, {y})"),
+            ));
         }
         if raw < 0.0 {
-            return Err(invalid(path, format!("depth is negative ({raw}) at pixel ({x}, {y})")));
+            return Err(invalid(
+                path,
+                format!("depth is negative ({raw}) at pixel ({x}, {y})"),
+            ));
         }
         *v = match unit {
             DepthUnit::Diopters => raw,
             DepthUnit::Metres => {
                 if raw == 0.0 {
-                    return Err(invalid(path, format!("depth is 0 metres at pixel ({x}, {y}) (infinitely near)")));
+                    return Err(invalid(
+                        path,
+                        format!("depth is 0 metres at pixel ({x}, {y}) (infinitely near)"),
+                    ));
                 }
                 1.0 / raw
             }
@@ -153,10 +181,15 @@ pub fn read_depth(path: &Path, unit: DepthUnit, png_scale: Real) -> Result<Plane
 }
 
 /// Read the images of a focal stack directory; all must share one size and channel count.
-pub fn read_focal_stack(dir: &Path, color_space: Option<ColorSpace>) -> Result<FocalStack, IoError> {
+pub fn read_focal_stack(
+    dir: &Path,
+    color_space: Option<ColorSpace>,
+) -> Result<FocalStack, IoError> {
     let sidecar = read_sidecar(dir)?;
     let sc_path = dir.join(SIDECAR);
-    let space = color_space.or(sidecar.color_space).unwrap_or(ColorSpace::Linear);
+    let space = color_space
+        .or(sidecar.color_space)
+        .unwrap_or(ColorSpace::Linear);
     let mut entries: Vec<&SliceEntry> = sidecar.focal_slices.iter().collect();
     entries.sort_by(|a, b| a.diopters.partial_cmp(&b.diopters).expect("finite"));
     if entries.windows(2).any(|w| w[0].diopters == w[1].diopters) {
@@ -167,12 +200,22 @@ pub fn read_focal_stack(dir: &Path, color_space: Option<ColorSpace>) -> Result<F
     for e in &entries {
         let path = dir.join(&e.file);
         if !path.is_file() {
-            return Err(invalid(&sc_path, format!("slice at {} D names {}, which does not exist", e.diopters, path.display())));
+            return Err(invalid(
+                &sc_path,
+                format!(
+                    "slice at {} D names {}, which does not exist",
+                    e.diopters,
+                    path.display()
+                ),
+            ));
         }
         let mut img = read_image(&path)?;
         if let Some(first) = slices.first() {
             let first: &Image = first;
-            if img.width != first.width || img.height != first.height || img.num_channels() != first.num_channels() {
+            if img.width != first.width
+                || img.height != first.height
+                || img.num_channels() != first.num_channels()
+            {
                 return Err(invalid(
                     &path,
                     format!(
@@ -198,11 +241,20 @@ pub fn read_focal_stack(dir: &Path, color_space: Option<ColorSpace>) -> Result<F
         Some(d) => {
             let p = dir.join(&d.file);
             if !p.is_file() {
-                return Err(invalid(&sc_path, format!("depth names {}, which does not exist", p.display())));
+                return Err(invalid(
+                    &sc_path,
+                    format!("depth names {}, which does not exist", p.display()),
+                ));
             }
             let plane = read_depth(&p, d.unit, d.scale.unwrap_or(0.001))?;
             if plane.width != w || plane.height != h {
-                return Err(invalid(&p, format!("depth is {}×{} but the slices are {w}×{h}", plane.width, plane.height)));
+                return Err(invalid(
+                    &p,
+                    format!(
+                        "depth is {}×{} but the slices are {w}×{h}",
+                        plane.width, plane.height
+                    ),
+                ));
             }
             Some(plane)
         }
@@ -213,7 +265,10 @@ pub fn read_focal_stack(dir: &Path, color_space: Option<ColorSpace>) -> Result<F
             let p = dir.join(f);
             let mut img = read_image(&p)?;
             if img.width != w || img.height != h || img.num_channels() != slices[0].num_channels() {
-                return Err(invalid(&p, format!("all-in-focus image does not match the slices ({w}×{h})")));
+                return Err(invalid(
+                    &p,
+                    format!("all-in-focus image does not match the slices ({w}×{h})"),
+                ));
             }
             linearise(&mut img, space);
             Some(img)

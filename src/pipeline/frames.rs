@@ -17,9 +17,16 @@ impl FramePattern {
             if s.contains('}') {
                 return Err(format!("frame pattern {s:?}: unmatched '}}'"));
             }
-            return Ok(FramePattern { prefix: s.to_string(), suffix: String::new(), width: None });
+            return Ok(FramePattern {
+                prefix: s.to_string(),
+                suffix: String::new(),
+                width: None,
+            });
         };
-        let close = s[open..].find('}').map(|i| open + i).ok_or_else(|| format!("frame pattern {s:?}: unmatched '{{'"))?;
+        let close = s[open..]
+            .find('}')
+            .map(|i| open + i)
+            .ok_or_else(|| format!("frame pattern {s:?}: unmatched '{{'"))?;
         let spec = &s[open + 1..close];
         let width = if spec.is_empty() {
             0
@@ -32,15 +39,23 @@ impl FramePattern {
                 0
             } else {
                 digits.parse::<usize>().map_err(|_| {
-                    format!("frame pattern {s:?}: placeholder must be {{}} or {{:04}}, got {{{spec}}}")
+                    format!(
+                        "frame pattern {s:?}: placeholder must be {{}} or {{:04}}, got {{{spec}}}"
+                    )
                 })?
             }
         };
         let suffix = &s[close + 1..];
         if suffix.contains('{') || suffix.contains('}') {
-            return Err(format!("frame pattern {s:?}: only one {{:04}} placeholder is allowed"));
+            return Err(format!(
+                "frame pattern {s:?}: only one {{:04}} placeholder is allowed"
+            ));
         }
-        Ok(FramePattern { prefix: s[..open].to_string(), suffix: suffix.to_string(), width: Some(width) })
+        Ok(FramePattern {
+            prefix: s[..open].to_string(),
+            suffix: suffix.to_string(),
+            width: Some(width),
+        })
     }
 
     pub fn is_sequence(&self) -> bool {
@@ -51,7 +66,11 @@ impl FramePattern {
         match self.width {
             None => PathBuf::from(&self.prefix),
             Some(w) => {
-                let num = if frame < 0 { format!("-{:0w$}", -frame, w = w) } else { format!("{:0w$}", frame, w = w) };
+                let num = if frame < 0 {
+                    format!("-{:0w$}", -frame, w = w)
+                } else {
+                    format!("{:0w$}", frame, w = w)
+                };
                 PathBuf::from(format!("{}{}{}", self.prefix, num, self.suffix))
             }
         }
@@ -76,17 +95,26 @@ pub struct FrameRange {
 
 impl FrameRange {
     pub fn single(frame: i64) -> Self {
-        FrameRange { start: frame, end: frame, step: 1 }
+        FrameRange {
+            start: frame,
+            end: frame,
+            step: 1,
+        }
     }
 
     pub fn parse(s: &str) -> Result<Self, String> {
-        let bad = || format!("--frames {s:?}: expected N, A-B or A-B:STEP (inclusive, A ≤ B, STEP ≥ 1)");
+        let bad =
+            || format!("--frames {s:?}: expected N, A-B or A-B:STEP (inclusive, A ≤ B, STEP ≥ 1)");
         let (range, step) = match s.split_once(':') {
             Some((r, st)) => (r, st.trim().parse::<i64>().map_err(|_| bad())?),
             None => (s, 1),
         };
         // Allow a leading minus on the start (negative frame numbers exist in some pipelines).
-        let split = range.char_indices().skip(1).find(|&(_, c)| c == '-').map(|(i, _)| i);
+        let split = range
+            .char_indices()
+            .skip(1)
+            .find(|&(_, c)| c == '-')
+            .map(|(i, _)| i);
         let (a, b) = match split {
             Some(i) => (&range[..i], &range[i + 1..]),
             None => (range, range),
@@ -100,7 +128,9 @@ impl FrameRange {
     }
 
     pub fn frames(&self) -> Vec<i64> {
-        (self.start..=self.end).step_by(self.step as usize).collect()
+        (self.start..=self.end)
+            .step_by(self.step as usize)
+            .collect()
     }
 }
 
@@ -120,8 +150,14 @@ mod tests {
         let plain = FramePattern::parse("stack/").unwrap();
         assert!(!plain.is_sequence());
         assert_eq!(plain.path(9), PathBuf::from("stack/"));
-        assert_eq!(FramePattern::parse("f_{}.png").unwrap().path(42), PathBuf::from("f_42.png"));
-        assert_eq!(FramePattern::parse("f_{:3}.png").unwrap().path(4), PathBuf::from("f_004.png"));
+        assert_eq!(
+            FramePattern::parse("f_{}.png").unwrap().path(42),
+            PathBuf::from("f_42.png")
+        );
+        assert_eq!(
+            FramePattern::parse("f_{:3}.png").unwrap().path(4),
+            PathBuf::from("f_004.png")
+        );
         assert!(FramePattern::parse("f_{:x}.png").is_err());
         assert!(FramePattern::parse("f_{:04}_{:04}.png").is_err());
         assert!(FramePattern::parse("f_{:04.png").is_err());
@@ -129,11 +165,20 @@ mod tests {
 
     #[test]
     fn ranges() {
-        assert_eq!(FrameRange::parse("1-5").unwrap().frames(), vec![1, 2, 3, 4, 5]);
-        assert_eq!(FrameRange::parse("10-20:5").unwrap().frames(), vec![10, 15, 20]);
+        assert_eq!(
+            FrameRange::parse("1-5").unwrap().frames(),
+            vec![1, 2, 3, 4, 5]
+        );
+        assert_eq!(
+            FrameRange::parse("10-20:5").unwrap().frames(),
+            vec![10, 15, 20]
+        );
         assert_eq!(FrameRange::parse("10-19:5").unwrap().frames(), vec![10, 15]);
         assert_eq!(FrameRange::parse("7").unwrap().frames(), vec![7]);
-        assert_eq!(FrameRange::parse("-2-1").unwrap().frames(), vec![-2, -1, 0, 1]);
+        assert_eq!(
+            FrameRange::parse("-2-1").unwrap().frames(),
+            vec![-2, -1, 0, 1]
+        );
         for bad in ["5-1", "1-5:0", "a-b", "1-", ""] {
             assert!(FrameRange::parse(bad).is_err(), "{bad}");
         }

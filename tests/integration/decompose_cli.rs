@@ -479,6 +479,12 @@ fn gaze_offsets_warp_and_nominal_pose_is_identity() {
         nominal == explicit,
         "--gaze 0,0,1 --eye-offset-mm 0,0,0 differs from the nominal output"
     );
+    // The gaze is a direction: its length does not matter.
+    let long = dec("long", &["--gaze", "0,0,2"]);
+    assert!(
+        nominal == long,
+        "--gaze 0,0,2 differs from the nominal output"
+    );
 
     let pose = ["--eye-offset-mm", "1.5,-0.5,2", "--gaze", "0.05,0.02,1"];
     let flags = dec("flags", &pose);
@@ -894,5 +900,178 @@ fn display_spacing_from_a_tenth_to_two_diopters() {
         for c in 0..3 {
             assert_descends(&objective(&rep, 0, c));
         }
+    }
+}
+
+#[test]
+fn forty_focal_slices() {
+    let t = tempfile::tempdir().unwrap();
+    make_stack(t.path(), "stk", W, H, "0.6:1.8:40");
+    let r = run(decompose(t.path()).args([
+        "-q",
+        "--focal-stack",
+        "stk",
+        "-o",
+        "out",
+        "--report",
+        "r.json",
+    ]));
+    ok(&r);
+    assert_eq!(output_images(&t.path().join("out")).len(), 3);
+    let rep = read_json(&t.path().join("r.json"));
+    assert_eq!(
+        rep["frames"][0]["focal_slices"].as_array().unwrap().len(),
+        40
+    );
+    for c in 0..3 {
+        assert_descends(&objective(&rep, 0, c));
+    }
+}
+
+#[test]
+fn malformed_or_empty_stack_json() {
+    let t = tempfile::tempdir().unwrap();
+    let stk = make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
+    let sc = std::fs::read_to_string(stk.join("stack.json")).unwrap();
+    std::fs::write(stk.join("stack.json"), &sc[..sc.len() / 2]).unwrap();
+    let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
+    assert_one_line_error(&r, 1, "stack.json");
+    assert!(r.stderr.contains("line"), "no position in {}", r.stderr);
+    assert_no_outputs(&t.path().join("out"));
+
+    std::fs::write(stk.join("stack.json"), r#"{"focal_slices": []}"#).unwrap();
+    let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
+    assert_one_line_error(&r, 1, "stack.json");
+    assert!(r.stderr.contains("empty"), "{}", r.stderr);
+    assert_no_outputs(&t.path().join("out"));
+}
+
+#[test]
+fn field_of_view_in_stack_json_must_be_positive() {
+    let t = tempfile::tempdir().unwrap();
+    let stk = make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
+    let mut sc = read_json(&stk.join("stack.json"));
+    sc["fov_deg"] = 0.0.into();
+    write_json(&stk.join("stack.json"), &sc);
+    let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
+    assert_one_line_error(&r, 2, "stack.json");
+    assert!(r.stderr.contains("fov_deg"), "{}", r.stderr);
+    assert_no_outputs(&t.path().join("out"));
+}
+
+#[test]
+fn field_of_view_beyond_180_in_stack_json_names_the_file() {
+    let t = tempfile::tempdir().unwrap();
+    let stk = make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
+    let mut sc = read_json(&stk.join("stack.json"));
+    sc["fov_deg"] = 200.0.into();
+    write_json(&stk.join("stack.json"), &sc);
+    let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
+    assert_one_line_error(&r, 2, "stack.json");
+    assert!(r.stderr.contains("fov_deg"), "{}", r.stderr);
+    assert_no_outputs(&t.path().join("out"));
+}
+
+#[test]
+fn ground_truth_is_read_in_its_own_color_space() {
+    // The same ground truth stored as sRGB PNG and as linear EXR gives the same RMSE
+    // (up to 16-bit quantisation), whatever the input stack's encoding.
+    let t = tempfile::tempdir().unwrap();
+    let rgbd = write_rgbd(t.path(), "scene", W, H, 5);
+    focal_stack(t.path(), &rgbd, "0.6:1.8:5", "in_png", &[]);
+    focal_stack(t.path(), &rgbd, "0.6:1.8:5", "in_exr", &["--format", "exr"]);
+    focal_stack(t.path(), &rgbd, "0.6:1.8:9", "gt_png", &[]);
+    focal_stack(t.path(), &rgbd, "0.6:1.8:9", "gt_exr", &["--format", "exr"]);
+    for input in ["in_png", "in_exr"] {
+        let mut e = Vec::new();
+        for gt in ["gt_png", "gt_exr"] {
+            let report = format!("{input}_{gt}.json");
+            let r = run(decompose(t.path()).args([
+                "-q",
+                "--focal-stack",
+                input,
+                "--ground-truth",
+                gt,
+                "-o",
+                &format!("out_{input}_{gt}"),
+                "--report",
+                &report,
+            ]));
+            ok(&r);
+            let rep = read_json(&t.path().join(&report));
+            e.push(
+                rep["frames"][0]["ground_truth"]["rmse_mean"]
+                    .as_f64()
+                    .unwrap(),
+            );
+        }
+        assert!(
+            (e[0] - e[1]).abs() < 1e-3 * e[1].max(1e-3),
+            "{input}: rmse_mean with gt_png {} vs gt_exr {}",
+            e[0],
+            e[1]
+        );
+    }
+}
+
+#[test]
+fn resume_redoes_a_frame_missing_a_reconstruction() {
+    let t = tempfile::tempdir().unwrap();
+    make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
+    let args = [
+        "-q",
+        "--focal-stack",
+        "stk",
+        "-o",
+        "out",
+        "--write-reconstruction",
+    ];
+    ok(&run(decompose(t.path()).args(args)));
+    let recon = t.path().join("out/recon_02.png");
+    let original = bytes(&recon);
+    std::fs::remove_file(&recon).unwrap();
+    ok(&run(decompose(t.path())
+        .args(args)
+        .args(["--resume", "--report", "r.json"])));
+    let rep = read_json(&t.path().join("r.json"));
+    assert!(
+        rep["frames"][0].get("skipped").is_none(),
+        "incomplete frame skipped: {}",
+        rep["frames"][0]
+    );
+    assert!(recon.is_file(), "recon_02.png not rewritten");
+    assert_eq!(bytes(&recon), original);
+}
+
+#[test]
+fn frames_of_a_single_stack_do_not_overwrite_each_other() {
+    // A static focal stack viewed by a tracked eye: one decomposition per frame.
+    let t = tempfile::tempdir().unwrap();
+    make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
+    std::fs::write(
+        t.path().join("track.json"),
+        r#"[{"frame": 1, "eye_offset_mm": [1, 0, 0]}, {"frame": 2, "eye_offset_mm": [-1, 0, 0]}]"#,
+    )
+    .unwrap();
+    let r = run(decompose(t.path()).args([
+        "--focal-stack",
+        "stk",
+        "--frames",
+        "1-2",
+        "--gaze-track",
+        "track.json",
+        "-o",
+        "out",
+    ]));
+    if r.code == 0 {
+        // Either per-frame directories …
+        assert_eq!(
+            output_images(&t.path().join("out")).len(),
+            2 * 3,
+            "frames overwrote each other"
+        );
+    } else {
+        // … or a refusal of --frames without a pattern.
+        assert_one_line_error(&r, 2, "--frames");
     }
 }

@@ -286,7 +286,11 @@ fn linear_blending_passes_a_plane_on_a_display_plane_unchanged() {
 
 /// Dense `K` (rows: padded pixels of every slice, columns: image pixels of every display)
 /// built pixel by pixel from the kernels, independent of the convolution code.
-fn dense_k(g: &Geometry, kernels: &[Vec<iterfx::decompose::kernels::Kernel>], pad: usize) -> Vec<Vec<Real>> {
+fn dense_k(
+    g: &Geometry,
+    kernels: &[Vec<iterfx::decompose::kernels::Kernel>],
+    pad: usize,
+) -> Vec<Vec<Real>> {
     let (w, h) = (g.width, g.height);
     let (pw, ph) = (w + 2 * pad, h + 2 * pad);
     let nd = g.displays.len();
@@ -315,7 +319,11 @@ fn dense_k(g: &Geometry, kernels: &[Vec<iterfx::decompose::kernels::Kernel>], pa
 #[test]
 fn blur_gradient_step_changes_the_first_iterate_as_eq_4_15_predicts() {
     let (w, h) = (7, 6);
-    let g = Geometry { pupil_m: 0.008, fov_x_deg: 1.0, ..geom(w, h, &[0.5, 1.5], 3) };
+    let g = Geometry {
+        pupil_m: 0.008,
+        fov_x_deg: 1.0,
+        ..geom(w, h, &[0.5, 1.5], 3)
+    };
     let pad = g.pad();
     assert!(pad >= 1, "kernels must blur for the test to mean something");
     let mut rng = Lcg(17);
@@ -324,12 +332,20 @@ fn blur_gradient_step_changes_the_first_iterate_as_eq_4_15_predicts() {
     let kernels: Vec<_> = g.focal.iter().map(|&f| g.kernels_at(f)).collect();
     let grads: Vec<Vec<_>> = kernels
         .windows(2)
-        .map(|p| p[1].iter().zip(&p[0]).map(|(a, b)| a.combine(1.0, b, -1.0)).collect())
+        .map(|p| {
+            p[1].iter()
+                .zip(&p[0])
+                .map(|(a, b)| a.combine(1.0, b, -1.0))
+                .collect()
+        })
         .collect();
     let k = dense_k(&g, &kernels, pad);
     let kg = dense_k(&g, &grads, pad);
     let b: Vec<Real> = stack.iter().flat_map(|p| p.padded(pad, 0.0).data).collect();
-    let bg: Vec<Real> = jacobi::differences(&stack).iter().flat_map(|p| p.padded(pad, 0.0).data).collect();
+    let bg: Vec<Real> = jacobi::differences(&stack)
+        .iter()
+        .flat_map(|p| p.padded(pad, 0.0).data)
+        .collect();
     let n = 2 * w * h;
     // r' = Kᵀb + βK'ᵀb', λ'_d = diag(KᵀK + βK'ᵀK') (constant per display).
     let mut r = vec![0.0; n];
@@ -348,9 +364,17 @@ fn blur_gradient_step_changes_the_first_iterate_as_eq_4_15_predicts() {
     }
     let lam = [diag[0], diag[w * h]];
     let alpha = 0.75 / (3.0 / lam[0] + 3.0 / lam[1]);
-    let expected: Vec<Real> = (0..n).map(|j| (alpha / lam[j / (w * h)] * r[j]).clamp(0.0, 1.0)).collect();
+    let expected: Vec<Real> = (0..n)
+        .map(|j| (alpha / lam[j / (w * h)] * r[j]).clamp(0.0, 1.0))
+        .collect();
     for conv in [ConvChoice::Direct, ConvChoice::Fft] {
-        let p = SolveParams { iterations: 1, blur_gradient_steps: 1, beta, conv, ..SolveParams::default() };
+        let p = SolveParams {
+            iterations: 1,
+            blur_gradient_steps: 1,
+            beta,
+            conv,
+            ..SolveParams::default()
+        };
         let dec = Decomposer::new(g.clone(), p).unwrap();
         let (x, _) = dec.solve_channel(&stack, None, None).unwrap();
         let got: Vec<Real> = x.iter().flat_map(|p| p.data.clone()).collect();
@@ -358,12 +382,30 @@ fn blur_gradient_step_changes_the_first_iterate_as_eq_4_15_predicts() {
             assert!((a - e).abs() < 1e-12, "{conv:?}: {a} vs {e}");
         }
         // And it is not the plain first step.
-        let plain = Decomposer::new(g.clone(), SolveParams { iterations: 1, blur_gradient_steps: 0, conv, ..SolveParams::default() })
-            .unwrap()
-            .solve_channel(&stack, None, None)
-            .unwrap()
-            .0;
-        let diff: Real = plain.iter().zip(&x).map(|(a, b)| a.data.iter().zip(&b.data).map(|(u, v)| (u - v).abs()).sum::<Real>()).sum();
+        let plain = Decomposer::new(
+            g.clone(),
+            SolveParams {
+                iterations: 1,
+                blur_gradient_steps: 0,
+                conv,
+                ..SolveParams::default()
+            },
+        )
+        .unwrap()
+        .solve_channel(&stack, None, None)
+        .unwrap()
+        .0;
+        let diff: Real = plain
+            .iter()
+            .zip(&x)
+            .map(|(a, b)| {
+                a.data
+                    .iter()
+                    .zip(&b.data)
+                    .map(|(u, v)| (u - v).abs())
+                    .sum::<Real>()
+            })
+            .sum();
         assert!(diff > 1e-3);
     }
 }
@@ -378,7 +420,14 @@ fn synthesis_of_one_plane_is_exactly_the_disk_blur() {
     let c = rng.plane(w, h);
     for z in [0.3, 1.0, 1.8] {
         let depth = Plane::from_fn(w, h, |_, _| z);
-        let stack = focal_stack(std::slice::from_ref(&c), &depth, g.pupil_m, g.pitch(), &g.focal, 32);
+        let stack = focal_stack(
+            std::slice::from_ref(&c),
+            &depth,
+            g.pupil_m,
+            g.pitch(),
+            &g.focal,
+            32,
+        );
         for (&f, s) in g.focal.iter().zip(&stack) {
             let expect = convolve(&c, &disk_kernel(g.radius_px(z, f)));
             for (a, b) in s[0].data.iter().zip(&expect.data) {
@@ -394,12 +443,22 @@ fn synthesis_respects_occlusion() {
     // A near opaque square (value 1, 2 D) in front of a far wall (value 0.2, 0.5 D):
     // focused on the square, its inside shows exactly 1 and nothing of the wall.
     let (w, h) = (48, 48);
-    let g = Geometry { fov_x_deg: 5.0, ..geom(w, h, &[0.5, 2.0], 2) };
+    let g = Geometry {
+        fov_x_deg: 5.0,
+        ..geom(w, h, &[0.5, 2.0], 2)
+    };
     assert!(g.radius_px(2.0, 0.5) > 1.0);
     let inside = |x: usize, y: usize| (12..36).contains(&x) && (12..36).contains(&y);
     let c = Plane::from_fn(w, h, |x, y| if inside(x, y) { 1.0 } else { 0.2 });
     let depth = Plane::from_fn(w, h, |x, y| if inside(x, y) { 2.0 } else { 0.5 });
-    let s = focal_stack(std::slice::from_ref(&c), &depth, g.pupil_m, g.pitch(), &[2.0, 0.5], 8);
+    let s = focal_stack(
+        std::slice::from_ref(&c),
+        &depth,
+        g.pupil_m,
+        g.pitch(),
+        &[2.0, 0.5],
+        8,
+    );
     for y in 12..36 {
         for x in 12..36 {
             assert!((s[0][0].at(x, y) - 1.0).abs() < 1e-12);
@@ -425,8 +484,16 @@ fn admm_and_jacobi_reach_the_same_constrained_optimum() {
     let (xa, fa) = run(SolverKind::Admm, 600);
     let (xj, fj) = run(SolverKind::Jacobi, 6000);
     assert!((fa - fj).abs() < 1e-6 * fj, "ADMM {fa} vs Jacobi {fj}");
-    assert!(xa.iter().flat_map(|p| &p.data).all(|v| (0.0..=1.0).contains(v)));
-    let diff = xa.iter().zip(&xj).flat_map(|(a, b)| a.data.iter().zip(&b.data)).map(|(u, v)| (u - v).abs()).fold(0.0, Real::max);
+    assert!(xa
+        .iter()
+        .flat_map(|p| &p.data)
+        .all(|v| (0.0..=1.0).contains(v)));
+    let diff = xa
+        .iter()
+        .zip(&xj)
+        .flat_map(|(a, b)| a.data.iter().zip(&b.data))
+        .map(|(u, v)| (u - v).abs())
+        .fold(0.0, Real::max);
     assert!(diff < 1e-2, "max display difference {diff}");
 }
 
@@ -442,7 +509,10 @@ fn narain_baseline_descends_and_stays_feasible() {
         assert!(w[1] <= w[0] * (1.0 + 1e-12));
     }
     assert!(x.iter().all(|p| p.width == 30 && p.height == 26));
-    assert!(x.iter().flat_map(|p| &p.data).all(|v| (0.0..=1.0).contains(v)));
+    assert!(x
+        .iter()
+        .flat_map(|p| &p.data)
+        .all(|v| (0.0..=1.0).contains(v)));
 }
 
 #[test]
@@ -461,11 +531,21 @@ fn extremes_of_slices_spacing_and_size() {
         for solver in [SolverKind::Jacobi, SolverKind::Admm, SolverKind::Narain] {
             let dec = Decomposer::new(g.clone(), params(solver, 10)).unwrap();
             let (x, log) = dec.solve_channel(&stack, None, None).unwrap();
-            assert_ne!(log.stop_reason, StopReason::Diverged, "{w}x{h} F={f} {displays:?} {solver:?}");
+            assert_ne!(
+                log.stop_reason,
+                StopReason::Diverged,
+                "{w}x{h} F={f} {displays:?} {solver:?}"
+            );
             assert!(x.iter().all(|p| p.width == w && p.height == h));
-            assert!(x.iter().flat_map(|p| &p.data).all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
+            assert!(x
+                .iter()
+                .flat_map(|p| &p.data)
+                .all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
             let (first, last) = (log.objective[0], *log.objective.last().unwrap());
-            assert!(last <= first, "{w}x{h} F={f} {displays:?} {solver:?}: {first} → {last}");
+            assert!(
+                last <= first,
+                "{w}x{h} F={f} {displays:?} {solver:?}: {first} → {last}"
+            );
         }
     }
 }
@@ -483,7 +563,11 @@ fn channels_are_solved_independently() {
         let first = dec.solve_channel(&a, None, None).unwrap().0;
         let _ = dec.solve_channel(&b, None, None).unwrap();
         let again = dec.solve_channel(&a, None, None).unwrap().0;
-        let fresh = Decomposer::new(g.clone(), params(solver, 6)).unwrap().solve_channel(&a, None, None).unwrap().0;
+        let fresh = Decomposer::new(g.clone(), params(solver, 6))
+            .unwrap()
+            .solve_channel(&a, None, None)
+            .unwrap()
+            .0;
         assert_eq!(first, again);
         assert_eq!(first, fresh);
     }

@@ -505,10 +505,14 @@ fn no_temporary_files_after_success_or_failure() {
 fn thread_count_does_not_change_the_bytes() {
     let t = tempfile::tempdir().unwrap();
     // The embedded 256×256 scene spans many reduction chunks; EXR keeps every bit of f32.
-    for (format, conv) in [("png", "auto"), ("exr", "fft")] {
+    for (format, conv, solver) in [
+        ("png", "auto", "jacobi"),
+        ("exr", "fft", "jacobi"),
+        ("exr", "auto", "admm"),
+    ] {
         let mut outs = Vec::new();
         for threads in ["1", "3"] {
-            let out = format!("{format}_{threads}");
+            let out = format!("{solver}_{conv}_{format}_{threads}");
             let report = format!("{out}.json");
             let r = run(decompose(t.path()).env("RAYON_NUM_THREADS", threads).args([
                 "-q",
@@ -518,6 +522,8 @@ fn thread_count_does_not_change_the_bytes() {
                 format,
                 "--conv",
                 conv,
+                "--solver",
+                solver,
                 "-o",
                 &out,
                 "--report",
@@ -536,10 +542,10 @@ fn thread_count_does_not_change_the_bytes() {
                 .collect();
             outs.push(files);
         }
-        for i in 0..3 {
+        for (i, (one, three)) in outs[0].iter().zip(&outs[1]).enumerate() {
             assert!(
-                outs[0][i] == outs[1][i],
-                "display_{i}.{format} (--conv {conv}) differs between 1 and 3 threads"
+                one == three,
+                "display_{i}.{format} (--solver {solver} --conv {conv}) differs between 1 and 3 threads"
             );
         }
     }
