@@ -85,6 +85,8 @@ pub struct BenchReport {
     pub converged_candidates: Vec<Converged>,
     pub admm_sweep: Vec<SweepRow>,
     pub admm_recommended: AdmmChoice,
+    /// Jacobi's relative step size against blur gradient and iteration count.
+    pub jacobi_alpha_sweep: Vec<JacobiSweepRow>,
     pub equal_time: EqualTime,
     pub stretch: Stretch,
     /// Findings in words (blur gradient, Narain, ADMM overhead, …).
@@ -178,6 +180,17 @@ pub struct SweepRow {
     pub rmse: Real,
 }
 
+/// Jacobi's step `α = alpha_rel_hat · α̂` (also used for the blur-gradient step).
+#[derive(Clone, Debug, Serialize)]
+pub struct JacobiSweepRow {
+    pub alpha_rel_hat: Real,
+    pub blur_gradient_steps: usize,
+    pub iterations: usize,
+    pub rmse: Real,
+    /// Stop reason of the run (`iteration_limit` unless divergence was detected).
+    pub stop: StopReason,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct AdmmChoice {
     pub rho: Real,
@@ -243,6 +256,8 @@ struct Plan {
     rhos: Vec<Real>,
     relaxations: Vec<Real>,
     sweep_iterations: Vec<usize>,
+    alpha_rel_hats: Vec<Real>,
+    alpha_iterations: Vec<usize>,
     budget_s: Real,
 }
 
@@ -264,6 +279,8 @@ impl Plan {
                 rhos: vec![0.01, 0.1, 1.0],
                 relaxations: vec![1.0, 1.6],
                 sweep_iterations: vec![8, 32],
+                alpha_rel_hats: vec![0.75, 1.0, 1.5],
+                alpha_iterations: vec![1, 8],
                 budget_s: 0.2,
             }
         } else {
@@ -277,6 +294,8 @@ impl Plan {
                 rhos: vec![0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0],
                 relaxations: vec![1.0, 1.6],
                 sweep_iterations: vec![8, 32],
+                alpha_rel_hats: vec![0.5, 0.75, 1.0, 1.25, 1.5, 1.9],
+                alpha_iterations: vec![1, 8, 32],
                 budget_s: 0.2,
             }
         }
@@ -509,62 +528,92 @@ impl<'a> Bench<'a> {
     }
 }
 
-fn timing_row(
-    entry: &mut Entry,
-    p: &Problem,
-    iterations: usize,
-    repeats: usize,
-) -> anyhow::Result<TimingRow> {
-    let linear = matches!(&entry.runner, Runner::Dec(d) if d.params.solver == SolverKind::Linear);
-    // One untimed warm-up run (page faults, FFT plans, thread pool).
-    entry.runner.run(p, iterations.min(2))?;
-    // Runs at n and 2n iterations, interleaved: the per-iteration time is the slope
-    // (excluding fixed costs inside the iterate time, e.g. Jacobi's blur-gradient
-    // right-hand side and its initial and final objective evaluations).
-    let (n1, n2) = (iterations, 2 * iterations);
-    let (mut naive, mut slope, mut t1, mut rhs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for _ in 0..repeats {
-        let a = entry.runner.run(p, n1)?;
-        rhs.push(a.log.precompute_s);
-        if linear {
-            naive.push(a.log.iterate_s);
-            slope.push(a.log.iterate_s);
-            t1.push(a.log.iterate_s);
-            continue;
-        }
-        let b = entry.runner.run(p, n2)?;
-        rhs.push(b.log.precompute_s);
-        let (k1, k2) = (a.log.iterations.max(1), b.log.iterations.max(1));
-        naive.push(a.log.iterate_s / k1 as Real);
-        t1.push(a.log.iterate_s);
-        slope.push(if k2 > k1 {
-            (b.log.iterate_s - a.log.iterate_s) / (k2 - k1) as Real
+#[derive(Default)]
+struct Samples {
+    naive: Vec<Real>,
+    slope: Vec<Real>,
+    t1: Vec<Real>,
+    rhs: Vec<Real>,
+}
+
+fn is_linear(entry: &Entry) -> bool {
+    matches!(&entry.runner, Runner::Dec(d) if d.params.solver == SolverKind::Linear)
+}
+
+/// One timing sample of `entry`: runs at `n` and `2n` iterations. The per-iteration
+/// time is the slope, which excludes fixed costs inside the iterate time (Jacobi's
+/// blur-gradient right-hand side, its initial and final objective evaluations).
+fn sample(entry: &mut Entry, p: &Problem, n1: usize, out: &mut Samples) -> anyhow::Result<()> {
+    let a = entry.runner.run(p, n1)?;
+    out.rhs.push(a.log.precompute_s);
+    if is_linear(entry) {
+        out.naive.push(a.log.iterate_s);
+        out.slope.push(a.log.iterate_s);
+        out.t1.push(a.log.iterate_s);
+        return Ok(());
+    }
+    let b = entry.runner.run(p, 2 * n1)?;
+    out.rhs.push(b.log.precompute_s);
+    let (k1, k2) = (a.log.iterations.max(1), b.log.iterations.max(1));
+    out.naive.push(a.log.iterate_s / k1 as Real);
+    out.t1.push(a.log.iterate_s);
+    out.slope.push(if k2 > k1 {
+        (b.log.iterate_s - a.log.iterate_s) / (k2 - k1) as Real
+    } else {
+        a.log.iterate_s / k1 as Real
+    });
+    Ok(())
+}
+
+/// Time every entry, round-robin over the repeats so that a noisy period of the
+/// machine spreads over all solvers rather than hitting one.
+fn time_all(entries: &mut [Entry], p: &Problem, plan: &Plan) -> anyhow::Result<Vec<TimingRow>> {
+    let iters = |e: &Entry| {
+        if e.label == "jacobi-direct" {
+            plan.direct_timing_iterations
         } else {
-            a.log.iterate_s / k1 as Real
+            plan.timing_iterations
+        }
+    };
+    // One untimed warm-up run each (page faults, FFT plans, thread pool).
+    for e in entries.iter_mut() {
+        e.runner.run(p, 2)?;
+    }
+    let mut samples: Vec<Samples> = entries.iter().map(|_| Samples::default()).collect();
+    for _ in 0..plan.repeats {
+        for (e, s) in entries.iter_mut().zip(samples.iter_mut()) {
+            let n = iters(e);
+            sample(e, p, n, s)?;
+        }
+    }
+    let mut rows = Vec::new();
+    for (e, s) in entries.iter().zip(&samples) {
+        let linear = is_linear(e);
+        let n1 = iters(e);
+        let per = median(&s.slope).max(1e-12);
+        let fixed = if linear {
+            0.0
+        } else {
+            (median(&s.t1) - n1 as Real * per).max(0.0)
+        };
+        let (backend, torus) = e.runner.backend();
+        rows.push(TimingRow {
+            solver: e.label.to_string(),
+            backend: if linear { "-".to_string() } else { backend },
+            torus: if linear { None } else { torus },
+            operator_precompute_s: median(&e.operator_s),
+            rhs_precompute_s: median(&s.rhs),
+            fixed_s: fixed,
+            per_iteration_s: per,
+            per_iteration_min_s: s.slope.iter().cloned().fold(Real::INFINITY, Real::min),
+            per_iteration_max_s: s.slope.iter().cloned().fold(0.0, Real::max),
+            per_iteration_naive_s: median(&s.naive),
+            timed_iterations: if linear { 0 } else { n1 },
+            repeats: plan.repeats,
+            note: e.note.clone(),
         });
     }
-    let per = median(&slope).max(1e-12);
-    let fixed = if linear {
-        0.0
-    } else {
-        (median(&t1) - n1 as Real * per).max(0.0)
-    };
-    let (backend, torus) = entry.runner.backend();
-    Ok(TimingRow {
-        solver: entry.label.to_string(),
-        backend: if linear { "-".to_string() } else { backend },
-        torus,
-        operator_precompute_s: median(&entry.operator_s),
-        rhs_precompute_s: median(&rhs),
-        fixed_s: fixed,
-        per_iteration_s: per,
-        per_iteration_min_s: slope.iter().cloned().fold(Real::INFINITY, Real::min),
-        per_iteration_max_s: slope.iter().cloned().fold(0.0, Real::max),
-        per_iteration_naive_s: median(&naive),
-        timed_iterations: if linear { 0 } else { n1 },
-        repeats,
-        note: entry.note.clone(),
-    })
+    Ok(rows)
 }
 
 fn jacobi_params(conv: ConvChoice, blur_gradient_steps: usize) -> SolveParams {
@@ -695,22 +744,16 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     };
 
     // 1. Timing table.
-    let mut timing = Vec::new();
-    for e in entries.iter_mut() {
-        let iters = if e.label == "jacobi-direct" {
-            plan.direct_timing_iterations
-        } else {
-            plan.timing_iterations
-        };
-        let row = timing_row(e, &problem, iters, plan.repeats)?;
+    let mut timing = time_all(&mut entries, &problem, &plan)?;
+    for row in &timing {
         say(format!(
-            "timing {:15} {:>9.3} ms/iter (rhs {:.3} ms, operator {:.3} ms)",
+            "timing {:15} {:>9.3} ms/iter (rhs {:.3} ms, fixed {:.3} ms, operator {:.3} ms)",
             row.solver,
             row.per_iteration_s * 1e3,
             row.rhs_precompute_s * 1e3,
+            row.fixed_s * 1e3,
             row.operator_precompute_s * 1e3
         ));
-        timing.push(row);
     }
     // 2. ADMM sweep (untracked runs; the iterates are those of the Decomposer).
     let mut admm_sweep = Vec::new();
@@ -770,6 +813,29 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     say(format!(
         "admm sweep: best rho {best_rho}, relaxation {best_relax}"
     ));
+
+    // Jacobi step-size sweep (α relative to Eq. 4.9's α̂; the strict bound is 2).
+    let mut jacobi_alpha_sweep = Vec::new();
+    for &a in &plan.alpha_rel_hats {
+        for bg in [0usize, 1] {
+            let params = SolveParams {
+                alpha_rel_hat: a,
+                ..jacobi_params(ConvChoice::Fft, bg)
+            };
+            let (mut runner, _) = Runner::decomposer(&geom, params)?;
+            for &n in &plan.alpha_iterations {
+                let run = runner.run(&problem, n)?;
+                jacobi_alpha_sweep.push(JacobiSweepRow {
+                    alpha_rel_hat: a,
+                    blur_gradient_steps: bg,
+                    iterations: n,
+                    rmse: problem.error(&run.x),
+                    stop: run.log.stop_reason,
+                });
+            }
+        }
+    }
+    say("jacobi alpha sweep done".to_string());
 
     // The tuned ADMM: same cost per iteration as the untracked one.
     {
@@ -1012,6 +1078,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         converged_candidates,
         admm_sweep,
         admm_recommended,
+        jacobi_alpha_sweep,
         equal_time,
         stretch,
         observations: Vec::new(),
@@ -1049,14 +1116,24 @@ fn first_within<'r>(r: &'r BenchReport, label: &str, factor: Real) -> Option<&'r
 fn observations(r: &BenchReport) -> Vec<String> {
     let mut o = Vec::new();
     let c = r.converged.rmse;
-    if let (Some(bg), Some(plain)) = (rmse_of(r, "jacobi", 1), rmse_of(r, "jacobi-nobg", 1)) {
+    {
+        let pairs: Vec<String> = r
+            .config
+            .iteration_counts
+            .iter()
+            .take(6)
+            .filter_map(|&n| {
+                let bg = rmse_of(r, "jacobi", n)?;
+                let plain = rmse_of(r, "jacobi-nobg", n)?;
+                Some(format!(
+                    "{n}: {bg:.4} vs {plain:.4}{}",
+                    if bg < plain { " (better)" } else { " (worse)" }
+                ))
+            })
+            .collect();
         o.push(format!(
-            "Blur gradient (Fig. 4.12): after 1 iteration RMSE {bg:.4} with vs {plain:.4} without ({}).",
-            if bg < plain {
-                "the blur-gradient start helps"
-            } else {
-                "the blur-gradient start does NOT help on this scene"
-            }
+            "Blur gradient (Fig. 4.12), RMSE with vs without after n iterations — {}.",
+            pairs.join("; ")
         ));
     }
     // Iterations to reach a given error, with and without blur gradient (interpolated
@@ -1075,8 +1152,9 @@ fn observations(r: &BenchReport) -> Vec<String> {
                 .exp()
             };
             o.push(format!(
-                "Jacobi without blur gradient needs ≈{n:.0} iterations to reach the RMSE of 8 with it ({:.1}× as many; the thesis reports 2–4×).",
-                n / 8.0
+                "Jacobi without blur gradient needs ≈{n:.0} iterations to reach the RMSE of 8 with it ({:.1}× as many; the thesis reports 2–4×{}).",
+                n / 8.0,
+                if n < 8.0 { ": here the blur-gradient start slows Jacobi down" } else { "" }
             ));
         } else {
             o.push(
@@ -1099,6 +1177,40 @@ fn observations(r: &BenchReport) -> Vec<String> {
                     ));
                 }
             }
+        }
+    }
+    for bg in [1usize, 0] {
+        let at = |a: Real, n: usize| {
+            r.jacobi_alpha_sweep
+                .iter()
+                .find(|x| x.alpha_rel_hat == a && x.blur_gradient_steps == bg && x.iterations == n)
+                .map(|x| x.rmse)
+        };
+        let n = 8;
+        let best = r
+            .jacobi_alpha_sweep
+            .iter()
+            .filter(|x| x.blur_gradient_steps == bg && x.iterations == n)
+            .min_by(|a, b| a.rmse.total_cmp(&b.rmse));
+        if let (Some(best), Some(def)) = (best, at(0.75, n)) {
+            o.push(format!(
+                "Jacobi step ({} blur gradient): after {n} iterations α = {}·α̂ gives {:.4} vs {def:.4} at the default 0.75·α̂.",
+                if bg > 0 { "with" } else { "without" },
+                best.alpha_rel_hat,
+                best.rmse
+            ));
+        }
+    }
+    if let Some(t) = r.timing.iter().find(|t| t.solver == "jacobi") {
+        if t.fixed_s > 2.0 * t.per_iteration_s {
+            o.push(format!(
+                "Jacobi with blur gradient has a fixed cost of {} per solve (≈{:.0} iterations): `solve_channel` builds the \
+                 blur-gradient right-hand side (F + F−1 = {} rows, one FFT each) inside the timed iterations. Reusing the \
+                 stack's spectra for the difference rows would remove most of it.",
+                ms(t.fixed_s),
+                t.fixed_s / t.per_iteration_s,
+                2 * r.config.focal.len() - 1
+            ));
         }
     }
     let per = |l: &str| {
@@ -1612,6 +1724,52 @@ pub fn markdown(r: &BenchReport) -> String {
         ar.default_rmse_at.iter().map(|(n, e)| format!("{n} it {e:.4}")).collect::<Vec<_>>()
     );
 
+    let _ = writeln!(
+        s,
+        "#### Jacobi step-size sweep (RMSE; α = alpha_rel_hat · α̂, strict bound 2)\n"
+    );
+    let mut its: Vec<usize> = r.jacobi_alpha_sweep.iter().map(|x| x.iterations).collect();
+    its.sort();
+    its.dedup();
+    let mut alphas: Vec<Real> = r
+        .jacobi_alpha_sweep
+        .iter()
+        .map(|x| x.alpha_rel_hat)
+        .collect();
+    alphas.sort_by(|a, b| a.total_cmp(b));
+    alphas.dedup();
+    let mut head = "| alpha_rel_hat |".to_string();
+    let mut rule = "|---:|".to_string();
+    for bg in [1usize, 0] {
+        for n in &its {
+            let _ = write!(head, " {} bg, {n} it |", if bg > 0 { "with" } else { "no" });
+            rule.push_str("---:|");
+        }
+    }
+    let _ = writeln!(s, "{head}\n{rule}");
+    for a in &alphas {
+        let mut line = format!("| {a} |");
+        for bg in [1usize, 0] {
+            for n in &its {
+                match r.jacobi_alpha_sweep.iter().find(|x| {
+                    x.alpha_rel_hat == *a && x.blur_gradient_steps == bg && x.iterations == *n
+                }) {
+                    Some(x) => {
+                        let flag = if x.stop == StopReason::Diverged {
+                            " (diverged)"
+                        } else {
+                            ""
+                        };
+                        let _ = write!(line, " {:.4}{flag} |", x.rmse);
+                    }
+                    None => line.push_str(" – |"),
+                }
+            }
+        }
+        let _ = writeln!(s, "{line}");
+    }
+    let _ = writeln!(s);
+
     let _ = writeln!(s, "#### Observations\n");
     for o in &r.observations {
         let _ = writeln!(s, "- {o}");
@@ -1668,7 +1826,9 @@ mod tests {
             let last = curve(&r, label).last().unwrap().rmse;
             assert!(last < 0.5 * r.config.zero_rmse, "{label}: {last}");
         }
-        // Blur gradient helps the first iteration (thesis Fig. 4.12).
+        // Blur gradient helps the first iteration (thesis Fig. 4.12). On this scene the
+        // margin is small (≈1% at 128² and 512²), and from 2 iterations on the plain
+        // start is better at 512², so only the first iteration is asserted.
         let bg = rmse_of(&r, "jacobi", 1).unwrap();
         let plain = rmse_of(&r, "jacobi-nobg", 1).unwrap();
         assert!(bg < plain, "blur gradient {bg} vs plain {plain}");
@@ -1694,6 +1854,14 @@ mod tests {
             .collect();
         if same[0].iterations == same[1].iterations {
             assert!((same[0].rmse - same[1].rmse).abs() < 1e-9);
+        }
+        // Below the strict bound 2α̂ projected Jacobi is a descent method: no divergence.
+        assert!(!r.jacobi_alpha_sweep.is_empty());
+        for x in &r.jacobi_alpha_sweep {
+            assert!(
+                x.alpha_rel_hat >= 2.0 || x.stop != StopReason::Diverged,
+                "{x:?}"
+            );
         }
         // Times are positive and consistent.
         for t in &r.timing {

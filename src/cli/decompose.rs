@@ -160,11 +160,12 @@ pub struct Args {
     #[arg(long, value_name = "T", help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<Real>,
-    /// ADMM penalty ρ as a multiple of F [default: see --print-config].
+    /// ADMM penalty ρ as a multiple of F (smaller: closer to unconstrained least squares
+    /// per step; larger: stronger pull to the box) [default: 0.03, tuned in BENCHMARKS.md].
     #[arg(long, value_name = "R", help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub admm_rho: Option<Real>,
-    /// ADMM over-relaxation in (0, 2) [default: 1.6].
+    /// ADMM over-relaxation in (0, 2) [default: 1.0].
     #[arg(long, value_name = "A", help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub admm_relaxation: Option<Real>,

@@ -7,7 +7,7 @@
 
 use super::kernels::Kernel;
 use super::log::{SolveLog, StopReason};
-use super::system::{NormalSystem, Row, Workspace};
+use super::system::{NormalSystem, Workspace};
 use crate::math::{det_sum, Real};
 use crate::raster::Plane;
 
@@ -89,37 +89,25 @@ pub fn objective_of(sys: &NormalSystem, x: &[Plane], ws: &mut Workspace) -> Real
     sys.objective(x, &g)
 }
 
-/// Rows of the blur-gradient system (Eq. 4.15): the plain rows, plus `β`-weighted
-/// rows with kernels `K̄_{f+1,d} − K̄_{f,d}` (Eq. 4.13) and targets `b_{f+1} − b_f`
-/// (Eq. 4.14), for `f = 1 … F−1` (the slices sorted by diopter).
-pub fn blur_gradient_rows<'a>(
-    kernels: &[Vec<Kernel>],
-    targets: &'a [Plane],
-    diffs: &'a [Plane],
-    beta: Real,
-) -> Vec<Row<'a>> {
-    let mut rows: Vec<Row<'a>> = kernels
-        .iter()
-        .zip(targets)
-        .map(|(k, t)| Row {
-            weight: 1.0,
-            kernels: k.clone(),
-            target: t,
-        })
-        .collect();
+/// Rows of the blur-gradient system (Eq. 4.15) as `(weight, kernels)` with the map of
+/// their targets onto the focal slices: the plain rows `(1, K̄_f)` with target `b_f`, then
+/// `(β, K̄_{f+1,d} − K̄_{f,d})` (Eq. 4.13) with target `b_{f+1} − b_f` (Eq. 4.14), for
+/// `f = 1 … F−1` (slices sorted by diopter).
+pub type MappedRows = (Vec<(Real, Vec<Kernel>)>, Vec<Vec<(usize, Real)>>);
+
+pub fn blur_gradient_rows(kernels: &[Vec<Kernel>], beta: Real) -> MappedRows {
+    let mut rows: Vec<(Real, Vec<Kernel>)> = kernels.iter().map(|k| (1.0, k.clone())).collect();
+    let mut map: Vec<Vec<(usize, Real)>> = (0..kernels.len()).map(|f| vec![(f, 1.0)]).collect();
     for f in 0..kernels.len().saturating_sub(1) {
         let k = kernels[f + 1]
             .iter()
             .zip(&kernels[f])
             .map(|(a, b)| a.combine(1.0, b, -1.0))
             .collect();
-        rows.push(Row {
-            weight: beta,
-            kernels: k,
-            target: &diffs[f],
-        });
+        rows.push((beta, k));
+        map.push(vec![(f + 1, 1.0), (f, -1.0)]);
     }
-    rows
+    (rows, map)
 }
 
 /// `b_{f+1} − b_f` for consecutive planes.

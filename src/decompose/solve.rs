@@ -63,8 +63,8 @@ impl Default for SolveParams {
             force: false,
             conv: ConvChoice::Auto,
             tolerance: 0.0,
-            admm_rho: 1.0,
-            admm_relaxation: 1.6,
+            admm_rho: 0.03,
+            admm_relaxation: 1.0,
             max_memory_gb: 16.0,
         }
     }
@@ -222,10 +222,10 @@ impl Decomposer {
         match dec.params.solver {
             SolverKind::Jacobi => {
                 if dec.params.blur_gradient_steps > 0 && f > 1 {
-                    let diffs: Vec<Plane> = zeros[..f - 1].to_vec();
-                    let bg_rows =
-                        jacobi::blur_gradient_rows(&kernels, &zeros, &diffs, dec.params.beta);
-                    let bg = NormalSystem::new(&bg_rows, w, h, domain, backend);
+                    let (bg_rows, map) = jacobi::blur_gradient_rows(&kernels, dec.params.beta);
+                    let inputs: Vec<&Plane> = zeros.iter().collect();
+                    let bg =
+                        NormalSystem::new_mapped(&bg_rows, map, &inputs, w, h, domain, backend);
                     // Eq. 4.9 applied to the system of Eq. 4.15, as §4.4.2 prescribes
                     // ("processed similarly"): α = rel / Σ_d(F/λ'_d), λ'_d the centre of C̄'_dd.
                     setup.alpha_blur_gradient =
@@ -296,15 +296,16 @@ impl Decomposer {
                 let prep = t0.elapsed().as_secs_f64();
                 let plain_steps = if let Some(bg) = &self.blur {
                     // Eq. 4.15: the first steps on the blur-gradient system.
-                    let diffs = pad_all(&jacobi::differences(stack), pad);
-                    let mut brefs = refs.clone();
-                    brefs.extend(diffs.iter());
-                    let bg = bg.retarget(&brefs);
+                    let bg = bg.retarget(&refs);
                     let mut bg_log = SolveLog::new("blur-gradient");
                     let steps = p.blur_gradient_steps.min(p.iterations);
                     let a = self.setup.alpha_blur_gradient.expect("set with the system");
                     // Objective of x_0 on the plain system, then the gradient steps.
-                    log.push_objective(jacobi::objective_of(&plain, &x, &mut ws));
+                    let obj0 = match init {
+                        None => plain.half_bb,
+                        Some(_) => jacobi::objective_of(&plain, &x, &mut ws),
+                    };
+                    log.push_objective(obj0);
                     jacobi::iterate(&bg, &mut x, a, steps, 0.0, &mut bg_log, &mut ws);
                     log.step_rms.extend(bg_log.step_rms.iter());
                     log.iterations += bg_log.iterations;

@@ -15,7 +15,7 @@
 use super::conv::conv_accumulate;
 use super::kernels::Kernel;
 use crate::fft2::{good_size, Fft2, OperatorWork, C64};
-use crate::math::{det_sum, dot, Real};
+use crate::math::{det_sum, Real};
 use crate::raster::Plane;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -48,8 +48,8 @@ struct FftData {
     /// `−Ĉ_ij(ω)` (real: kernels are symmetric), packed per frequency:
     /// `neg_c[k·d² + i·d + j]`.
     neg_c: Arc<Vec<Real>>,
-    /// Kernel spectra per row and display, for right-hand sides.
-    k_spec: Arc<Vec<Vec<Vec<Real>>>>,
+    /// Effective kernel spectra per input image and display, for right-hand sides.
+    in_spec: Arc<Vec<Vec<Vec<Real>>>>,
     r_spec: Vec<Vec<C64>>,
 }
 
@@ -71,9 +71,12 @@ pub struct NormalSystem {
     pub half_bb: Real,
     /// Spatial `C̄_ij` (direct backend only).
     c_direct: Arc<Vec<Kernel>>,
-    /// Kernels per row and display (for new right-hand sides).
-    row_kernels: Arc<Vec<Vec<Kernel>>>,
+    /// How each row's target is made from the input images: `(input, coefficient)`.
+    map: Arc<Vec<Vec<(usize, Real)>>>,
     row_weights: Vec<Real>,
+    /// Effective kernels per input image and display: `Σ_rows w·coef·K_row,d`, so that
+    /// `r̄_d = Σ_inputs K^in_{i,d} ∗ input_i` needs one transform per input.
+    input_kernels: Arc<Vec<Vec<Kernel>>>,
     fft: Option<FftData>,
 }
 
@@ -118,7 +121,54 @@ impl NormalSystem {
         domain: Domain,
         backend: Backend,
     ) -> Self {
-        let d = rows[0].kernels.len();
+        let map = (0..rows.len()).map(|i| vec![(i, 1.0)]).collect();
+        let targets: Vec<&Plane> = rows.iter().map(|r| r.target).collect();
+        let rows: Vec<(Real, Vec<Kernel>)> =
+            rows.iter().map(|r| (r.weight, r.kernels.clone())).collect();
+        Self::new_mapped(&rows, map, &targets, width, height, domain, backend)
+    }
+
+    /// Build a system whose row targets are linear combinations of input images:
+    /// row `k`'s target is `Σ_(i, c) ∈ map[k] c·inputs[i]` (e.g. the blur-gradient rows
+    /// `b_{f+1} − b_f` of Eq. 4.14). Right-hand sides then cost one transform per input.
+    pub fn new_mapped(
+        rows: &[(Real, Vec<Kernel>)],
+        map: Vec<Vec<(usize, Real)>>,
+        inputs: &[&Plane],
+        width: usize,
+        height: usize,
+        domain: Domain,
+        backend: Backend,
+    ) -> Self {
+        assert_eq!(rows.len(), map.len());
+        let d = rows[0].1.len();
+        let rows: Vec<Row<'_>> = rows
+            .iter()
+            .map(|(w, k)| Row {
+                weight: *w,
+                kernels: k.clone(),
+                target: inputs[0],
+            })
+            .collect();
+        let rows = &rows[..];
+        let mut input_kernels: Vec<Vec<Kernel>> = (0..inputs.len())
+            .map(|_| {
+                (0..d)
+                    .map(|_| Kernel {
+                        radius: 0,
+                        data: vec![0.0],
+                    })
+                    .collect()
+            })
+            .collect();
+        for (row, m) in rows.iter().zip(&map) {
+            for &(i, c) in m {
+                for dd in 0..d {
+                    input_kernels[i][dd] =
+                        input_kernels[i][dd].combine(1.0, &row.kernels[dd], row.weight * c);
+                }
+            }
+        }
         let mut lambda = vec![0.0; d];
         let mut mass = vec![0.0; d * d];
         for row in rows {
@@ -143,8 +193,9 @@ impl NormalSystem {
             r: Vec::new(),
             half_bb: 0.0,
             c_direct: Arc::new(Vec::new()),
-            row_kernels: Arc::new(rows.iter().map(|r| r.kernels.clone()).collect()),
+            map: Arc::new(map),
             row_weights: rows.iter().map(|r| r.weight).collect(),
+            input_kernels: Arc::new(input_kernels),
             fft: None,
         };
         match backend {
@@ -204,21 +255,26 @@ impl NormalSystem {
                         }
                     }
                 });
+                let in_spec: Vec<Vec<Vec<Real>>> = sys
+                    .input_kernels
+                    .iter()
+                    .map(|ks| ks.iter().map(|k| plan.kernel_spectrum(k)).collect())
+                    .collect();
                 sys.fft = Some(FftData {
                     plan: Arc::new(plan),
                     neg_c: Arc::new(neg_c),
-                    k_spec: Arc::new(k_spec),
+                    in_spec: Arc::new(in_spec),
                     r_spec: Vec::new(),
                 });
             }
         }
-        let targets: Vec<&Plane> = rows.iter().map(|r| r.target).collect();
-        sys.set_targets(&targets);
+        sys.set_targets(inputs);
         sys
     }
 
-    /// The same operator `C̄` with new targets (one per row, in the original row
-    /// order): only `r̄` and `½‖b‖²` are recomputed. Used per colour channel.
+    /// The same operator `C̄` with new input images (one per row for [`new`](Self::new),
+    /// the inputs of the map for [`new_mapped`](Self::new_mapped)): only `r̄` and
+    /// `½‖b‖²` are recomputed. Used per colour channel.
     pub fn retarget(&self, targets: &[&Plane]) -> NormalSystem {
         let mut sys = NormalSystem {
             displays: self.displays,
@@ -231,12 +287,13 @@ impl NormalSystem {
             r: Vec::new(),
             half_bb: 0.0,
             c_direct: self.c_direct.clone(),
-            row_kernels: self.row_kernels.clone(),
+            map: self.map.clone(),
             row_weights: self.row_weights.clone(),
+            input_kernels: self.input_kernels.clone(),
             fft: self.fft.as_ref().map(|f| FftData {
                 plan: f.plan.clone(),
                 neg_c: f.neg_c.clone(),
-                k_spec: f.k_spec.clone(),
+                in_spec: f.in_spec.clone(),
                 r_spec: Vec::new(),
             }),
         };
@@ -244,28 +301,36 @@ impl NormalSystem {
         sys
     }
 
-    fn set_targets(&mut self, targets: &[&Plane]) {
-        assert_eq!(targets.len(), self.row_weights.len());
+    fn set_targets(&mut self, inputs: &[&Plane]) {
+        assert_eq!(inputs.len(), self.input_kernels.len());
         let d = self.displays;
         let (width, height) = (self.width, self.height);
         let (tx, ty) = match self.domain {
             Domain::Padded { pad } => (pad, pad),
             Domain::Periodic => (0, 0),
         };
-        self.half_bb = targets
+        // ½ Σ_rows w‖target‖², each target formed from its inputs.
+        self.half_bb = self
+            .map
             .iter()
             .zip(&self.row_weights)
-            .map(|(t, w)| 0.5 * w * dot(&t.data, &t.data))
+            .map(|(m, w)| {
+                let n = inputs[0].len();
+                0.5 * w
+                    * det_sum(n, |k| {
+                        let v: Real = m.iter().map(|&(i, c)| c * inputs[i].data[k]).sum();
+                        v * v
+                    })
+            })
             .sum();
         match &mut self.fft {
             None => {
-                let rk = &self.row_kernels;
-                let rw = &self.row_weights;
+                let ik = &self.input_kernels;
                 self.r = (0..d)
-                    .map(|i| {
+                    .map(|dd| {
                         let mut out = Plane::zeros(width, height);
-                        for ((t, ks), w) in targets.iter().zip(rk.iter()).zip(rw) {
-                            conv_accumulate(t, tx, ty, &ks[i], *w, &mut out);
+                        for (t, ks) in inputs.iter().zip(ik.iter()) {
+                            conv_accumulate(t, tx, ty, &ks[dd], 1.0, &mut out);
                         }
                         out
                     })
@@ -275,16 +340,18 @@ impl NormalSystem {
                 let plan = &f.plan;
                 let mut r_spec = vec![plan.zero_spectrum(); d];
                 let mut b_spec = plan.zero_spectrum();
-                for ((t, ks), &w) in targets.iter().zip(f.k_spec.iter()).zip(&self.row_weights) {
+                for (t, ks) in inputs.iter().zip(f.in_spec.iter()) {
                     plan.forward(t, tx as isize, ty as isize, &mut b_spec);
-                    for i in 0..d {
-                        r_spec[i]
-                            .par_iter_mut()
-                            .zip(b_spec.par_iter().zip(ks[i].par_iter()))
-                            .for_each(|(a, (b, k))| *a += b * (w * k));
-                    }
+                    let b_spec = &b_spec;
+                    r_spec.par_iter_mut().enumerate().for_each(|(dd, rs)| {
+                        for ((a, b), k) in rs.iter_mut().zip(b_spec.iter()).zip(ks[dd].iter()) {
+                            *a += b * k;
+                        }
+                    });
                 }
-                let r: Vec<Plane> = r_spec
+                // r̄ on the domain (for the objective). The torus spectrum is used as is:
+                // residuals are only read on the domain, where it is exact.
+                self.r = r_spec
                     .iter()
                     .map(|s| {
                         let mut tmp = s.clone();
@@ -293,11 +360,6 @@ impl NormalSystem {
                         out
                     })
                     .collect();
-                // Re-derive r̂ from r restricted to the domain, so r̄ − C̄x is exact there.
-                for (spec, plane) in r_spec.iter_mut().zip(&r) {
-                    plan.forward(plane, 0, 0, spec);
-                }
-                self.r = r;
                 f.r_spec = r_spec;
             }
         }
