@@ -134,7 +134,7 @@ pub struct TimingRow {
     /// Per-channel right-hand side and padding (median).
     pub rhs_precompute_s: Real,
     /// Fixed cost inside the iterate time of one solve, `median t(n) − n · per_iteration`
-    /// (Jacobi: the blur-gradient right-hand side and two extra objective evaluations).
+    /// (Jacobi: the blur-gradient retarget and the final objective evaluation).
     pub fixed_s: Real,
     /// Median over repeats of `(t(2n) − t(n)) / n`, `t` the iterate time, `n = timed_iterations`.
     pub per_iteration_s: Real,
@@ -542,7 +542,7 @@ fn is_linear(entry: &Entry) -> bool {
 
 /// One timing sample of `entry`: runs at `n` and `2n` iterations. The per-iteration
 /// time is the slope, which excludes fixed costs inside the iterate time (Jacobi's
-/// blur-gradient right-hand side, its initial and final objective evaluations).
+/// blur-gradient retarget and its final objective evaluation).
 fn sample(entry: &mut Entry, p: &Problem, n1: usize, out: &mut Samples) -> anyhow::Result<()> {
     let a = entry.runner.run(p, n1)?;
     out.rhs.push(a.log.precompute_s);
@@ -590,7 +590,10 @@ fn time_all(entries: &mut [Entry], p: &Problem, plan: &Plan) -> anyhow::Result<V
     for (e, s) in entries.iter().zip(&samples) {
         let linear = is_linear(e);
         let n1 = iters(e);
-        let per = median(&s.slope).max(1e-12);
+        // A slope swamped by noise (≤ 0, or implausibly below t(n)/n) falls back to t(n)/n.
+        let naive = median(&s.naive);
+        let slope = median(&s.slope);
+        let per = if slope > 0.25 * naive { slope } else { naive }.max(1e-9);
         let fixed = if linear {
             0.0
         } else {
@@ -607,7 +610,7 @@ fn time_all(entries: &mut [Entry], p: &Problem, plan: &Plan) -> anyhow::Result<V
             per_iteration_s: per,
             per_iteration_min_s: s.slope.iter().cloned().fold(Real::INFINITY, Real::min),
             per_iteration_max_s: s.slope.iter().cloned().fold(0.0, Real::max),
-            per_iteration_naive_s: median(&s.naive),
+            per_iteration_naive_s: naive,
             timed_iterations: if linear { 0 } else { n1 },
             repeats: plan.repeats,
             note: e.note.clone(),
@@ -965,6 +968,9 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         ));
     }
 
+    // Safety cap on iteration counts derived from timings (a wildly wrong timing
+    // must not start billions of iterations).
+    let cap = 4 * plan.counts.last().copied().unwrap_or(1024);
     // 5. Equal time at the budget (iterations only; precompute excluded).
     let mut rows = Vec::new();
     for label in [
@@ -977,9 +983,11 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         "admm-tuned",
     ] {
         let t = t_of(label).clone();
-        let n = (plan.budget_s / t.per_iteration_s).floor() as usize;
-        let n_rhs = ((plan.budget_s - t.rhs_precompute_s - t.fixed_s).max(0.0) / t.per_iteration_s)
-            .floor() as usize;
+        let n = ((plan.budget_s / t.per_iteration_s).floor() as usize).min(cap);
+        let n_rhs = (((plan.budget_s - t.rhs_precompute_s - t.fixed_s).max(0.0)
+            / t.per_iteration_s)
+            .floor() as usize)
+            .min(cap);
         let at = |b: &mut Bench, n: usize| -> anyhow::Result<Option<Real>> {
             Ok(if n == 0 {
                 None
@@ -1022,7 +1030,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         "admm-tuned",
     ] {
         let per = t_of(label).per_iteration_s;
-        let n = (jacobi8_seconds * (1.0 + 1e-9) / per).floor() as usize;
+        let n = ((jacobi8_seconds * (1.0 + 1e-9) / per).floor() as usize).min(cap);
         let r = bench.rmse_at(label, n)?.0;
         srows.push(StretchRow {
             solver: label.to_string(),
@@ -1204,12 +1212,15 @@ fn observations(r: &BenchReport) -> Vec<String> {
     if let Some(t) = r.timing.iter().find(|t| t.solver == "jacobi") {
         if t.fixed_s > 2.0 * t.per_iteration_s {
             o.push(format!(
-                "Jacobi with blur gradient has a fixed cost of {} per solve (≈{:.0} iterations): `solve_channel` builds the \
-                 blur-gradient right-hand side (F + F−1 = {} rows, one FFT each) inside the timed iterations. Reusing the \
-                 stack's spectra for the difference rows would remove most of it.",
+                "Jacobi with blur gradient has a fixed cost of {} per solve (≈{:.0} iterations; without: {}): \
+                 `solve_channel` retargets the blur-gradient system after its precompute timer, so it counts as \
+                 iteration time.",
                 ms(t.fixed_s),
                 t.fixed_s / t.per_iteration_s,
-                2 * r.config.focal.len() - 1
+                r.timing
+                    .iter()
+                    .find(|t| t.solver == "jacobi-nobg")
+                    .map_or("–".to_string(), |t| ms(t.fixed_s))
             ));
         }
     }
@@ -1528,8 +1539,8 @@ pub fn markdown(r: &BenchReport) -> String {
     let _ = writeln!(
         s,
         "\nPer iteration = median over {} repeats of (t(2n) − t(n)) / n with n = {} (Jacobi direct: {}), t the \
-         solver's iterate time; fixed cost = t(n) − n · per iteration (Jacobi: the blur-gradient right-hand side and \
-         two extra objective evaluations, timed inside the iterations by `solve_channel`); t(n)/n is the naive \
+         solver's iterate time; fixed cost = t(n) − n · per iteration (Jacobi: the blur-gradient retarget and the \
+         final objective evaluation, timed inside the iterations by `solve_channel`); t(n)/n is the naive \
          per-iteration time. Curve times are rhs + fixed + iterations × per iteration; equal-time budgets count \
          iterations only, as the thesis does.\n",
         c.repeats,

@@ -281,11 +281,18 @@ impl Decomposer {
                 log.alpha_hat = Some(self.setup.alpha_hat);
                 let padded = pad_all(stack, pad);
                 let refs: Vec<&Plane> = padded.iter().collect();
-                let plain = self
-                    .plain
+                let base = self.plain.as_ref().expect("built for jacobi");
+                // One transform per slice, shared by the plain and blur-gradient systems.
+                let spectra = if self.blur.is_some() {
+                    base.input_spectra(&refs)
+                } else {
+                    None
+                };
+                let plain = base.retarget_with(&refs, spectra.as_deref());
+                let blur = self
+                    .blur
                     .as_ref()
-                    .expect("built for jacobi")
-                    .retarget(&refs);
+                    .map(|bg| bg.retarget_with(&refs, spectra.as_deref()));
                 let mut x: Vec<Plane> = match init {
                     Some(x0) => x0.to_vec(),
                     None => (0..self.geom.displays.len())
@@ -294,9 +301,8 @@ impl Decomposer {
                 };
                 let mut ws = Workspace::default();
                 let prep = t0.elapsed().as_secs_f64();
-                let plain_steps = if let Some(bg) = &self.blur {
+                let plain_steps = if let Some(bg) = &blur {
                     // Eq. 4.15: the first steps on the blur-gradient system.
-                    let bg = bg.retarget(&refs);
                     let mut bg_log = SolveLog::new("blur-gradient");
                     let steps = p.blur_gradient_steps.min(p.iterations);
                     let a = self.setup.alpha_blur_gradient.expect("set with the system");

@@ -276,6 +276,31 @@ impl NormalSystem {
     /// the inputs of the map for [`new_mapped`](Self::new_mapped)): only `r̄` and
     /// `½‖b‖²` are recomputed. Used per colour channel.
     pub fn retarget(&self, targets: &[&Plane]) -> NormalSystem {
+        self.retarget_with(targets, None)
+    }
+
+    /// Spectra of input images on this system's torus (FFT backend), to share between
+    /// systems with the same torus and inputs (the plain and blur-gradient systems).
+    pub fn input_spectra(&self, inputs: &[&Plane]) -> Option<Vec<Vec<C64>>> {
+        let (tx, ty) = match self.domain {
+            Domain::Padded { pad } => (pad, pad),
+            Domain::Periodic => (0, 0),
+        };
+        self.fft.as_ref().map(|f| {
+            inputs
+                .iter()
+                .map(|t| {
+                    let mut spec = f.plan.zero_spectrum();
+                    f.plan.forward(t, tx as isize, ty as isize, &mut spec);
+                    spec
+                })
+                .collect()
+        })
+    }
+
+    /// [`retarget`](Self::retarget) with the inputs' spectra already computed
+    /// (from [`input_spectra`](Self::input_spectra) of a system on the same torus).
+    pub fn retarget_with(&self, targets: &[&Plane], spectra: Option<&[Vec<C64>]>) -> NormalSystem {
         let mut sys = NormalSystem {
             displays: self.displays,
             width: self.width,
@@ -297,11 +322,15 @@ impl NormalSystem {
                 r_spec: Vec::new(),
             }),
         };
-        sys.set_targets(targets);
+        sys.set_targets_with(targets, spectra);
         sys
     }
 
     fn set_targets(&mut self, inputs: &[&Plane]) {
+        self.set_targets_with(inputs, None)
+    }
+
+    fn set_targets_with(&mut self, inputs: &[&Plane], spectra: Option<&[Vec<C64>]>) {
         assert_eq!(inputs.len(), self.input_kernels.len());
         let d = self.displays;
         let (width, height) = (self.width, self.height);
@@ -340,9 +369,14 @@ impl NormalSystem {
                 let plan = &f.plan;
                 let mut r_spec = vec![plan.zero_spectrum(); d];
                 let mut b_spec = plan.zero_spectrum();
-                for (t, ks) in inputs.iter().zip(f.in_spec.iter()) {
-                    plan.forward(t, tx as isize, ty as isize, &mut b_spec);
-                    let b_spec = &b_spec;
+                for (i, (t, ks)) in inputs.iter().zip(f.in_spec.iter()).enumerate() {
+                    let b_spec: &[C64] = match spectra {
+                        Some(s) => &s[i],
+                        None => {
+                            plan.forward(t, tx as isize, ty as isize, &mut b_spec);
+                            &b_spec
+                        }
+                    };
                     r_spec.par_iter_mut().enumerate().for_each(|(dd, rs)| {
                         for ((a, b), k) in rs.iter_mut().zip(b_spec.iter()).zip(ks[dd].iter()) {
                             *a += b * k;

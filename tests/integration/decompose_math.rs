@@ -572,3 +572,23 @@ fn channels_are_solved_independently() {
         assert_eq!(first, fresh);
     }
 }
+
+#[test]
+fn warm_start_continues_from_the_previous_solution() {
+    // Starting from a previous result of the same stack, the first objective is the
+    // previous final one and it keeps decreasing (the --warm-start path for sequences).
+    let mut rng = Lcg(77);
+    let g = geom(24, 24, &[0.6, 1.2, 1.8], 6);
+    let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(24, 24)).collect();
+    let p = SolveParams {
+        blur_gradient_steps: 0,
+        iterations: 10,
+        ..SolveParams::default()
+    };
+    let dec = Decomposer::new(g, p).unwrap();
+    let (x1, log1) = dec.solve_channel(&stack, None, None).unwrap();
+    let (_, log2) = dec.solve_channel(&stack, None, Some(&x1)).unwrap();
+    let last = *log1.objective.last().unwrap();
+    assert!((log2.objective[0] - last).abs() < 1e-9 * last);
+    assert!(log2.objective.last().unwrap() < &last);
+}
