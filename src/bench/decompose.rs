@@ -133,8 +133,8 @@ pub struct TimingRow {
     pub operator_precompute_s: Real,
     /// Per-channel right-hand side and padding (median).
     pub rhs_precompute_s: Real,
-    /// Fixed cost inside the iterate time of one solve, `median t(n) − n · per_iteration`
-    /// (Jacobi: the blur-gradient retarget and the final objective evaluation).
+    /// Fixed cost inside the iterate time of one solve, `2 · min t(n) − min t(2n)`
+    /// (buffers, Jacobi's final objective, blur-gradient setup timed as iterations).
     pub fixed_s: Real,
     /// Median over repeats of `(t(2n) − t(n)) / n`, `t` the iterate time, `n = timed_iterations`.
     pub per_iteration_s: Real,
@@ -533,6 +533,7 @@ struct Samples {
     naive: Vec<Real>,
     slope: Vec<Real>,
     t1: Vec<Real>,
+    t2: Vec<Real>,
     rhs: Vec<Real>,
 }
 
@@ -557,6 +558,7 @@ fn sample(entry: &mut Entry, p: &Problem, n1: usize, out: &mut Samples) -> anyho
     let (k1, k2) = (a.log.iterations.max(1), b.log.iterations.max(1));
     out.naive.push(a.log.iterate_s / k1 as Real);
     out.t1.push(a.log.iterate_s);
+    out.t2.push(b.log.iterate_s * k1 as Real * 2.0 / k2 as Real);
     out.slope.push(if k2 > k1 {
         (b.log.iterate_s - a.log.iterate_s) / (k2 - k1) as Real
     } else {
@@ -594,10 +596,13 @@ fn time_all(entries: &mut [Entry], p: &Problem, plan: &Plan) -> anyhow::Result<V
         let naive = median(&s.naive);
         let slope = median(&s.slope);
         let per = if slope > 0.25 * naive { slope } else { naive }.max(1e-9);
+        // Fixed cost from the fastest runs (noise on a shared machine only adds time):
+        // extrapolate min t(n), min t(2n) to zero iterations.
         let fixed = if linear {
             0.0
         } else {
-            (median(&s.t1) - n1 as Real * per).max(0.0)
+            let min = |v: &[Real]| v.iter().cloned().fold(Real::INFINITY, Real::min);
+            (2.0 * min(&s.t1) - min(&s.t2)).max(0.0)
         };
         let (backend, torus) = e.runner.backend();
         rows.push(TimingRow {
@@ -1210,7 +1215,12 @@ fn observations(r: &BenchReport) -> Vec<String> {
         }
     }
     if let Some(t) = r.timing.iter().find(|t| t.solver == "jacobi") {
-        if t.fixed_s > 2.0 * t.per_iteration_s {
+        let plain_fixed = r
+            .timing
+            .iter()
+            .find(|t| t.solver == "jacobi-nobg")
+            .map_or(0.0, |t| t.fixed_s);
+        if t.fixed_s > plain_fixed + 2.0 * t.per_iteration_s {
             o.push(format!(
                 "Jacobi with blur gradient has a fixed cost of {} per solve (≈{:.0} iterations; without: {}): \
                  `solve_channel` retargets the blur-gradient system after its precompute timer, so it counts as \
@@ -1539,8 +1549,8 @@ pub fn markdown(r: &BenchReport) -> String {
     let _ = writeln!(
         s,
         "\nPer iteration = median over {} repeats of (t(2n) − t(n)) / n with n = {} (Jacobi direct: {}), t the \
-         solver's iterate time; fixed cost = t(n) − n · per iteration (Jacobi: the blur-gradient retarget and the \
-         final objective evaluation, timed inside the iterations by `solve_channel`); t(n)/n is the naive \
+         solver's iterate time; fixed cost = 2 · min t(n) − min t(2n), the per-solve work inside the timed \
+         iterations (buffers, Jacobi's final objective, any blur-gradient setup after `solve_channel`'s precompute timer); t(n)/n is the naive \
          per-iteration time. Curve times are rhs + fixed + iterations × per iteration; equal-time budgets count \
          iterations only, as the thesis does.\n",
         c.repeats,

@@ -169,6 +169,10 @@ pub struct Args {
     #[arg(long, value_name = "A", help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub admm_relaxation: Option<Real>,
+    /// ADMM with Nesterov momentum and restarts (fast ADMM, Goldstein et al. 2014).
+    #[arg(long, help_heading = "Solver")]
+    #[serde(skip_serializing_if = "is_false")]
+    pub admm_accelerate: bool,
     /// Start each frame from the previous frame's displays (sequences; fewer iterations needed).
     #[arg(long, help_heading = "Solver")]
     #[serde(skip_serializing_if = "is_false")]

@@ -117,6 +117,25 @@ pub fn solve(
     opt: &AdmmOptions,
     log: &mut SolveLog,
 ) -> Vec<Plane> {
+    solve_with(sys, inv, width, height, opt, false, log)
+}
+
+/// Restart threshold of fast ADMM (Goldstein et al. 2014, Alg. 8).
+const RESTART_ETA: Real = 0.999;
+
+/// ADMM, optionally with Nesterov acceleration and restarts ("fast ADMM with restart",
+/// Goldstein, O'Donoghue, Setzer & Baraniuk 2014): the next step starts from an
+/// extrapolation of the last two `(z, u)`, and falls back to the last accepted iterate
+/// whenever the combined residual `‖u − û‖² + ‖z − ẑ‖²` fails to shrink by `η`.
+pub fn solve_with(
+    sys: &NormalSystem,
+    inv: &[Real],
+    width: usize,
+    height: usize,
+    opt: &AdmmOptions,
+    accelerate: bool,
+    log: &mut SolveLog,
+) -> Vec<Plane> {
     let d = sys.displays;
     let (plan, _, r_spec) = sys.spectra().expect("ADMM needs the FFT backend");
     let (mw, mh) = (sys.width, sys.height);
@@ -137,15 +156,19 @@ pub fn solve(
                 .collect()
         })
         .collect();
-    let mut z: Vec<Plane> = (0..d).map(|_| Plane::zeros(mw, mh)).collect();
-    let mut u = z.clone();
-    let mut x = z.clone();
-    let mut v = z.clone();
+    let zero: Vec<Plane> = (0..d).map(|_| Plane::zeros(mw, mh)).collect();
+    // Accepted iterates (z, u), the points the next step starts from (ẑ, û), new ones.
+    let (mut z, mut u) = (zero.clone(), zero.clone());
+    let (mut zh, mut uh) = (zero.clone(), zero.clone());
+    let (mut zn, mut un) = (zero.clone(), zero.clone());
+    let mut x = zero.clone();
+    let mut v = zero.clone();
     let mut work = OperatorWork::default();
     let mut ws = Workspace::default();
-    let mut g = z.clone();
+    let mut g = zero;
     let a = opt.relaxation;
     let count = (width * height * d) as Real;
+    let (mut momentum, mut c_prev) = (1.0 as Real, Real::INFINITY);
     log.alpha = Some(opt.rho);
     for _ in 0..opt.iterations {
         if opt.track_objective {
@@ -158,43 +181,82 @@ pub fn solve(
         for j in 0..d {
             v[j].data
                 .par_iter_mut()
-                .zip(z[j].data.par_iter().zip(u[j].data.par_iter()))
-                .for_each(|(o, (zz, uu))| {
-                    *o = zz - uu;
-                });
+                .zip(zh[j].data.par_iter().zip(uh[j].data.par_iter()))
+                .for_each(|(o, (zz, uu))| *o = zz - uu);
         }
         let vr: Vec<&Plane> = v.iter().collect();
         plan.apply_operator(&vr, &rho_s, Some(&q), &mut x, &mut work);
-        let mut sq = 0.0;
+        // z⁺ = Π(a·x + (1−a)·ẑ + û), u⁺ = û + a·x + (1−a)·ẑ − z⁺; sums: step, residual.
+        let (mut step_sq, mut comb) = (0.0, 0.0);
         for i in 0..d {
-            let (xi, zi, ui) = (&x[i].data, &mut z[i].data, &mut u[i].data);
-            let parts: Vec<Real> = zi
+            let parts: Vec<(Real, Real)> = zn[i]
+                .data
                 .par_chunks_mut(mw)
-                .zip(ui.par_chunks_mut(mw))
-                .zip(xi.par_chunks(mw))
+                .zip(un[i].data.par_chunks_mut(mw))
+                .zip(x[i].data.par_chunks(mw))
+                .zip(zh[i].data.par_chunks(mw).zip(uh[i].data.par_chunks(mw)))
+                .zip(z[i].data.par_chunks(mw))
                 .enumerate()
-                .map(|(y, ((zr, ur), xr))| {
-                    let mut acc = 0.0;
+                .map(|(y, ((((znr, unr), xr), (zhr, uhr)), zr))| {
+                    let (mut st, mut cb) = (0.0, 0.0);
                     for xx in 0..mw {
-                        let xt = a * xr[xx] + (1.0 - a) * zr[xx];
+                        let xt = a * xr[xx] + (1.0 - a) * zhr[xx];
                         let inside = xx < width && y < height;
                         let znew = if inside {
-                            (xt + ur[xx]).clamp(0.0, 1.0)
+                            (xt + uhr[xx]).clamp(0.0, 1.0)
                         } else {
                             0.0
                         };
-                        ur[xx] += xt - znew;
+                        let unew = uhr[xx] + xt - znew;
                         if inside {
-                            acc += (znew - zr[xx]) * (znew - zr[xx]);
+                            st += (znew - zr[xx]) * (znew - zr[xx]);
                         }
-                        zr[xx] = znew;
+                        cb += (unew - uhr[xx]) * (unew - uhr[xx])
+                            + (znew - zhr[xx]) * (znew - zhr[xx]);
+                        znr[xx] = znew;
+                        unr[xx] = unew;
                     }
-                    acc
+                    (st, cb)
                 })
                 .collect();
-            sq += parts.iter().sum::<Real>();
+            step_sq += parts.iter().map(|p| p.0).sum::<Real>();
+            comb += parts.iter().map(|p| p.1).sum::<Real>();
         }
-        let s = (sq / count).sqrt();
+        if accelerate && comb >= RESTART_ETA * c_prev {
+            // Restart: drop the new iterate, resume plainly from the last accepted one.
+            momentum = 1.0;
+            c_prev /= RESTART_ETA;
+            for i in 0..d {
+                zh[i].data.copy_from_slice(&z[i].data);
+                uh[i].data.copy_from_slice(&u[i].data);
+            }
+        } else {
+            let beta = if accelerate {
+                let next = 0.5 * (1.0 + (1.0 + 4.0 * momentum * momentum).sqrt());
+                let b = (momentum - 1.0) / next;
+                momentum = next;
+                c_prev = comb;
+                b
+            } else {
+                0.0
+            };
+            for i in 0..d {
+                let (zo, uo) = (&z[i].data, &u[i].data);
+                zh[i]
+                    .data
+                    .par_iter_mut()
+                    .zip(zn[i].data.par_iter().zip(zo.par_iter()))
+                    .for_each(|(h, (nw, old))| *h = nw + beta * (nw - old));
+                uh[i]
+                    .data
+                    .par_iter_mut()
+                    .zip(un[i].data.par_iter().zip(uo.par_iter()))
+                    .for_each(|(h, (nw, old))| *h = nw + beta * (nw - old));
+            }
+            std::mem::swap(&mut z, &mut zn);
+            std::mem::swap(&mut u, &mut un);
+        }
+        let s = (step_sq / count).sqrt();
         log.step_rms.push(s);
         log.iterations += 1;
         if s < opt.tolerance {

@@ -67,6 +67,7 @@ pub struct Params {
     pub tolerance: Real,
     pub admm_rho: Real,
     pub admm_relaxation: Real,
+    pub admm_accelerate: bool,
     pub warm_start: bool,
     pub output: Option<String>,
     pub format: OutputFormat,
@@ -112,6 +113,7 @@ impl Default for Params {
             tolerance: s.tolerance,
             admm_rho: s.admm_rho,
             admm_relaxation: s.admm_relaxation,
+            admm_accelerate: s.admm_accelerate,
             warm_start: false,
             output: None,
             format: OutputFormat::Png,
@@ -143,6 +145,7 @@ impl Params {
             tolerance: self.tolerance,
             admm_rho: self.admm_rho,
             admm_relaxation: self.admm_relaxation,
+            admm_accelerate: self.admm_accelerate,
             max_memory_gb: self.max_memory_gb,
         }
     }

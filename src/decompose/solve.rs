@@ -48,6 +48,8 @@ pub struct SolveParams {
     pub tolerance: Real,
     pub admm_rho: Real,
     pub admm_relaxation: Real,
+    /// Fast ADMM with restart (Nesterov momentum on `(z, u)`).
+    pub admm_accelerate: bool,
     pub max_memory_gb: Real,
 }
 
@@ -65,6 +67,7 @@ impl Default for SolveParams {
             tolerance: 0.0,
             admm_rho: 0.03,
             admm_relaxation: 1.0,
+            admm_accelerate: false,
             max_memory_gb: 16.0,
         }
     }
@@ -363,7 +366,7 @@ impl Decomposer {
                     tolerance: p.tolerance,
                     track_objective: true,
                 };
-                let x = admm::solve(&sys, inv, w, h, &opt, &mut log);
+                let x = admm::solve_with(&sys, inv, w, h, &opt, p.admm_accelerate, &mut log);
                 log.precompute_s = prep;
                 log.iterate_s = t0.elapsed().as_secs_f64() - prep;
                 Ok((x, log))

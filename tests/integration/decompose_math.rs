@@ -484,6 +484,17 @@ fn admm_and_jacobi_reach_the_same_constrained_optimum() {
     let (xa, fa) = run(SolverKind::Admm, 600);
     let (xj, fj) = run(SolverKind::Jacobi, 6000);
     assert!((fa - fj).abs() < 1e-6 * fj, "ADMM {fa} vs Jacobi {fj}");
+    // Fast ADMM with restarts reaches the same optimum.
+    let p = SolveParams {
+        admm_accelerate: true,
+        ..params(SolverKind::Admm, 600)
+    };
+    let (_, log) = Decomposer::new(g.clone(), p)
+        .unwrap()
+        .solve_channel(&stack, None, None)
+        .unwrap();
+    let ff = *log.objective.last().unwrap();
+    assert!((ff - fj).abs() < 1e-6 * fj, "fast ADMM {ff} vs Jacobi {fj}");
     assert!(xa
         .iter()
         .flat_map(|p| &p.data)
