@@ -315,7 +315,7 @@ impl Decomposer {
                         Some(_) => jacobi::objective_of(&plain, &x, &mut ws),
                     };
                     log.push_objective(obj0);
-                    jacobi::iterate(&bg, &mut x, a, steps, 0.0, &mut bg_log, &mut ws);
+                    jacobi::iterate(bg, &mut x, a, steps, 0.0, &mut bg_log, &mut ws);
                     log.step_rms.extend(bg_log.step_rms.iter());
                     log.iterations += bg_log.iterations;
                     // The plain objective of later iterates is logged by iterate(); the
