@@ -104,7 +104,8 @@ pub struct AdmmOptions {
     pub relaxation: Real,
     pub iterations: usize,
     pub tolerance: Real,
-    /// Record the objective of every iterate (one extra `C̄z` per iteration).
+    /// Record the objective of every iterate (one extra `C̄z` per iteration, which more
+    /// than doubles the cost); otherwise only of the first (`x = 0`) and the last.
     pub track_objective: bool,
 }
 
@@ -170,6 +171,9 @@ pub fn solve_with(
     let count = (width * height * d) as Real;
     let (mut momentum, mut c_prev) = (1.0 as Real, Real::INFINITY);
     log.alpha = Some(opt.rho);
+    if !opt.track_objective {
+        log.push_objective(sys.half_bb);
+    }
     for _ in 0..opt.iterations {
         if opt.track_objective {
             sys.residual(&z, &mut g, &mut ws);
@@ -264,9 +268,11 @@ pub fn solve_with(
             break;
         }
     }
-    if opt.track_objective {
+    if log.stop_reason != StopReason::Diverged {
         sys.residual(&z, &mut g, &mut ws);
-        log.push_objective(sys.objective(&z, &g));
+        if log.push_objective(sys.objective(&z, &g)) {
+            log.stop_reason = StopReason::Diverged;
+        }
     }
     z.iter().map(|p| p.crop(0, 0, width, height)).collect()
 }

@@ -364,7 +364,10 @@ impl Decomposer {
                     relaxation: p.admm_relaxation,
                     iterations: p.iterations,
                     tolerance: p.tolerance,
-                    track_objective: true,
+                    // The per-iteration curve of ADMM is its step; the objective is
+                    // recorded for the first and last iterate only (tracking it every
+                    // iteration would cost 2.5× per iteration, see BENCHMARKS.md).
+                    track_objective: false,
                 };
                 let x = admm::solve_with(&sys, inv, w, h, &opt, p.admm_accelerate, &mut log);
                 log.precompute_s = prep;
