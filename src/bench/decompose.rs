@@ -531,6 +531,8 @@ impl<'a> Bench<'a> {
 #[derive(Default)]
 struct Samples {
     naive: Vec<Real>,
+    /// `t(2n)/(2n)`: fixed costs amortised over 2n iterations (conservative).
+    naive2: Vec<Real>,
     slope: Vec<Real>,
     t1: Vec<Real>,
     t2: Vec<Real>,
@@ -549,6 +551,7 @@ fn sample(entry: &mut Entry, p: &Problem, n1: usize, out: &mut Samples) -> anyho
     out.rhs.push(a.log.precompute_s);
     if is_linear(entry) {
         out.naive.push(a.log.iterate_s);
+        out.naive2.push(a.log.iterate_s);
         out.slope.push(a.log.iterate_s);
         out.t1.push(a.log.iterate_s);
         return Ok(());
@@ -557,6 +560,7 @@ fn sample(entry: &mut Entry, p: &Problem, n1: usize, out: &mut Samples) -> anyho
     out.rhs.push(b.log.precompute_s);
     let (k1, k2) = (a.log.iterations.max(1), b.log.iterations.max(1));
     out.naive.push(a.log.iterate_s / k1 as Real);
+    out.naive2.push(b.log.iterate_s / k2 as Real);
     out.t1.push(a.log.iterate_s);
     out.t2.push(b.log.iterate_s * k1 as Real * 2.0 / k2 as Real);
     out.slope.push(if k2 > k1 {
@@ -592,16 +596,17 @@ fn time_all(entries: &mut [Entry], p: &Problem, plan: &Plan) -> anyhow::Result<V
     for (e, s) in entries.iter().zip(&samples) {
         let linear = is_linear(e);
         let n1 = iters(e);
-        // A slope swamped by noise (≤ 0, or implausibly below t(n)/n) falls back to t(n)/n.
+        // On a shared VM noise only adds time, and the slope t(2n) − t(n) amplifies it;
+        // the per-iteration time is the fastest t(2n)/(2n) over the repeats (fixed costs
+        // amortised over 2n iterations, so it errs on the slow side).
         let naive = median(&s.naive);
-        let slope = median(&s.slope);
-        let per = if slope > 0.25 * naive { slope } else { naive }.max(1e-9);
+        let min = |v: &[Real]| v.iter().cloned().fold(Real::INFINITY, Real::min);
+        let per = min(&s.naive2).max(1e-9);
         // Fixed cost from the fastest runs (noise on a shared machine only adds time):
         // extrapolate min t(n), min t(2n) to zero iterations.
         let fixed = if linear {
             0.0
         } else {
-            let min = |v: &[Real]| v.iter().cloned().fold(Real::INFINITY, Real::min);
             (2.0 * min(&s.t1) - min(&s.t2)).max(0.0)
         };
         let (backend, torus) = e.runner.backend();
@@ -613,8 +618,8 @@ fn time_all(entries: &mut [Entry], p: &Problem, plan: &Plan) -> anyhow::Result<V
             rhs_precompute_s: median(&s.rhs),
             fixed_s: fixed,
             per_iteration_s: per,
-            per_iteration_min_s: s.slope.iter().cloned().fold(Real::INFINITY, Real::min),
-            per_iteration_max_s: s.slope.iter().cloned().fold(0.0, Real::max),
+            per_iteration_min_s: min(&s.naive2),
+            per_iteration_max_s: s.naive2.iter().cloned().fold(0.0, Real::max),
             per_iteration_naive_s: naive,
             timed_iterations: if linear { 0 } else { n1 },
             repeats: plan.repeats,
@@ -700,7 +705,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
             "admm",
             "admm",
             format!(
-                "as is (objective tracked), ρ = {}·F, relaxation {}",
+                "through Decomposer (objective of first and last iterate), ρ = {}·F, relaxation {}",
                 defaults.admm_rho, defaults.admm_relaxation
             ),
             solver_params(SolverKind::Admm),
@@ -955,7 +960,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         "admm-tuned",
     ] {
         let t = t_of(label);
-        let (rhs, per) = (t.rhs_precompute_s + t.fixed_s, t.per_iteration_s);
+        let (rhs, per) = (t.rhs_precompute_s, t.per_iteration_s);
         for &n in &plan.counts {
             let (r, wall, _) = bench.rmse_at(label, n)?;
             curves.push(CurvePoint {
@@ -1387,7 +1392,7 @@ pub fn error_plot(r: &BenchReport) -> LinePlot {
             "decompose: error vs time ({}x{}, green channel, D=3, F=12, {} threads)",
             r.config.size, r.config.size, r.machine.rayon_threads
         ),
-        "seconds per channel (rhs precompute + fixed cost + iterations x median time per iteration)",
+        "seconds per channel (rhs precompute + iterations x time per iteration)",
         "mean RMSE over 23 depths",
     );
     p.log_x = true;
@@ -1402,10 +1407,10 @@ pub fn error_plot(r: &BenchReport) -> LinePlot {
             false,
         ),
         ("narain", "narain", 2, Marker::Triangle, false),
-        ("admm", "admm (as is)", 3, Marker::Diamond, false),
+        ("admm", "admm (Decomposer)", 3, Marker::Diamond, false),
         (
             "admm-untracked",
-            "admm (no objective tracking)",
+            "admm (admm::solve directly)",
             4,
             Marker::Diamond,
             true,
@@ -1509,7 +1514,7 @@ pub fn markdown(r: &BenchReport) -> String {
     let _ = writeln!(s, "#### Timing\n");
     let _ = writeln!(
         s,
-        "| solver | backend | operator precompute | rhs precompute / channel | fixed cost / solve | per iteration (median) | min – max | t(n)/n | setting |"
+        "| solver | backend | operator precompute | rhs precompute / channel | fixed cost / solve | per iteration (fastest) | min – max | t(n)/n | setting |"
     );
     let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---|");
     for t in &r.timing {
@@ -1548,11 +1553,11 @@ pub fn markdown(r: &BenchReport) -> String {
     }
     let _ = writeln!(
         s,
-        "\nPer iteration = median over {} repeats of (t(2n) − t(n)) / n with n = {} (Jacobi direct: {}), t the \
-         solver's iterate time; fixed cost = 2 · min t(n) − min t(2n), the per-solve work inside the timed \
-         iterations (buffers, Jacobi's final objective, any blur-gradient setup after `solve_channel`'s precompute timer); t(n)/n is the naive \
-         per-iteration time. Curve times are rhs + fixed + iterations × per iteration; equal-time budgets count \
-         iterations only, as the thesis does.\n",
+        "\nPer iteration = the fastest of {} repeats of t(2n) / 2n with n = {} (Jacobi direct: {}), t the \
+         solver's iterate time (on this shared VM noise only adds time; fixed per-solve costs such as the final \
+         objective are amortised over the 2n iterations); min – max over the repeats; t(n)/n is the median naive \
+         time at n; fixed cost = 2 · min t(n) − min t(2n) (a noisy estimate). Curve times are rhs + iterations × \
+         per iteration; equal-time budgets count iterations only, as the thesis does.\n",
         c.repeats,
         c.timing_iterations,
         c.direct_timing_iterations
@@ -1651,7 +1656,7 @@ pub fn markdown(r: &BenchReport) -> String {
     ];
     let _ = writeln!(
         s,
-        "| iterations | jacobi + blur gradient | jacobi, no blur gradient | narain | admm (as is) | admm (untracked time) | admm, tuned ρ (untracked time) |"
+        "| iterations | jacobi + blur gradient | jacobi, no blur gradient | narain | admm (Decomposer) | admm (admm::solve) | admm, tuned ρ (untracked time) |"
     );
     let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|");
     for &n in &c.iteration_counts {
