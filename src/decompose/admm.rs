@@ -13,7 +13,9 @@
 
 use super::geometry::Geometry;
 use super::log::{SolveLog, StopReason};
-use super::system::{torus_size, Backend, Domain, NormalSystem, Row, Workspace};
+use super::system::{
+    periodic_focal_system, retarget_periodic, torus_size, NormalSystem, Workspace,
+};
 use crate::fft2::{OperatorWork, C64};
 use crate::math::Real;
 use crate::raster::Plane;
@@ -31,27 +33,12 @@ pub fn embed(b: &Plane, mw: usize, mh: usize) -> Plane {
 /// Operator on the torus for `geom` (the stack only sets `r̄`; zeros are fine).
 pub fn system(geom: &Geometry, stack: &[Plane]) -> NormalSystem {
     let (mw, mh) = torus_size(geom.width, geom.height, geom.pad());
-    let targets: Vec<Plane> = stack.iter().map(|b| embed(b, mw, mh)).collect();
-    let rows: Vec<Row> = geom
-        .focal
-        .iter()
-        .zip(&targets)
-        .map(|(&f, t)| Row {
-            weight: 1.0,
-            kernels: geom.kernels_at(f),
-            target: t,
-        })
-        .collect();
-    NormalSystem::new(&rows, mw, mh, Domain::Periodic, Backend::Fft)
+    periodic_focal_system(geom, stack, mw, mh, embed)
 }
 
+/// Retarget to a new stack (same geometry).
 pub fn retarget(sys: &NormalSystem, stack: &[Plane]) -> NormalSystem {
-    let targets: Vec<Plane> = stack
-        .iter()
-        .map(|b| embed(b, sys.width, sys.height))
-        .collect();
-    let refs: Vec<&Plane> = targets.iter().collect();
-    sys.retarget(&refs)
+    retarget_periodic(sys, stack, embed)
 }
 
 /// Per-frequency `(Ĉ(ω) + ρI)⁻¹`, `d²` reals per frequency.

@@ -9,7 +9,7 @@
 
 use super::geometry::Geometry;
 use super::log::{SolveLog, StopReason};
-use super::system::{Backend, Domain, NormalSystem, Row, Workspace};
+use super::system::{periodic_focal_system, retarget_periodic, NormalSystem, Workspace};
 use crate::fft2::good_size;
 use crate::math::Real;
 use crate::raster::Plane;
@@ -58,28 +58,12 @@ pub fn torus(geom: &Geometry) -> (usize, usize) {
 /// The operator for the baseline (built once per geometry).
 pub fn system(geom: &Geometry, stack: &[Plane]) -> NormalSystem {
     let (mw, mh) = torus(geom);
-    let targets: Vec<Plane> = stack.iter().map(|b| extend_periodic(b, mw, mh)).collect();
-    let rows: Vec<Row> = geom
-        .focal
-        .iter()
-        .zip(&targets)
-        .map(|(&f, t)| Row {
-            weight: 1.0,
-            kernels: geom.kernels_at(f),
-            target: t,
-        })
-        .collect();
-    NormalSystem::new(&rows, mw, mh, Domain::Periodic, Backend::Fft)
+    periodic_focal_system(geom, stack, mw, mh, extend_periodic)
 }
 
-/// Retarget a baseline system to a new stack (same geometry).
+/// Retarget to a new stack (same geometry).
 pub fn retarget(sys: &NormalSystem, stack: &[Plane]) -> NormalSystem {
-    let targets: Vec<Plane> = stack
-        .iter()
-        .map(|b| extend_periodic(b, sys.width, sys.height))
-        .collect();
-    let refs: Vec<&Plane> = targets.iter().collect();
-    sys.retarget(&refs)
+    retarget_periodic(sys, stack, extend_periodic)
 }
 
 /// Projected gradient `x ← clamp(x + (1/L)(r̄ − C̄x))`, `L` the Lipschitz bound of C̄.

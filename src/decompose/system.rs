@@ -89,6 +89,43 @@ pub struct Workspace {
     op: OperatorWork,
 }
 
+/// A periodic system on an `mw × mh` torus with one row per focal slice of `geom`,
+/// the targets made torus-sized by `extend` (the Narain baseline and ADMM).
+pub fn periodic_focal_system(
+    geom: &super::geometry::Geometry,
+    stack: &[Plane],
+    mw: usize,
+    mh: usize,
+    extend: impl Fn(&Plane, usize, usize) -> Plane,
+) -> NormalSystem {
+    let targets: Vec<Plane> = stack.iter().map(|b| extend(b, mw, mh)).collect();
+    let rows: Vec<Row> = geom
+        .focal
+        .iter()
+        .zip(&targets)
+        .map(|(&f, t)| Row {
+            weight: 1.0,
+            kernels: geom.kernels_at(f),
+            target: t,
+        })
+        .collect();
+    NormalSystem::new(&rows, mw, mh, Domain::Periodic, Backend::Fft)
+}
+
+/// Retarget a periodic system to a new stack, extending it the same way.
+pub fn retarget_periodic(
+    sys: &NormalSystem,
+    stack: &[Plane],
+    extend: impl Fn(&Plane, usize, usize) -> Plane,
+) -> NormalSystem {
+    let targets: Vec<Plane> = stack
+        .iter()
+        .map(|b| extend(b, sys.width, sys.height))
+        .collect();
+    let refs: Vec<&Plane> = targets.iter().collect();
+    sys.retarget(&refs)
+}
+
 /// Torus size for a padded problem: big enough that neither `C̄ ⋆ x` nor `K ⋆ b` wraps
 /// onto the image.
 pub fn torus_size(width: usize, height: usize, pad: usize) -> (usize, usize) {
@@ -402,40 +439,27 @@ impl NormalSystem {
     /// `ρ(Λ⁻¹M)`: an upper bound on the spectral radius of `Λ⁻¹C̄` (Appendix 4.8).
     /// For non-negative, unit-sum kernels it equals `Σ_d F/λ_d` exactly.
     pub fn rho_bound(&self) -> Real {
-        let d = self.displays;
-        let mut v = vec![1.0; d];
-        let mut rho = 0.0;
-        for _ in 0..200 {
-            let mut w = vec![0.0; d];
-            for i in 0..d {
-                for j in 0..d {
-                    w[i] += self.mass[i * d + j] * v[j] / self.lambda[i];
-                }
-            }
-            let norm = w.iter().cloned().fold(0.0, Real::max);
-            rho = norm;
-            v = w.iter().map(|x| x / norm).collect();
-        }
-        rho
+        self.perron_root(|i| 1.0 / self.lambda[i])
     }
 
     /// Largest eigenvalue bound of `C̄` itself (Lipschitz constant of the gradient).
     pub fn lipschitz_bound(&self) -> Real {
+        self.perron_root(|_| 1.0)
+    }
+
+    /// Perron root of the non-negative matrix `diag(s)·M` by power iteration.
+    fn perron_root(&self, s: impl Fn(usize) -> Real) -> Real {
         let d = self.displays;
         let mut v = vec![1.0; d];
-        let mut l = 0.0;
+        let mut root = 0.0;
         for _ in 0..200 {
-            let mut w = vec![0.0; d];
-            for i in 0..d {
-                for j in 0..d {
-                    w[i] += self.mass[i * d + j] * v[j];
-                }
-            }
-            let norm = w.iter().cloned().fold(0.0, Real::max);
-            l = norm;
-            v = w.iter().map(|x| x / norm).collect();
+            let w: Vec<Real> = (0..d)
+                .map(|i| s(i) * (0..d).map(|j| self.mass[i * d + j] * v[j]).sum::<Real>())
+                .collect();
+            root = w.iter().cloned().fold(0.0, Real::max);
+            v = w.iter().map(|x| x / root).collect();
         }
-        l
+        root
     }
 
     /// The FFT plan, `−Ĉ(ω)` packed per frequency (`d²` reals each) and `r̂_d`
