@@ -87,6 +87,12 @@ pub fn run(a: &Args) -> Result<()> {
     if !(a.pupil_mm.is_finite() && a.pupil_mm > 0.0) {
         return Err(usage(format!("--pupil-mm must be > 0, got {}", a.pupil_mm)));
     }
+    if a.max_layers == 0 || a.max_layers > 1024 {
+        return Err(usage(format!(
+            "--max-layers must be in 1..=1024, got {}",
+            a.max_layers
+        )));
+    }
     if !(a.fov_deg > 0.0 && a.fov_deg < 180.0) {
         return Err(usage(format!(
             "--fov-deg must be in (0, 180), got {}",

@@ -244,8 +244,11 @@ impl Params {
         if self.gaze_track.is_some() && (self.eye_offset_mm.is_some() || self.gaze.is_some()) {
             p.push("give either --gaze-track or --eye-offset-mm/--gaze, not both".into());
         }
-        if self.max_layers == 0 {
-            p.push("--max-layers must be at least 1".into());
+        if self.max_layers == 0 || self.max_layers > 1024 {
+            p.push(format!(
+                "--max-layers must be in 1..=1024, got {}",
+                self.max_layers
+            ));
         }
         p
     }

@@ -85,6 +85,9 @@ impl FramePattern {
     }
 }
 
+/// The most frames one range may name (a typo like `0-1000000000` is refused, not allocated).
+pub const MAX_FRAMES: usize = 10_000_000;
+
 /// An inclusive frame range with a step: `a`, `a-b` or `a-b:s`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct FrameRange {
@@ -123,6 +126,12 @@ impl FrameRange {
         let end = b.trim().parse::<i64>().map_err(|_| bad())?;
         if end < start || step < 1 {
             return Err(bad());
+        }
+        let count = (end as i128 - start as i128) / step as i128 + 1;
+        if count > MAX_FRAMES as i128 {
+            return Err(format!(
+                "--frames {s:?}: {count} frames is more than the limit of {MAX_FRAMES}"
+            ));
         }
         Ok(FrameRange { start, end, step })
     }
@@ -179,6 +188,7 @@ mod tests {
             FrameRange::parse("-2-1").unwrap().frames(),
             vec![-2, -1, 0, 1]
         );
+        assert!(FrameRange::parse("0-99999999999").is_err());
         for bad in ["5-1", "1-5:0", "a-b", "1-", ""] {
             assert!(FrameRange::parse(bad).is_err(), "{bad}");
         }
