@@ -1075,3 +1075,49 @@ fn frames_of_a_single_stack_do_not_overwrite_each_other() {
         assert_one_line_error(&r, 2, "--frames");
     }
 }
+
+#[test]
+fn colour_channels_are_solved_independently() {
+    // Changing the green channel of every slice leaves the red and blue displays
+    // bit-for-bit unchanged (SPEC §4: each colour channel is solved independently).
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let rgbd = write_rgbd(dir, "c", W, H, 5);
+    focal_stack(dir, &rgbd, "0.6:1.8:5", "a", &["--format", "exr"]);
+    std::fs::create_dir_all(dir.join("b")).unwrap();
+    let mut rng = Lcg(99);
+    for entry in std::fs::read_dir(dir.join("a")).unwrap() {
+        let p = entry.unwrap().path();
+        let name = p.file_name().unwrap().to_owned();
+        let target = dir.join("b").join(&name);
+        if name.to_string_lossy().starts_with("slice_") {
+            let mut img = iterfx::io::image::read_image(&p).unwrap();
+            img.channels[1] = rng.plane(W, H);
+            write_exr(&target, &img).unwrap();
+        } else {
+            std::fs::copy(&p, &target).unwrap();
+        }
+    }
+    let mut outs = Vec::new();
+    for s in ["a", "b"] {
+        ok(&run(decompose(dir)
+            .args(["-q", "--focal-stack", s, "--format", "exr", "-o"])
+            .arg(format!("out_{s}"))));
+        outs.push(
+            (0..3)
+                .map(|i| {
+                    iterfx::io::image::read_image(&dir.join(format!("out_{s}/display_{i}.exr")))
+                        .unwrap()
+                })
+                .collect::<Vec<Image>>(),
+        );
+    }
+    for (a, b) in outs[0].iter().zip(&outs[1]) {
+        assert_eq!(a.channels[0], b.channels[0]);
+        assert_eq!(a.channels[2], b.channels[2]);
+    }
+    assert!(outs[0]
+        .iter()
+        .zip(&outs[1])
+        .any(|(a, b)| a.channels[1] != b.channels[1]));
+}
