@@ -144,6 +144,9 @@ pub fn solve_with(
                 .collect()
         })
         .collect();
+    if !accelerate {
+        return plain_loop(sys, &rho_s, &q, width, height, opt, log);
+    }
     let zero: Vec<Plane> = (0..d).map(|_| Plane::zeros(mw, mh)).collect();
     // Accepted iterates (z, u), the points the next step starts from (ẑ, û), new ones.
     let (mut z, mut u) = (zero.clone(), zero.clone());
@@ -246,6 +249,89 @@ pub fn solve_with(
             }
             std::mem::swap(&mut z, &mut zn);
             std::mem::swap(&mut u, &mut un);
+        }
+        let s = (step_sq / count).sqrt();
+        log.step_rms.push(s);
+        log.iterations += 1;
+        if s < opt.tolerance {
+            log.stop_reason = StopReason::Converged;
+            break;
+        }
+    }
+    if log.stop_reason != StopReason::Diverged {
+        sys.residual(&z, &mut g, &mut ws);
+        if log.push_objective(sys.objective(&z, &g)) {
+            log.stop_reason = StopReason::Diverged;
+        }
+    }
+    z.iter().map(|p| p.crop(0, 0, width, height)).collect()
+}
+
+/// Plain (relaxed) ADMM, every update in place and fused into one pass per display
+/// that also forms the next `v = z − u`.
+fn plain_loop(
+    sys: &NormalSystem,
+    rho_s: &[Real],
+    q: &[Vec<C64>],
+    width: usize,
+    height: usize,
+    opt: &AdmmOptions,
+    log: &mut SolveLog,
+) -> Vec<Plane> {
+    let d = sys.displays;
+    let (plan, _, _) = sys.spectra().expect("ADMM needs the FFT backend");
+    let (mw, mh) = (sys.width, sys.height);
+    let zero: Vec<Plane> = (0..d).map(|_| Plane::zeros(mw, mh)).collect();
+    let (mut z, mut u, mut v, mut x, mut g) =
+        (zero.clone(), zero.clone(), zero.clone(), zero.clone(), zero);
+    let mut work = OperatorWork::default();
+    let mut ws = Workspace::default();
+    let a = opt.relaxation;
+    let count = (width * height * d) as Real;
+    log.alpha = Some(opt.rho);
+    if !opt.track_objective {
+        log.push_objective(sys.half_bb);
+    }
+    for _ in 0..opt.iterations {
+        if opt.track_objective {
+            sys.residual(&z, &mut g, &mut ws);
+            if log.push_objective(sys.objective(&z, &g)) {
+                log.stop_reason = StopReason::Diverged;
+                break;
+            }
+        }
+        let vr: Vec<&Plane> = v.iter().collect();
+        plan.apply_operator(&vr, rho_s, Some(q), &mut x, &mut work);
+        let mut step_sq = 0.0;
+        for i in 0..d {
+            let parts: Vec<Real> = z[i]
+                .data
+                .par_chunks_mut(mw)
+                .zip(u[i].data.par_chunks_mut(mw))
+                .zip(v[i].data.par_chunks_mut(mw))
+                .zip(x[i].data.par_chunks(mw))
+                .enumerate()
+                .map(|(y, (((zr, ur), vr), xr))| {
+                    let mut st = 0.0;
+                    for xx in 0..mw {
+                        let xt = a * xr[xx] + (1.0 - a) * zr[xx];
+                        let inside = xx < width && y < height;
+                        let znew = if inside {
+                            (xt + ur[xx]).clamp(0.0, 1.0)
+                        } else {
+                            0.0
+                        };
+                        if inside {
+                            st += (znew - zr[xx]) * (znew - zr[xx]);
+                        }
+                        ur[xx] += xt - znew;
+                        zr[xx] = znew;
+                        vr[xx] = znew - ur[xx];
+                    }
+                    st
+                })
+                .collect();
+            step_sq += parts.iter().sum::<Real>();
         }
         let s = (step_sq / count).sqrt();
         log.step_rms.push(s);
