@@ -250,21 +250,11 @@ pub fn solve_with(
             std::mem::swap(&mut z, &mut zn);
             std::mem::swap(&mut u, &mut un);
         }
-        let s = (step_sq / count).sqrt();
-        log.step_rms.push(s);
-        log.iterations += 1;
-        if s < opt.tolerance {
-            log.stop_reason = StopReason::Converged;
+        if log.record_step((step_sq / count).sqrt(), opt.tolerance) {
             break;
         }
     }
-    if log.stop_reason != StopReason::Diverged {
-        sys.residual(&z, &mut g, &mut ws);
-        if log.push_objective(sys.objective(&z, &g)) {
-            log.stop_reason = StopReason::Diverged;
-        }
-    }
-    z.iter().map(|p| p.crop(0, 0, width, height)).collect()
+    finish(sys, &z, &mut g, &mut ws, log, width, height)
 }
 
 /// Plain (relaxed) ADMM, every update in place and fused into one pass per display
@@ -333,17 +323,26 @@ fn plain_loop(
                 .collect();
             step_sq += parts.iter().sum::<Real>();
         }
-        let s = (step_sq / count).sqrt();
-        log.step_rms.push(s);
-        log.iterations += 1;
-        if s < opt.tolerance {
-            log.stop_reason = StopReason::Converged;
+        if log.record_step((step_sq / count).sqrt(), opt.tolerance) {
             break;
         }
     }
+    finish(sys, &z, &mut g, &mut ws, log, width, height)
+}
+
+/// Record the objective of the final iterate and crop it to the image.
+fn finish(
+    sys: &NormalSystem,
+    z: &[Plane],
+    g: &mut [Plane],
+    ws: &mut Workspace,
+    log: &mut SolveLog,
+    width: usize,
+    height: usize,
+) -> Vec<Plane> {
     if log.stop_reason != StopReason::Diverged {
-        sys.residual(&z, &mut g, &mut ws);
-        if log.push_objective(sys.objective(&z, &g)) {
+        sys.residual(z, g, ws);
+        if log.push_objective(sys.objective(z, g)) {
             log.stop_reason = StopReason::Diverged;
         }
     }

@@ -53,11 +53,7 @@ pub fn iterate(
             // Clamp to the display range [0, 1] (Eq. 4.2).
             sq += step_and_clamp(xi, gi, s);
         }
-        let step = (sq / n).sqrt();
-        log.step_rms.push(step);
-        log.iterations += 1;
-        if step < tolerance {
-            log.stop_reason = StopReason::Converged;
+        if log.record_step((sq / n).sqrt(), tolerance) {
             return;
         }
     }

@@ -80,4 +80,16 @@ impl SolveLog {
         }
         diverged
     }
+
+    /// Record one iteration's RMS step; returns true (and marks the solve converged)
+    /// when it fell below `tolerance`.
+    pub fn record_step(&mut self, step: Real, tolerance: Real) -> bool {
+        self.step_rms.push(step);
+        self.iterations += 1;
+        if step < tolerance {
+            self.stop_reason = StopReason::Converged;
+            return true;
+        }
+        false
+    }
 }

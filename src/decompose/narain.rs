@@ -95,11 +95,7 @@ pub fn solve(
         for i in 0..d {
             sq += super::jacobi::step_and_clamp(&mut x[i].data, &g[i].data, step);
         }
-        let s = (sq / n).sqrt();
-        log.step_rms.push(s);
-        log.iterations += 1;
-        if s < tolerance {
-            log.stop_reason = StopReason::Converged;
+        if log.record_step((sq / n).sqrt(), tolerance) {
             break;
         }
     }
