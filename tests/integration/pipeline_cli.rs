@@ -550,3 +550,42 @@ fn thread_count_does_not_change_the_bytes() {
         }
     }
 }
+
+#[test]
+fn documented_help_is_current() {
+    // docs/cli-help.md holds the --help text of every subcommand; regenerate with
+    // `ITERFX_UPDATE_HELP=1 cargo test --release documented_help_is_current`.
+    let mut doc = String::from(
+        "# `iterfx --help`\n\nGenerated from the binary (see tests/integration/pipeline_cli.rs); do not edit.\n",
+    );
+    for sub in [
+        None,
+        Some("decompose"),
+        Some("focal-stack"),
+        Some("demo"),
+        Some("bench"),
+    ] {
+        let mut cmd = crate::util::bin();
+        if let Some(s) = sub {
+            cmd.arg(s);
+        }
+        let r = crate::util::run(cmd.arg("--help").env("COLUMNS", "100"));
+        assert_eq!(r.code, 0);
+        let title = sub
+            .map(|s| format!("iterfx {s}"))
+            .unwrap_or_else(|| "iterfx".into());
+        doc.push_str(&format!(
+            "\n## `{title} --help`\n\n```text\n{}```\n",
+            r.stdout
+        ));
+    }
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/cli-help.md");
+    if std::env::var_os("ITERFX_UPDATE_HELP").is_some() {
+        std::fs::write(&path, &doc).unwrap();
+    }
+    let have = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        have == doc,
+        "docs/cli-help.md is stale: rerun with ITERFX_UPDATE_HELP=1"
+    );
+}
