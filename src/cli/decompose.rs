@@ -666,7 +666,11 @@ pub fn run_params(p: &Params) -> Result<Report> {
             let mut logs = Vec::new();
             let mut displays: Vec<Vec<Plane>> = Vec::new(); // [channel][display]
             for c in 0..nc {
-                bar.set_message(format!("frame {frame}: {:?} channel {}/{nc}", p.solver, c + 1));
+                bar.set_message(format!(
+                    "frame {frame}: {:?} channel {}/{nc}",
+                    p.solver,
+                    c + 1
+                ));
                 let stack: Vec<Plane> = data.slices.iter().map(|s| s[c].clone()).collect();
                 let lin = data.linear.as_ref().map(|(col, d)| (&col[c], d));
                 let init = if p.warm_start {

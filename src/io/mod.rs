@@ -7,6 +7,8 @@
 pub mod atomic;
 pub mod error;
 pub mod image;
+pub mod particles;
+pub mod ply;
 pub mod stack;
 
 pub use error::IoError;
