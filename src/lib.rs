@@ -17,3 +17,4 @@ pub mod math;
 pub mod pipeline;
 pub mod plot;
 pub mod raster;
+pub mod upres;

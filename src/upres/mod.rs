@@ -1,0 +1,7 @@
+//! `iterfx upres`: surface turbulence for particle liquids, thesis chapter 2 (issue 3).
+//!
+//! Landed so far: [`correspondence`] (coarse-particle displacements between frames, the
+//! input of the advection of §2.3.1, Eq. 2.4). The surface, maintenance and wave
+//! stages are not implemented yet.
+
+pub mod correspondence;
