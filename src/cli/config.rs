@@ -46,11 +46,3 @@ where
     merge(&mut merged, flags);
     serde_json::from_value(merged).map_err(|e| usage(format!("parameters: {e}")))
 }
-
-/// Keys of a serialised struct (for tests that flags and config keys are one set).
-pub fn keys(v: &impl Serialize) -> Vec<String> {
-    match serde_json::to_value(v).expect("serialise") {
-        Value::Object(m) => m.keys().cloned().collect(),
-        _ => Vec::new(),
-    }
-}

@@ -8,7 +8,7 @@
 use super::kernels::Kernel;
 use super::log::{SolveLog, StopReason};
 use super::system::{NormalSystem, Workspace};
-use crate::math::{det_sum, Real};
+use crate::math::Real;
 use crate::raster::Plane;
 
 /// `α̂` of Eq. 4.9 for a system (generalised to any rows through `ρ(Λ⁻¹M)`).
@@ -120,14 +120,4 @@ pub fn differences(planes: &[Plane]) -> Vec<Plane> {
             ..w[0].clone()
         })
         .collect()
-}
-
-/// RMS of a set of planes (deterministic).
-pub fn rms(planes: &[Plane]) -> Real {
-    let n: usize = planes.iter().map(|p| p.len()).sum();
-    let s: Real = planes
-        .iter()
-        .map(|p| det_sum(p.len(), |i| p.data[i] * p.data[i]))
-        .sum();
-    (s / n.max(1) as Real).sqrt()
 }

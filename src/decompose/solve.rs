@@ -97,13 +97,6 @@ pub enum SolveError {
     },
 }
 
-impl SolveError {
-    /// Usage errors exit with code 2.
-    pub fn is_usage(&self) -> bool {
-        true
-    }
-}
-
 /// The resolved step sizes and bounds, for the report.
 #[derive(Clone, Debug, Serialize)]
 pub struct Setup {

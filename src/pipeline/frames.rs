@@ -97,14 +97,6 @@ pub struct FrameRange {
 }
 
 impl FrameRange {
-    pub fn single(frame: i64) -> Self {
-        FrameRange {
-            start: frame,
-            end: frame,
-            step: 1,
-        }
-    }
-
     pub fn parse(s: &str) -> Result<Self, String> {
         let bad =
             || format!("--frames {s:?}: expected N, A-B or A-B:STEP (inclusive, A ≤ B, STEP ≥ 1)");
