@@ -947,29 +947,19 @@ fn malformed_or_empty_stack_json() {
 }
 
 #[test]
-fn field_of_view_in_stack_json_must_be_positive() {
-    let t = tempfile::tempdir().unwrap();
-    let stk = make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
-    let mut sc = read_json(&stk.join("stack.json"));
-    sc["fov_deg"] = 0.0.into();
-    write_json(&stk.join("stack.json"), &sc);
-    let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
-    assert_one_line_error(&r, 2, "stack.json");
-    assert!(r.stderr.contains("fov_deg"), "{}", r.stderr);
-    assert_no_outputs(&t.path().join("out"));
-}
-
-#[test]
-fn field_of_view_beyond_180_in_stack_json_names_the_file() {
-    let t = tempfile::tempdir().unwrap();
-    let stk = make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
-    let mut sc = read_json(&stk.join("stack.json"));
-    sc["fov_deg"] = 200.0.into();
-    write_json(&stk.join("stack.json"), &sc);
-    let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
-    assert_one_line_error(&r, 2, "stack.json");
-    assert!(r.stderr.contains("fov_deg"), "{}", r.stderr);
-    assert_no_outputs(&t.path().join("out"));
+fn field_of_view_in_stack_json_must_be_in_range() {
+    // 0 and 200 degrees: exit 2, one line naming stack.json and fov_deg.
+    for fov in [0.0, 200.0] {
+        let t = tempfile::tempdir().unwrap();
+        let stk = make_stack(t.path(), "stk", W, H, "0.6:1.8:5");
+        let mut sc = read_json(&stk.join("stack.json"));
+        sc["fov_deg"] = fov.into();
+        write_json(&stk.join("stack.json"), &sc);
+        let r = run(decompose(t.path()).args(["--focal-stack", "stk", "-o", "out"]));
+        assert_one_line_error(&r, 2, "stack.json");
+        assert!(r.stderr.contains("fov_deg"), "{fov}: {}", r.stderr);
+        assert_no_outputs(&t.path().join("out"));
+    }
 }
 
 #[test]

@@ -67,9 +67,13 @@ fn lambda_and_bound_match_appendix() {
 
 #[test]
 fn dc_eigenvector_attains_the_bound() {
-    // A constant image far from the borders is an eigenvector of Λ⁻¹C̄ with eigenvalue
-    // Σ_d F/λ_d when x_d ∝ 1 for all d (Eq. 4.18): check C̄x at the centre.
-    let g = geom(64, 64, &[0.6, 1.2, 1.8], 5);
+    // Eq. 4.18: constant images x_d = 1/λ_d (the vector Λ⁻¹1) form an eigenvector of
+    // Λ⁻¹C̄ with eigenvalue γ = Σ_d F/λ_d. Check it at the centre, far from the borders,
+    // with blur large enough that the λ_d differ.
+    let g = Geometry {
+        fov_x_deg: 4.0,
+        ..geom(64, 64, &[0.6, 1.2, 1.8], 5)
+    };
     let zeros: Vec<Plane> = g
         .focal
         .iter()
@@ -92,15 +96,25 @@ fn dc_eigenvector_attains_the_bound() {
         Domain::Padded { pad: g.pad() },
         Backend::Direct,
     );
-    let x: Vec<Plane> = (0..3).map(|_| Plane::from_fn(64, 64, |_, _| 1.0)).collect();
+    assert!(
+        2 * g.pad() + 1 < 32,
+        "the centre must be unaffected by the borders"
+    );
+    assert!((sys.lambda[0] - sys.lambda[1]).abs() > 0.05 * sys.lambda[1]);
+    let gamma: Real = sys.lambda.iter().map(|l| 5.0 / l).sum();
+    let x: Vec<Plane> = sys
+        .lambda
+        .iter()
+        .map(|l| Plane::from_fn(64, 64, |_, _| 1.0 / l))
+        .collect();
     let cx = sys.apply(&x);
     for (d, c) in cx.iter().enumerate() {
-        // Each row of C̄ sums to F·D over the D displays of a constant image.
-        let v = c.at(32, 32);
-        assert!((v - 5.0 * 3.0).abs() < 1e-9, "display {d}: {v}");
-        let ev = v / sys.lambda[d];
-        let sum: Real = sys.lambda.iter().map(|l| 5.0 / l).sum();
-        assert!(ev <= sum * 3.0 + 1e-9);
+        let lhs = c.at(32, 32) / sys.lambda[d];
+        let rhs = gamma / sys.lambda[d];
+        assert!(
+            (lhs - rhs).abs() < 1e-9 * rhs,
+            "display {d}: {lhs} vs {rhs}"
+        );
     }
     let rho = sys.rho_bound();
     let sum: Real = sys.lambda.iter().map(|l| 5.0 / l).sum();
