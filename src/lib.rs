@@ -19,4 +19,5 @@ pub mod pipeline;
 pub mod plot;
 pub mod raster;
 pub mod smoke;
+pub mod spatial;
 pub mod upres;

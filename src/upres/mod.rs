@@ -5,3 +5,4 @@
 //! stages are not implemented yet.
 
 pub mod correspondence;
+pub mod kernel;

@@ -1,0 +1,244 @@
+//! Uniform-grid fixed-radius neighbour search (the spatial hashing of thesis §2.5).
+//!
+//! Points are bucketed into cubic cells by a stable counting sort, so each cell lists its
+//! points in increasing index order and every query visits neighbours in a fixed order
+//! (results do not depend on thread count). The grid is dense over the points' bounding
+//! box; when that box would need too many cells, the cell size grows (queries then visit
+//! fewer, fuller cells but stay exact).
+
+use rayon::prelude::*;
+
+use crate::geom::V3;
+use crate::math::Real;
+
+/// Most cells a grid allocates per point (plus a constant), bounding memory for sparse sets.
+const MAX_CELLS_PER_POINT: usize = 8;
+
+/// A uniform grid over a fixed point set.
+#[derive(Clone, Debug)]
+pub struct Grid {
+    origin: V3,
+    cell: Real,
+    dims: [usize; 3],
+    /// `cell_start[c]..cell_start[c + 1]` indexes `order` for cell `c`.
+    cell_start: Vec<u32>,
+    /// Point indices sorted by cell, then by index.
+    order: Vec<u32>,
+    points: Vec<V3>,
+}
+
+impl Grid {
+    /// Buckets `points` into cells of edge at least `cell` (> 0). Non-finite points are
+    /// never returned by queries.
+    pub fn build(points: &[V3], cell: Real) -> Self {
+        assert!(
+            cell > 0.0 && cell.is_finite(),
+            "grid cell size must be positive"
+        );
+        let mut lo = V3::new(Real::MAX, Real::MAX, Real::MAX);
+        let mut hi = -lo;
+        for &p in points.iter().filter(|p| p.is_finite()) {
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        if lo.x() > hi.x() {
+            lo = V3::ZERO;
+            hi = V3::ZERO;
+        }
+        let ext = hi - lo;
+        let budget = MAX_CELLS_PER_POINT * points.len() + 4096;
+        let mut cell = cell;
+        let dims = loop {
+            let d = [0, 1, 2].map(|a| ((ext[a] / cell).floor() as usize).saturating_add(1));
+            if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= budget {
+                break d;
+            }
+            cell *= 1.5;
+        };
+        let ncell = dims[0] * dims[1] * dims[2];
+        let key = |p: V3| -> Option<usize> {
+            if !p.is_finite() {
+                return None;
+            }
+            let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
+            Some((c[2] * dims[1] + c[1]) * dims[0] + c[0])
+        };
+        let keys: Vec<Option<usize>> = points.par_iter().map(|&p| key(p)).collect();
+        let mut counts = vec![0u32; ncell + 1];
+        for k in keys.iter().flatten() {
+            counts[k + 1] += 1;
+        }
+        for c in 0..ncell {
+            counts[c + 1] += counts[c];
+        }
+        let mut fill = counts.clone();
+        let mut order = vec![0u32; counts[ncell] as usize];
+        for (i, k) in keys.iter().enumerate() {
+            if let Some(k) = *k {
+                order[fill[k] as usize] = i as u32;
+                fill[k] += 1;
+            }
+        }
+        Grid {
+            origin: lo,
+            cell,
+            dims,
+            cell_start: counts,
+            order,
+            points: points.to_vec(),
+        }
+    }
+
+    /// The points the grid was built on.
+    pub fn points(&self) -> &[V3] {
+        &self.points
+    }
+
+    /// The cell edge actually used (at least the requested one).
+    pub fn cell_size(&self) -> Real {
+        self.cell
+    }
+
+    /// Calls `f(j, |p - x_j|²)` for every point `j` with `|p - x_j| < r`, in increasing
+    /// cell order and, within a cell, increasing index.
+    pub fn for_each_within(&self, p: V3, r: Real, mut f: impl FnMut(usize, Real)) {
+        if self.order.is_empty() || !p.is_finite() {
+            return;
+        }
+        let r2 = r * r;
+        let mut range = [(0usize, 0usize); 3];
+        for a in 0..3 {
+            let lo = ((p[a] - r - self.origin[a]) / self.cell).floor();
+            let hi = ((p[a] + r - self.origin[a]) / self.cell).floor();
+            let max = (self.dims[a] - 1) as Real;
+            if hi < 0.0 || lo > max {
+                return;
+            }
+            range[a] = (lo.max(0.0) as usize, hi.min(max) as usize);
+        }
+        for cz in range[2].0..=range[2].1 {
+            for cy in range[1].0..=range[1].1 {
+                let row = (cz * self.dims[1] + cy) * self.dims[0];
+                let a = self.cell_start[row + range[0].0] as usize;
+                let b = self.cell_start[row + range[0].1 + 1] as usize;
+                for &j in &self.order[a..b] {
+                    let d2 = (self.points[j as usize] - p).norm2();
+                    if d2 < r2 {
+                        f(j as usize, d2);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Indices of the points within `r` of `p`, sorted by index.
+    pub fn within(&self, p: V3, r: Real) -> Vec<u32> {
+        let mut out = Vec::new();
+        self.for_each_within(p, r, |j, _| out.push(j as u32));
+        out.sort_unstable();
+        out
+    }
+
+    /// Index and distance of the nearest point to `p` other than `exclude`, searching out to
+    /// `r_max`; `None` when nothing lies within it.
+    pub fn nearest(&self, p: V3, exclude: Option<usize>, r_max: Real) -> Option<(usize, Real)> {
+        let mut r = self.cell.min(r_max);
+        loop {
+            let mut best: Option<(usize, Real)> = None;
+            self.for_each_within(p, r, |j, d2| {
+                if Some(j) != exclude && best.is_none_or(|(bj, bd)| d2 < bd || (d2 == bd && j < bj))
+                {
+                    best = Some((j, d2));
+                }
+            });
+            if let Some((j, d2)) = best {
+                return Some((j, d2.sqrt()));
+            }
+            if r >= r_max {
+                return None;
+            }
+            r = (r * 2.0).min(r_max);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg_points(n: usize, seed: u64, scale: Real) -> Vec<V3> {
+        let mut s = seed;
+        let mut next = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as Real) / ((1u64 << 53) as Real)
+        };
+        (0..n)
+            .map(|_| V3::new(next() * scale, next() * scale, next() * scale * 0.3))
+            .collect()
+    }
+
+    #[test]
+    fn radius_query_equals_brute_force() {
+        let pts = lcg_points(3000, 7, 1.0);
+        for cell in [0.03, 0.05, 0.2] {
+            let g = Grid::build(&pts, cell);
+            for (qi, &q) in pts.iter().enumerate().step_by(37) {
+                for r in [0.02, 0.05, 0.11] {
+                    let got = g.within(q, r);
+                    let want: Vec<u32> = (0..pts.len())
+                        .filter(|&j| (pts[j] - q).norm2() < r * r)
+                        .map(|j| j as u32)
+                        .collect();
+                    assert_eq!(got, want, "query {qi} r {r} cell {cell}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn sparse_points_bound_the_cell_count() {
+        // Two clusters a million cells apart: the grid must coarsen rather than allocate 10^18 cells.
+        let mut pts = lcg_points(100, 3, 0.01);
+        pts.extend(
+            lcg_points(100, 4, 0.01)
+                .into_iter()
+                .map(|p| p + V3::new(1e4, 1e4, 1e4)),
+        );
+        let g = Grid::build(&pts, 0.01);
+        assert!(g.cell_size() > 0.01);
+        let got = g.within(pts[150], 0.005);
+        let want: Vec<u32> = (0..pts.len())
+            .filter(|&j| (pts[j] - pts[150]).norm2() < 0.005 * 0.005)
+            .map(|j| j as u32)
+            .collect();
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn nearest_matches_brute_force_and_skips_excluded() {
+        let pts = lcg_points(500, 11, 1.0);
+        let g = Grid::build(&pts, 0.05);
+        for i in (0..pts.len()).step_by(13) {
+            let (j, d) = g.nearest(pts[i], Some(i), 10.0).unwrap();
+            let want = (0..pts.len())
+                .filter(|&k| k != i)
+                .map(|k| (pts[k] - pts[i]).norm())
+                .fold(Real::MAX, Real::min);
+            assert_ne!(j, i);
+            assert!((d - want).abs() < 1e-15);
+        }
+        assert!(Grid::build(&[V3::ZERO], 0.1)
+            .nearest(V3::ZERO, Some(0), 1.0)
+            .is_none());
+    }
+
+    #[test]
+    fn empty_and_non_finite_points_are_ignored() {
+        let g = Grid::build(&[], 0.1);
+        assert!(g.within(V3::ZERO, 1.0).is_empty());
+        let g = Grid::build(&[V3::new(Real::NAN, 0.0, 0.0), V3::ZERO], 0.1);
+        assert_eq!(g.within(V3::ZERO, 1.0), vec![1]);
+    }
+}

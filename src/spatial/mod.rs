@@ -1,0 +1,72 @@
+//! Neighbour search for the particle solvers.
+//!
+//! [`grid::Grid`] answers fixed-radius queries on a uniform grid of cells (the hashing
+//! structure of thesis §2.5). [`Neighbours`] stores the result for a whole point set in
+//! compressed rows, with a weight per pair, so each solver stage walks flat arrays.
+
+pub mod grid;
+
+pub use grid::Grid;
+
+use crate::math::Real;
+
+/// Neighbour lists of a point set in compressed-row form: the neighbours of point `i` are
+/// `index[start[i]..start[i + 1]]`, each with its `weight` (meaning set by the builder).
+/// Within a row, neighbours are in increasing index order, so results never depend on
+/// how the rows were computed.
+#[derive(Clone, Debug, Default)]
+pub struct Neighbours {
+    /// Row offsets, `len() == points + 1`.
+    pub start: Vec<usize>,
+    /// Neighbour point indices.
+    pub index: Vec<u32>,
+    /// One weight per neighbour entry.
+    pub weight: Vec<Real>,
+}
+
+impl Neighbours {
+    /// Number of rows (points).
+    pub fn len(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The `(neighbour, weight)` pairs of row `i`.
+    pub fn row(&self, i: usize) -> impl Iterator<Item = (usize, Real)> + '_ {
+        let r = self.start[i]..self.start[i + 1];
+        self.index[r.clone()]
+            .iter()
+            .zip(&self.weight[r])
+            .map(|(&j, &w)| (j as usize, w))
+    }
+
+    /// Number of neighbours of row `i`.
+    pub fn count(&self, i: usize) -> usize {
+        self.start[i + 1] - self.start[i]
+    }
+
+    /// Builds rows from per-row lists (each sorted by index).
+    pub fn from_rows(rows: Vec<Vec<(u32, Real)>>) -> Self {
+        let mut start = Vec::with_capacity(rows.len() + 1);
+        let total: usize = rows.iter().map(Vec::len).sum();
+        let mut index = Vec::with_capacity(total);
+        let mut weight = Vec::with_capacity(total);
+        start.push(0);
+        for row in rows {
+            for (j, w) in row {
+                index.push(j);
+                weight.push(w);
+            }
+            start.push(index.len());
+        }
+        Neighbours {
+            start,
+            index,
+            weight,
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! Density-normalised triangular weights, thesis §2.3.1, Eqs. 2.1–2.3.
+//!
+//! `K_i^δ(x_j) = 1 − |x_i − x_j|/δ` inside radius δ (Eq. 2.1); the local density
+//! `ρ_j^δ = Σ_k K_j^δ(x_k)` (Eq. 2.2, the point itself included, so ρ ≥ 1); the weight
+//! `w_i^δ(x_j) = K_i^δ(x_j)/ρ_j^δ`, normalised over the neighbourhood to
+//! `W_i^δ(x_j) = w_i^δ(x_j) / Σ_k w_i^δ(x_k)` (Eq. 2.3).
+//!
+//! Surface neighbourhoods exclude the point itself (`j ≠ i`): every operator built on them
+//! (Eqs. 2.11–2.13, 2.15) sums differences `x_i − x_j` or `h_j − h_i`, whose self term is zero,
+//! so including it would only shrink the operator by the self weight. A row with no
+//! neighbour is empty (its operators are zero).
+
+use rayon::prelude::*;
+
+use crate::geom::V3;
+use crate::math::Real;
+use crate::spatial::{Grid, Neighbours};
+
+/// The triangular kernel of Eq. 2.1 at distance `d` for radius `delta`.
+pub fn tri(d: Real, delta: Real) -> Real {
+    if d < delta {
+        1.0 - d / delta
+    } else {
+        0.0
+    }
+}
+
+/// Local densities `ρ_j^δ` of Eq. 2.2 for every point of `grid` (self included).
+pub fn densities(grid: &Grid, delta: Real) -> Vec<Real> {
+    grid.points()
+        .par_iter()
+        .map(|&p| {
+            let mut rho = 0.0;
+            grid.for_each_within(p, delta, |_, d2| rho += tri(d2.sqrt(), delta));
+            rho
+        })
+        .collect()
+}
+
+/// Weights `W_i^δ(x_j)` (Eq. 2.3) from each `query` point to the points of `grid`, whose
+/// densities are `rho` (Eq. 2.2, same δ). `exclude_self` drops `j == i` (for surface rows,
+/// where `query` is the grid's own point set).
+pub fn weights(
+    query: &[V3],
+    grid: &Grid,
+    rho: &[Real],
+    delta: Real,
+    exclude_self: bool,
+) -> Neighbours {
+    let rows: Vec<Vec<(u32, Real)>> = query
+        .par_iter()
+        .enumerate()
+        .map(|(i, &p)| {
+            let mut row: Vec<(u32, Real)> = Vec::new();
+            grid.for_each_within(p, delta, |j, d2| {
+                if !(exclude_self && j == i) {
+                    let k = tri(d2.sqrt(), delta);
+                    if k > 0.0 {
+                        row.push((j as u32, k / rho[j]));
+                    }
+                }
+            });
+            row.sort_unstable_by_key(|e| e.0);
+            let s: Real = row.iter().map(|e| e.1).sum();
+            if s > 0.0 {
+                for e in &mut row {
+                    e.1 /= s;
+                }
+            }
+            row
+        })
+        .collect();
+    Neighbours::from_rows(rows)
+}
+
+/// Surface neighbourhoods of radius `delta` on the grid's own points (self excluded).
+pub fn surface_weights(grid: &Grid, delta: Real) -> Neighbours {
+    let rho = densities(grid, delta);
+    weights(grid.points(), grid, &rho, delta, true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_sum_to_one_and_density_normalisation_removes_clustering_bias() {
+        // Points on a line at x = 0 (query), one lone point at +0.5 and a tight cluster of
+        // four at −0.5: unnormalised weights would favour the cluster 4:1; Eq. 2.2 divides
+        // each cluster point by its density (≈ 4), restoring the balance.
+        let mut pts = vec![V3::ZERO, V3::new(0.5, 0.0, 0.0)];
+        for k in 0..4 {
+            pts.push(V3::new(-0.5 - 1e-6 * k as Real, 0.0, 0.0));
+        }
+        let g = Grid::build(&pts, 1.0);
+        let n = surface_weights(&g, 1.0);
+        let row: Vec<(usize, Real)> = n.row(0).collect();
+        assert_eq!(row.len(), 5);
+        let total: Real = row.iter().map(|e| e.1).sum();
+        assert!((total - 1.0).abs() < 1e-14);
+        let lone = row.iter().find(|e| e.0 == 1).unwrap().1;
+        let cluster: Real = row.iter().filter(|e| e.0 >= 2).map(|e| e.1).sum();
+        // ρ_lone = 1 + K(0.5) = 1.5 (with the query) ; ρ_cluster ≈ 4 + 0.5 = 4.5: ratio ≈ 1.5/4.5·4 = 4/3.
+        assert!(
+            (cluster / lone - 4.0 / 3.0).abs() < 1e-4,
+            "{}",
+            cluster / lone
+        );
+    }
+
+    #[test]
+    fn isolated_point_has_an_empty_row() {
+        let pts = [V3::ZERO, V3::new(5.0, 0.0, 0.0)];
+        let g = Grid::build(&pts, 1.0);
+        let n = surface_weights(&g, 1.0);
+        assert_eq!(n.count(0), 0);
+        assert_eq!(n.count(1), 0);
+    }
+}
