@@ -39,6 +39,40 @@ pub fn dot(a: &[Real], b: &[Real]) -> Real {
     det_sum(a.len(), |i| a[i] * b[i])
 }
 
+/// A small deterministic random generator (SplitMix64): the same seed gives the same
+/// sequence on every machine and thread count, and streams for different keys are independent.
+#[derive(Clone, Debug)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// A generator seeded by `seed`.
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+
+    /// A generator for item `key` of stream `seed` (e.g. one per particle), so parallel
+    /// loops draw the same numbers whatever the schedule.
+    pub fn keyed(seed: u64, key: u64) -> Self {
+        let mut g = SplitMix64(seed ^ key.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        g.next_u64();
+        g
+    }
+
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> Real {
+        (self.next_u64() >> 11) as Real / (1u64 << 53) as Real
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

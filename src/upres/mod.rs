@@ -4,5 +4,12 @@
 //! input of the advection of §2.3.1, Eq. 2.4). The surface, maintenance and wave
 //! stages are not implemented yet.
 
+pub mod advect;
+pub mod band;
 pub mod correspondence;
+pub mod ghost;
+pub mod init;
 pub mod kernel;
+pub mod maintain;
+pub mod normals;
+pub mod regularise;

@@ -1,0 +1,67 @@
+//! Surface-point advection with the coarse particles, thesis §2.3.2, Eq. 2.4.
+//!
+//! `x_i ← x_i + Σ_k W_i^{2λc}(X_k^{n−1}) (X_k^n − X_k^{n−1})`, the weights of Eqs. 2.1–2.3
+//! taken over the coarse particles of the previous frame (their densities among themselves).
+//! Particles that have no counterpart in the new frame (deleted) contribute no
+//! displacement: they are left out of the normalisation, so a surface point next to a
+//! vanished particle follows the remaining ones instead of slowing down. A point with no
+//! moving particle in range stays put (maintenance deletes it if it is far from the liquid).
+
+use rayon::prelude::*;
+
+use super::kernel::{densities, tri};
+use crate::geom::V3;
+use crate::math::Real;
+use crate::spatial::Grid;
+
+/// Moves `points` by the weighted coarse displacements. `coarse_prev` is a grid over the
+/// previous frame's particles and `disp[k]` the displacement of its particle `k`.
+pub fn advect(points: &mut [V3], coarse_prev: &Grid, disp: &[Option<V3>], radius: Real) {
+    let rho = densities(coarse_prev, radius);
+    points.par_iter_mut().for_each(|x| {
+        let mut sw = 0.0;
+        let mut d = V3::ZERO;
+        coarse_prev.for_each_within(*x, radius, |k, d2| {
+            if let Some(dk) = disp[k] {
+                let w = tri(d2.sqrt(), radius) / rho[k];
+                sw += w;
+                d += dk * w;
+            }
+        });
+        if sw > 0.0 {
+            *x += d * (1.0 / sw);
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rigid_translation_moves_every_point_by_the_same_vector() {
+        let coarse: Vec<V3> = (0..50)
+            .map(|i| V3::new((i % 5) as Real, ((i / 5) % 5) as Real, (i / 25) as Real) * 0.5)
+            .collect();
+        let g = Grid::build(&coarse, 2.0);
+        let t = V3::new(0.1, -0.2, 0.05);
+        let disp = vec![Some(t); coarse.len()];
+        let mut pts = vec![V3::new(0.3, 0.7, 0.2), V3::new(1.9, 1.1, 0.6)];
+        let orig = pts.clone();
+        advect(&mut pts, &g, &disp, 1.0);
+        for (p, o) in pts.iter().zip(&orig) {
+            assert!((*p - *o - t).norm() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn deleted_particles_do_not_slow_points_down() {
+        let coarse = vec![V3::ZERO, V3::new(0.2, 0.0, 0.0)];
+        let g = Grid::build(&coarse, 1.0);
+        let t = V3::new(0.0, 0.1, 0.0);
+        let mut pts = vec![V3::new(0.1, 0.0, 0.0), V3::new(5.0, 0.0, 0.0)];
+        advect(&mut pts, &g, &[Some(t), None], 1.0);
+        assert!((pts[0] - V3::new(0.1, 0.1, 0.0)).norm() < 1e-14);
+        assert_eq!(pts[1], V3::new(5.0, 0.0, 0.0));
+    }
+}

@@ -1,0 +1,128 @@
+//! Point insertion and deletion, thesis §2.3.4 (last paragraph), and the culling rules of
+//! SPEC §2.
+//!
+//! Deletion: of two points closer than `delete_dist` (paper 3/4·λf), the more recently
+//! created one goes (larger serial number; ties by index). All decisions are made against
+//! the same snapshot, so a chain a–b–c of close points can lose both b and c; the next
+//! iteration's insertion refills any hole. Points with no coarse particle within 2R, with
+//! band level outside the allowed range, or outside the walls / inside an obstacle are
+//! deleted too (the caller passes that mask).
+//!
+//! Insertion (Poisson-disk style): each point proposes a candidate at distance λf along its
+//! tangent push direction (Eq. 2.12's direction away from its neighbours); the candidate is
+//! accepted when no existing point lies within λf of it. Candidates are then accepted in
+//! index order against each other, so two points never fill the same hole twice.
+
+use crate::geom::V3;
+use crate::math::Real;
+use crate::spatial::Grid;
+
+/// Indices of the real points to keep after deletion. `grid` is over the extended set
+/// (ghosts beyond `n_real` are ignored here), `cull[i]` marks points deleted for other reasons.
+pub fn survivors(
+    grid: &Grid,
+    n_real: usize,
+    serial: &[u64],
+    cull: &[bool],
+    delete_dist: Real,
+) -> Vec<u32> {
+    use rayon::prelude::*;
+    let pos = grid.points();
+    (0..n_real as u32)
+        .into_par_iter()
+        .filter(|&i| {
+            let i = i as usize;
+            if cull[i] {
+                return false;
+            }
+            let mut older_close = false;
+            grid.for_each_within(pos[i], delete_dist, |j, _| {
+                if j < n_real && j != i && !cull[j] && (serial[j], j) < (serial[i], i) {
+                    older_close = true;
+                }
+            });
+            !older_close
+        })
+        .collect()
+}
+
+/// New points: `(parent, position)` in acceptance order. `grid` is over the extended set
+/// of current points, `push[i]` the tangent push of real point i (zero: use `fallback[i]`,
+/// a unit tangent), `lambda_f` the spacing.
+pub fn insertions(
+    grid: &Grid,
+    n_real: usize,
+    push: &[V3],
+    fallback: &[V3],
+    lambda_f: Real,
+) -> Vec<(u32, V3)> {
+    use rayon::prelude::*;
+    let pos = grid.points();
+    let cand: Vec<(u32, V3)> = (0..n_real)
+        .into_par_iter()
+        .filter_map(|i| {
+            let d = push[i].normalized();
+            let d = if d == V3::ZERO { fallback[i] } else { d };
+            if d == V3::ZERO {
+                return None;
+            }
+            let c = pos[i] + d * lambda_f;
+            let mut occupied = false;
+            grid.for_each_within(c, lambda_f, |j, _| {
+                if j != i {
+                    occupied = true;
+                }
+            });
+            (!occupied).then_some((i as u32, c))
+        })
+        .collect();
+    if cand.is_empty() {
+        return cand;
+    }
+    let cpos: Vec<V3> = cand.iter().map(|c| c.1).collect();
+    let cgrid = Grid::build(&cpos, lambda_f);
+    let mut accepted = vec![false; cand.len()];
+    let mut out = Vec::new();
+    for k in 0..cand.len() {
+        let mut clash = false;
+        cgrid.for_each_within(cpos[k], lambda_f, |m, _| {
+            if m < k && accepted[m] {
+                clash = true;
+            }
+        });
+        if !clash {
+            accepted[k] = true;
+            out.push(cand[k]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_newer_of_two_close_points_is_deleted() {
+        let pos = [V3::ZERO, V3::new(0.05, 0.0, 0.0), V3::new(1.0, 0.0, 0.0)];
+        let g = Grid::build(&pos, 0.1);
+        let keep = survivors(&g, 3, &[7, 3, 1], &[false; 3], 0.075);
+        assert_eq!(keep, vec![1, 2]);
+        let keep = survivors(&g, 3, &[7, 3, 1], &[false, false, true], 0.075);
+        assert_eq!(keep, vec![1]);
+    }
+
+    #[test]
+    fn a_hole_is_filled_once() {
+        // Two points facing each other across a gap of 3λf, both pushing into it: the
+        // candidates are 1λf from each other, so only the first is accepted.
+        let lf = 0.1;
+        let pos = [V3::ZERO, V3::new(0.3, 0.0, 0.0)];
+        let g = Grid::build(&pos, lf);
+        let push = [V3::new(1.0, 0.0, 0.0), V3::new(-1.0, 0.0, 0.0)];
+        let ins = insertions(&g, 2, &push, &[V3::ZERO; 2], lf);
+        assert_eq!(ins.len(), 1);
+        assert_eq!(ins[0].0, 0);
+        assert!((ins[0].1 - V3::new(0.1, 0.0, 0.0)).norm() < 1e-15);
+    }
+}
