@@ -5,10 +5,12 @@
 //! under its final name is complete (what `--resume` relies on).
 
 pub mod atomic;
+pub mod checkpoint;
 pub mod error;
 pub mod image;
 pub mod particles;
 pub mod ply;
+pub mod ply_out;
 pub mod stack;
 
 pub use error::IoError;

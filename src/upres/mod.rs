@@ -13,3 +13,4 @@ pub mod kernel;
 pub mod maintain;
 pub mod normals;
 pub mod regularise;
+pub mod surface;

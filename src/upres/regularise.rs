@@ -20,7 +20,6 @@
 use rayon::prelude::*;
 
 use crate::geom::V3;
-use crate::math::Real;
 use crate::spatial::Neighbours;
 
 /// Eq. 2.10 for one pair (returns zero for degenerate pairs).
@@ -77,6 +76,7 @@ pub fn tangent_push(pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> Vec<V3> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::Real;
 
     #[test]
     fn normal_step_moves_a_lifted_point_halfway_back_to_its_neighbour_plane() {

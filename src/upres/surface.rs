@@ -1,0 +1,250 @@
+//! The fine surface point set and its per-frame maintenance, thesis §2.3 (Figure 2.2, left
+//! half): advection (Eq. 2.4) → band constraint (Eq. 2.9) → maintenance iterations of
+//! normals (Algorithm 2.1), normal regularisation (Eqs. 2.10–2.11), tangent regularisation
+//! (Eq. 2.12) and insertion/deletion, with ghost points at boundaries (§2.3.5).
+//!
+//! [`Surface`] owns positions, normals and a creation serial per point. Maintenance changes
+//! the point count; it returns, for every point after the call, the index of the point
+//! before the call it descends from (itself, or the parent of an inserted point), so
+//! per-point data held elsewhere (waves) follows with [`remap`].
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::band::Band;
+use super::ghost::{Extended, Mirror};
+use super::kernel::{densities, weights};
+use super::{advect, init, maintain, normals, regularise};
+use crate::geom::V3;
+use crate::math::Real;
+use crate::spatial::{Grid, Neighbours};
+
+/// Parameters of surface construction and maintenance (lengths in the input's units).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceParams {
+    /// Fine spacing λf.
+    pub lambda_f: Real,
+    /// Advection kernel radius (paper 2λc).
+    pub advect_radius: Real,
+    /// Normal/normal-regularisation radius (paper λc; reference 0.75λc).
+    pub normal_radius: Real,
+    /// Tangent regularisation radius (paper λf; reference 2.1λf).
+    pub tangent_radius: Real,
+    /// Deletion distance (paper 0.75λf; reference 0.67λf).
+    pub delete_dist: Real,
+    /// Factor on the normal step of Eq. 2.11 (paper 1; reference 0.75).
+    pub normal_factor: Real,
+    /// Tangent step of Eq. 2.12 in units of λf (paper 0.5; reference 0.25).
+    pub tangent_factor: Real,
+    /// Allowed band levels; points outside are deleted (reference [−0.2, 1.2]).
+    pub level_range: (Real, Real),
+    /// Seed of the initial sphere sampling.
+    pub seed: u64,
+    /// Cap on the neighbours used in λc-radius rows (a representative subset, §2.5); `None` = all.
+    pub max_neighbours: Option<usize>,
+}
+
+/// What one call to [`Surface::maintain`] did.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct MaintenanceStats {
+    pub iterations: usize,
+    pub inserted: usize,
+    pub deleted: usize,
+    pub ghosts: usize,
+    pub seconds: Real,
+}
+
+/// Normals, curvature rows and ghosts at the final positions of a frame.
+#[derive(Clone, Debug, Default)]
+pub struct Frame {
+    /// Extended set (reals + ghosts) at the final positions.
+    pub ext: Extended,
+    /// Normals of the extended set.
+    pub normals: Vec<V3>,
+}
+
+/// The fine surface.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Surface {
+    pub pos: Vec<V3>,
+    pub normal: Vec<V3>,
+    /// Creation order: the larger, the more recent (deletion removes the newer of two).
+    pub serial: Vec<u64>,
+    pub next_serial: u64,
+}
+
+/// `out[k] = v[src[k]]`.
+pub fn remap<T: Copy>(v: &[T], src: &[u32]) -> Vec<T> {
+    src.iter().map(|&s| v[s as usize]).collect()
+}
+
+/// λ-radius weight rows of the real points over the extended set.
+fn rows(ext: &Extended, radius: Real, cap: Option<usize>) -> (Grid, Neighbours) {
+    let grid = Grid::build(&ext.pos, radius);
+    let rho = densities(&grid, radius);
+    let mut nb = weights(&ext.pos[..ext.n_real], &grid, &rho, radius, true);
+    if let Some(k) = cap {
+        nb = subset(&nb, k);
+    }
+    (grid, nb)
+}
+
+/// A representative subset of at most `k` neighbours per row: every ⌈n/k⌉-th entry (rows
+/// are sorted by index, which follows creation order and is spatially uncorrelated), with
+/// the weights renormalised. §2.5 names the λc neighbourhoods as the bottleneck.
+pub fn subset(nb: &Neighbours, k: usize) -> Neighbours {
+    let k = k.max(1);
+    let rows: Vec<Vec<(u32, Real)>> = (0..nb.len())
+        .into_par_iter()
+        .map(|i| {
+            let n = nb.count(i);
+            let stride = n.div_ceil(k).max(1);
+            let mut row: Vec<(u32, Real)> = nb
+                .row(i)
+                .step_by(stride)
+                .map(|(j, w)| (j as u32, w))
+                .collect();
+            let s: Real = row.iter().map(|e| e.1).sum();
+            if s > 0.0 {
+                row.iter_mut().for_each(|e| e.1 /= s);
+            }
+            row
+        })
+        .collect();
+    Neighbours::from_rows(rows)
+}
+
+impl Surface {
+    /// Initial points around `coarse` (§2.3.2), before any maintenance.
+    pub fn seeded(band: &Band, p: &SurfaceParams) -> Self {
+        let bp = band.params();
+        let pos = init::initial_points(band.grid(), bp.outer, p.lambda_f, p.seed);
+        let n = pos.len();
+        Surface {
+            normal: vec![V3::ZERO; n],
+            serial: (0..n as u64).collect(),
+            next_serial: n as u64,
+            pos,
+        }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// Whether the surface has no points.
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+
+    /// Eq. 2.4 with the previous frame's coarse particles and their displacements.
+    pub fn advect(&mut self, coarse_prev: &Grid, disp: &[Option<V3>], radius: Real) {
+        advect::advect(&mut self.pos, coarse_prev, disp, radius);
+    }
+
+    fn keep(&mut self, src: &[u32]) {
+        self.pos = remap(&self.pos, src);
+        self.normal = remap(&self.normal, src);
+        self.serial = remap(&self.serial, src);
+    }
+
+    /// Normals (Algorithm 2.1) of the current positions, with the extended set used.
+    pub fn compute_normals(
+        &self,
+        band: &Band,
+        bounds: &[&dyn Mirror],
+        p: &SurfaceParams,
+    ) -> (Frame, Neighbours) {
+        let reach = p.normal_radius.max(2.0 * p.tangent_radius);
+        let ext = Extended::build(&self.pos, bounds, reach);
+        let (_, nb) = rows(&ext, p.normal_radius, p.max_neighbours);
+        let init: Vec<V3> = self
+            .pos
+            .par_iter()
+            .map(|&x| band.level_and_direction(x).1)
+            .collect();
+        let fit = normals::plane_fit(&ext.pos, &init, &nb);
+        let avg = normals::average(&ext.directions(&fit), &nb);
+        let normals = ext.directions(&avg);
+        (Frame { ext, normals }, nb)
+    }
+
+    /// `iterations` maintenance iterations against `band`; returns the ancestry map
+    /// (see module docs) and statistics. Leaves `self.normal` current.
+    pub fn maintain(
+        &mut self,
+        band: &Band,
+        bounds: &[&dyn Mirror],
+        p: &SurfaceParams,
+        iterations: usize,
+    ) -> (Vec<u32>, MaintenanceStats) {
+        let t0 = Instant::now();
+        let mut ancestry: Vec<u32> = (0..self.len() as u32).collect();
+        let mut stats = MaintenanceStats {
+            iterations,
+            ..Default::default()
+        };
+        let reach = p.normal_radius.max(2.0 * p.tangent_radius);
+        for _ in 0..iterations {
+            // Band constraint (Eq. 2.9).
+            self.pos.par_iter_mut().for_each(|x| *x = band.project(*x));
+            // Normals (Algorithm 2.1) and the normal step (Eqs. 2.10–2.11).
+            let (frame, nb_c) = self.compute_normals(band, bounds, p);
+            self.normal = frame.normals[..self.len()].to_vec();
+            let d = regularise::normal_displacements(&frame.ext.pos, &frame.normals, &nb_c);
+            drop(nb_c);
+            self.pos
+                .par_iter_mut()
+                .zip(&d)
+                .for_each(|(x, d)| *x += *d * p.normal_factor);
+            // Tangent step (Eq. 2.12).
+            let ext = Extended::build(&self.pos, bounds, reach);
+            let (_, nb_f) = rows(&ext, p.tangent_radius, None);
+            let push = regularise::tangent_push(&ext.pos, &self.normal, &nb_f);
+            let step = p.tangent_factor * p.lambda_f;
+            self.pos
+                .par_iter_mut()
+                .zip(&push)
+                .for_each(|(x, d)| *x += *d * step);
+            // Deletion: too close, out of the band, far from the liquid, outside the domain.
+            let ext = Extended::build(&self.pos, bounds, reach);
+            let grid = Grid::build(&ext.pos, p.delete_dist.max(p.lambda_f));
+            let (lo, hi) = p.level_range;
+            let cull: Vec<bool> = self
+                .pos
+                .par_iter()
+                .map(|&x| {
+                    let l = band.level(x);
+                    !(l >= lo && l <= hi) || bounds.iter().any(|b| b.excludes(x))
+                })
+                .collect();
+            let keep = maintain::survivors(&grid, ext.n_real, &self.serial, &cull, p.delete_dist);
+            stats.deleted += self.len() - keep.len();
+            self.keep(&keep);
+            ancestry = remap(&ancestry, &keep);
+            // Insertion along the recomputed tangent push.
+            let ext = Extended::build(&self.pos, bounds, reach);
+            let (grid, nb_f) = rows(&ext, p.tangent_radius.max(p.lambda_f), None);
+            let push = regularise::tangent_push(&ext.pos, &self.normal, &nb_f);
+            let fallback: Vec<V3> = self.normal.iter().map(|n| n.tangent_frame().0).collect();
+            let new = maintain::insertions(&grid, ext.n_real, &push, &fallback, p.lambda_f);
+            let new: Vec<(u32, V3)> = new
+                .into_iter()
+                .filter(|(_, c)| !bounds.iter().any(|b| b.excludes(*c)))
+                .collect();
+            stats.inserted += new.len();
+            for (parent, c) in new {
+                self.pos.push(c);
+                self.normal.push(self.normal[parent as usize]);
+                self.serial.push(self.next_serial);
+                self.next_serial += 1;
+                ancestry.push(ancestry[parent as usize]);
+            }
+        }
+        self.pos.par_iter_mut().for_each(|x| *x = band.project(*x));
+        stats.seconds = t0.elapsed().as_secs_f64();
+        (ancestry, stats)
+    }
+}
