@@ -7,6 +7,7 @@ pub mod decompose;
 pub mod demo;
 pub mod focal_stack;
 pub mod progress;
+pub mod upres;
 
 use crate::pipeline::UsageError;
 use clap::{Parser, Subcommand};
@@ -37,6 +38,8 @@ pub struct Cli {
 pub enum Command {
     /// Split a focal stack (or RGB-D) onto the planes of a multifocal display (thesis ch. 4).
     Decompose(Box<decompose::Args>),
+    /// Add fine surface waves to a coarse particle liquid simulation (thesis ch. 2).
+    Upres(Box<upres::Args>),
     /// Synthesise a focal stack from RGB + depth with thin-lens defocus (ground truths).
     FocalStack(focal_stack::Args),
     /// Run every subcommand on its embedded default scene and print where outputs went.
@@ -67,6 +70,7 @@ where
     );
     let result = match cli.command {
         Command::Decompose(a) => decompose::run(&a),
+        Command::Upres(a) => upres::run(&a),
         Command::FocalStack(a) => focal_stack::run(&a),
         Command::Demo(a) => demo::run(&a),
         Command::Bench(a) => demo::bench(&a),

@@ -24,6 +24,8 @@ pub struct Grid {
     cell_start: Vec<u32>,
     /// Point indices sorted by cell, then by index.
     order: Vec<u32>,
+    /// The points in `order` (contiguous per cell, so scans stream through memory).
+    sorted: Vec<V3>,
     points: Vec<V3>,
 }
 
@@ -79,12 +81,14 @@ impl Grid {
                 fill[k] += 1;
             }
         }
+        let sorted = order.iter().map(|&i| points[i as usize]).collect();
         Grid {
             origin: lo,
             cell,
             dims,
             cell_start: counts,
             order,
+            sorted,
             points: points.to_vec(),
         }
     }
@@ -116,15 +120,40 @@ impl Grid {
             }
             range[a] = (lo.max(0.0) as usize, hi.min(max) as usize);
         }
+        // Visit only the cells the ball can reach: per (y, z) row, the x range shrinks to
+        // the chord of the ball at that row's nearest y and z.
+        let gap = |c: usize, a: usize| {
+            let lo = self.origin[a] + c as Real * self.cell;
+            (lo - p[a]).max(p[a] - lo - self.cell).max(0.0)
+        };
+        let max_x = (self.dims[0] - 1) as Real;
         for cz in range[2].0..=range[2].1 {
+            let dz = gap(cz, 2);
+            let rz2 = r2 - dz * dz;
+            if rz2 < 0.0 {
+                continue;
+            }
             for cy in range[1].0..=range[1].1 {
+                let dy = gap(cy, 1);
+                let ryz2 = rz2 - dy * dy;
+                if ryz2 < 0.0 {
+                    continue;
+                }
+                let rx = ryz2.sqrt();
+                let x0 = ((p[0] - rx - self.origin[0]) / self.cell).floor().max(0.0);
+                let x1 = ((p[0] + rx - self.origin[0]) / self.cell)
+                    .floor()
+                    .min(max_x);
+                if x1 < x0 {
+                    continue;
+                }
                 let row = (cz * self.dims[1] + cy) * self.dims[0];
-                let a = self.cell_start[row + range[0].0] as usize;
-                let b = self.cell_start[row + range[0].1 + 1] as usize;
-                for &j in &self.order[a..b] {
-                    let d2 = (self.points[j as usize] - p).norm2();
+                let a = self.cell_start[row + x0 as usize] as usize;
+                let b = self.cell_start[row + x1 as usize + 1] as usize;
+                for k in a..b {
+                    let d2 = (self.sorted[k] - p).norm2();
                     if d2 < r2 {
-                        f(j as usize, d2);
+                        f(self.order[k] as usize, d2);
                     }
                 }
             }

@@ -70,3 +70,51 @@ impl Neighbours {
         }
     }
 }
+
+/// A per-item value computed on first use, safe to fill from parallel loops: the value is a
+/// pure function of the item, so concurrent first uses store identical bits and results do
+/// not depend on scheduling. Used where only the items near the surface are ever needed
+/// (coarse-particle densities), so work follows the surface, not the whole liquid volume.
+#[derive(Debug)]
+pub struct Lazy {
+    bits: Vec<std::sync::atomic::AtomicU64>,
+}
+
+/// Bit pattern marking an empty slot (a NaN no computation produces here).
+const EMPTY: u64 = 0x7ff8_dead_beef_0001;
+
+impl Lazy {
+    /// `n` empty slots.
+    pub fn new(n: usize) -> Self {
+        Lazy {
+            bits: (0..n)
+                .map(|_| std::sync::atomic::AtomicU64::new(EMPTY))
+                .collect(),
+        }
+    }
+
+    /// The value of item `k`, computing it with `f` the first time.
+    pub fn get(&self, k: usize, f: impl FnOnce() -> Real) -> Real {
+        use std::sync::atomic::Ordering::Relaxed;
+        let b = self.bits[k].load(Relaxed);
+        if b != EMPTY {
+            return Real::from_bits(b);
+        }
+        let v = f();
+        self.bits[k].store(v.to_bits(), Relaxed);
+        v
+    }
+}
+
+impl Clone for Lazy {
+    fn clone(&self) -> Self {
+        use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+        Lazy {
+            bits: self
+                .bits
+                .iter()
+                .map(|b| AtomicU64::new(b.load(Relaxed)))
+                .collect(),
+        }
+    }
+}

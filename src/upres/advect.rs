@@ -9,21 +9,30 @@
 
 use rayon::prelude::*;
 
-use super::kernel::{densities, tri};
+use super::kernel::tri;
 use crate::geom::V3;
 use crate::math::Real;
-use crate::spatial::Grid;
+use crate::spatial::{Grid, Lazy};
 
 /// Moves `points` by the weighted coarse displacements. `coarse_prev` is a grid over the
 /// previous frame's particles and `disp[k]` the displacement of its particle `k`.
 pub fn advect(points: &mut [V3], coarse_prev: &Grid, disp: &[Option<V3>], radius: Real) {
-    let rho = densities(coarse_prev, radius);
+    // Densities of Eq. 2.2 among the coarse particles, only for those near the surface.
+    let rho = Lazy::new(coarse_prev.points().len());
+    let pts = coarse_prev.points();
+    let density = |k: usize| {
+        rho.get(k, || {
+            let mut s = 0.0;
+            coarse_prev.for_each_within(pts[k], radius, |_, d2| s += tri(d2.sqrt(), radius));
+            s
+        })
+    };
     points.par_iter_mut().for_each(|x| {
         let mut sw = 0.0;
         let mut d = V3::ZERO;
         coarse_prev.for_each_within(*x, radius, |k, d2| {
             if let Some(dk) = disp[k] {
-                let w = tri(d2.sqrt(), radius) / rho[k];
+                let w = tri(d2.sqrt(), radius) / density(k);
                 sw += w;
                 d += dk * w;
             }

@@ -15,11 +15,9 @@
 //! Sums are truncated at `radius` (default 2R): the paper notes the truncation error is
 //! negligible there (`exp(−a(2R)²) ≈ 1.6·10⁻⁴` at the default a).
 
-use rayon::prelude::*;
-
 use crate::geom::V3;
 use crate::math::Real;
-use crate::spatial::Grid;
+use crate::spatial::{Grid, Lazy};
 
 /// Geometry of the band.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -74,26 +72,18 @@ pub struct Band {
     p: BandParams,
     a: Real,
     grid: Grid,
-    inv_psi: Vec<Real>,
+    /// 1/ψ_i, computed on first use (only particles near the surface are ever asked for).
+    inv_psi: Lazy,
 }
 
 impl Band {
     /// Builds the band of the coarse particles `coarse`. Requires `inner < mu/2` (else Eq. 2.8
     /// has no positive solution); callers validate parameters first.
     pub fn new(coarse: &[V3], p: BandParams) -> Self {
-        let grid = Grid::build(coarse, p.radius);
-        let inv_psi = if p.psi {
-            coarse
-                .par_iter()
-                .map(|&x| {
-                    let mut s = 0.0;
-                    grid.for_each_within(x, p.radius, |_, d2| s += p.d_kernel(d2.sqrt()));
-                    1.0 / s
-                })
-                .collect()
-        } else {
-            vec![1.0; coarse.len()]
-        };
+        // Cells of half the radius: a query visits 5³ small cells (125·(R/2)³ of volume)
+        // instead of 3³ large ones (27·R³), 1.7× fewer distance tests.
+        let grid = Grid::build(coarse, 0.5 * p.radius);
+        let inv_psi = Lazy::new(coarse.len());
         Band {
             p,
             a: p.falloff(),
@@ -112,13 +102,27 @@ impl Band {
         &self.grid
     }
 
+    /// 1/ψ_j of Eq. 2.6 (1 without ψ), computed once per particle on first use.
+    fn inv_psi(&self, j: usize) -> Real {
+        if !self.p.psi {
+            return 1.0;
+        }
+        self.inv_psi.get(j, || {
+            let x = self.grid.points()[j];
+            let mut s = 0.0;
+            self.grid
+                .for_each_within(x, self.p.radius, |_, d2| s += self.p.d_kernel(d2.sqrt()));
+            1.0 / s
+        })
+    }
+
     /// `f(y)` of Eq. 2.5 and its gradient.
     pub fn metaball(&self, y: V3) -> (Real, V3) {
         let mut f = 0.0;
         let mut grad = V3::ZERO;
         let pts = self.grid.points();
         self.grid.for_each_within(y, self.p.radius, |j, d2| {
-            let fi = (-self.a * d2).exp() * self.inv_psi[j];
+            let fi = (-self.a * d2).exp() * self.inv_psi(j);
             f += fi;
             grad += (y - pts[j]) * (-2.0 * self.a * fi);
         });

@@ -75,8 +75,54 @@ pub fn weights(
 
 /// Surface neighbourhoods of radius `delta` on the grid's own points (self excluded).
 pub fn surface_weights(grid: &Grid, delta: Real) -> Neighbours {
-    let rho = densities(grid, delta);
-    weights(grid.points(), grid, &rho, delta, true)
+    surface_weights_first(grid, delta, grid.points().len())
+}
+
+/// Rows of the first `rows` points of the grid over all its points (self excluded), in one
+/// grid traversal: the kernel values of every point's neighbourhood are gathered once, give
+/// the densities of Eq. 2.2, and are then normalised into Eq. 2.3 for the requested rows.
+/// Equal to [`weights`] with [`densities`] (tested).
+pub fn surface_weights_first(grid: &Grid, delta: Real, rows: usize) -> Neighbours {
+    let k_rows: Vec<Vec<(u32, Real)>> = grid
+        .points()
+        .par_iter()
+        .enumerate()
+        .map(|(i, &p)| {
+            let mut row: Vec<(u32, Real)> = Vec::new();
+            grid.for_each_within(p, delta, |j, d2| {
+                if j != i {
+                    let k = tri(d2.sqrt(), delta);
+                    if k > 0.0 {
+                        row.push((j as u32, k));
+                    }
+                }
+            });
+            row.sort_unstable_by_key(|e| e.0);
+            row
+        })
+        .collect();
+    let rho: Vec<Real> = k_rows
+        .par_iter()
+        .map(|r| 1.0 + r.iter().map(|e| e.1).sum::<Real>())
+        .collect();
+    let out: Vec<Vec<(u32, Real)>> = k_rows
+        .into_par_iter()
+        .take(rows)
+        .map(|mut row| {
+            let mut s = 0.0;
+            for e in &mut row {
+                e.1 /= rho[e.0 as usize];
+                s += e.1;
+            }
+            if s > 0.0 {
+                for e in &mut row {
+                    e.1 /= s;
+                }
+            }
+            row
+        })
+        .collect();
+    Neighbours::from_rows(out)
 }
 
 #[cfg(test)]
@@ -106,6 +152,25 @@ mod tests {
             "{}",
             cluster / lone
         );
+    }
+
+    #[test]
+    fn one_pass_rows_equal_the_two_pass_definition() {
+        let pts: Vec<V3> = (0..400)
+            .map(|i| {
+                let t = i as Real;
+                V3::new((t * 0.37).sin(), (t * 0.73).cos(), (t * 0.11).sin() * 0.2)
+            })
+            .collect();
+        let g = Grid::build(&pts, 0.3);
+        let a = surface_weights_first(&g, 0.3, 150);
+        let rho = densities(&g, 0.3);
+        let b = weights(&pts[..150], &g, &rho, 0.3, true);
+        assert_eq!(a.start, b.start);
+        assert_eq!(a.index, b.index);
+        for (x, y) in a.weight.iter().zip(&b.weight) {
+            assert!((x - y).abs() < 1e-14);
+        }
     }
 
     #[test]

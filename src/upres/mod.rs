@@ -7,10 +7,18 @@
 pub mod advect;
 pub mod band;
 pub mod correspondence;
+pub mod curvature;
 pub mod ghost;
 pub mod init;
 pub mod kernel;
+pub mod laplacian;
 pub mod maintain;
 pub mod normals;
+pub mod params;
+pub mod preview;
 pub mod regularise;
+pub mod sim;
 pub mod surface;
+#[cfg(test)]
+pub(crate) mod testpts;
+pub mod wave;

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use super::band::Band;
 use super::ghost::{Extended, Mirror};
-use super::kernel::{densities, weights};
+use super::kernel::surface_weights_first;
 use super::{advect, init, maintain, normals, regularise};
 use crate::geom::V3;
 use crate::math::Real;
@@ -53,6 +53,9 @@ pub struct MaintenanceStats {
     pub deleted: usize,
     pub ghosts: usize,
     pub seconds: Real,
+    /// Seconds per sub-stage: band evaluation/projection, normals (incl. λc neighbourhoods),
+    /// normal step, tangent step, deletion, insertion.
+    pub stage_seconds: [Real; 6],
 }
 
 /// Normals, curvature rows and ghosts at the final positions of a frame.
@@ -82,8 +85,7 @@ pub fn remap<T: Copy>(v: &[T], src: &[u32]) -> Vec<T> {
 /// λ-radius weight rows of the real points over the extended set.
 fn rows(ext: &Extended, radius: Real, cap: Option<usize>) -> (Grid, Neighbours) {
     let grid = Grid::build(&ext.pos, radius);
-    let rho = densities(&grid, radius);
-    let mut nb = weights(&ext.pos[..ext.n_real], &grid, &rho, radius, true);
+    let mut nb = surface_weights_first(&grid, radius, ext.n_real);
     if let Some(k) = cap {
         nb = subset(&nb, k);
     }
@@ -157,15 +159,25 @@ impl Surface {
         bounds: &[&dyn Mirror],
         p: &SurfaceParams,
     ) -> (Frame, Neighbours) {
-        let reach = p.normal_radius.max(2.0 * p.tangent_radius);
-        let ext = Extended::build(&self.pos, bounds, reach);
-        let (_, nb) = rows(&ext, p.normal_radius, p.max_neighbours);
         let init: Vec<V3> = self
             .pos
             .par_iter()
             .map(|&x| band.level_and_direction(x).1)
             .collect();
-        let fit = normals::plane_fit(&ext.pos, &init, &nb);
+        self.normals_from(&init, bounds, p)
+    }
+
+    /// Algorithm 2.1 from given initial directions (the band gradient at each point).
+    fn normals_from(
+        &self,
+        init: &[V3],
+        bounds: &[&dyn Mirror],
+        p: &SurfaceParams,
+    ) -> (Frame, Neighbours) {
+        let reach = p.normal_radius.max(2.0 * p.tangent_radius);
+        let ext = Extended::build(&self.pos, bounds, reach);
+        let (_, nb) = rows(&ext, p.normal_radius, p.max_neighbours);
+        let fit = normals::plane_fit(&ext.pos, init, &nb);
         let avg = normals::average(&ext.directions(&fit), &nb);
         let normals = ext.directions(&avg);
         (Frame { ext, normals }, nb)
@@ -187,18 +199,53 @@ impl Surface {
             ..Default::default()
         };
         let reach = p.normal_radius.max(2.0 * p.tangent_radius);
+        let (lo, hi) = p.level_range;
+        let w = band.params().outer - band.params().inner;
+        let mut clock = Instant::now();
+        let mut lap = |k: usize, st: &mut MaintenanceStats| {
+            st.stage_seconds[k] += clock.elapsed().as_secs_f64();
+            clock = Instant::now();
+        };
         for _ in 0..iterations {
-            // Band constraint (Eq. 2.9).
-            self.pos.par_iter_mut().for_each(|x| *x = band.project(*x));
+            // One band evaluation per iteration: cull points whose level left the allowed
+            // range (or with no coarse particle in reach, level +∞) or that left the domain,
+            // project the rest (Eq. 2.9), and keep the gradient as Algorithm 2.1's start.
+            let eval: Vec<(Real, V3)> = self
+                .pos
+                .par_iter()
+                .map(|&x| band.level_and_direction(x))
+                .collect();
+            let keep: Vec<u32> = (0..self.len() as u32)
+                .filter(|&i| {
+                    let (l, _) = eval[i as usize];
+                    l >= lo && l <= hi && !bounds.iter().any(|b| b.excludes(self.pos[i as usize]))
+                })
+                .collect();
+            stats.deleted += self.len() - keep.len();
+            self.keep(&keep);
+            ancestry = remap(&ancestry, &keep);
+            let eval = remap(&eval, &keep);
+            let init: Vec<V3> = eval.iter().map(|e| e.1).collect();
+            self.pos.par_iter_mut().zip(&eval).for_each(|(x, &(l, g))| {
+                if l < 0.0 {
+                    *x -= g * (w * l);
+                } else if l > 1.0 {
+                    *x -= g * (w * (l - 1.0));
+                }
+            });
+            lap(0, &mut stats);
             // Normals (Algorithm 2.1) and the normal step (Eqs. 2.10–2.11).
-            let (frame, nb_c) = self.compute_normals(band, bounds, p);
+            let (frame, nb_c) = self.normals_from(&init, bounds, p);
             self.normal = frame.normals[..self.len()].to_vec();
+            stats.ghosts = frame.ext.pos.len() - frame.ext.n_real;
+            lap(1, &mut stats);
             let d = regularise::normal_displacements(&frame.ext.pos, &frame.normals, &nb_c);
             drop(nb_c);
             self.pos
                 .par_iter_mut()
                 .zip(&d)
                 .for_each(|(x, d)| *x += *d * p.normal_factor);
+            lap(2, &mut stats);
             // Tangent step (Eq. 2.12).
             let ext = Extended::build(&self.pos, bounds, reach);
             let (_, nb_f) = rows(&ext, p.tangent_radius, None);
@@ -208,22 +255,16 @@ impl Surface {
                 .par_iter_mut()
                 .zip(&push)
                 .for_each(|(x, d)| *x += *d * step);
-            // Deletion: too close, out of the band, far from the liquid, outside the domain.
+            lap(3, &mut stats);
+            // Deletion of the newer of two close points.
             let ext = Extended::build(&self.pos, bounds, reach);
             let grid = Grid::build(&ext.pos, p.delete_dist.max(p.lambda_f));
-            let (lo, hi) = p.level_range;
-            let cull: Vec<bool> = self
-                .pos
-                .par_iter()
-                .map(|&x| {
-                    let l = band.level(x);
-                    !(l >= lo && l <= hi) || bounds.iter().any(|b| b.excludes(x))
-                })
-                .collect();
+            let cull = vec![false; self.len()];
             let keep = maintain::survivors(&grid, ext.n_real, &self.serial, &cull, p.delete_dist);
             stats.deleted += self.len() - keep.len();
             self.keep(&keep);
             ancestry = remap(&ancestry, &keep);
+            lap(4, &mut stats);
             // Insertion along the recomputed tangent push.
             let ext = Extended::build(&self.pos, bounds, reach);
             let (grid, nb_f) = rows(&ext, p.tangent_radius.max(p.lambda_f), None);
@@ -242,8 +283,10 @@ impl Surface {
                 self.next_serial += 1;
                 ancestry.push(ancestry[parent as usize]);
             }
+            lap(5, &mut stats);
         }
         self.pos.par_iter_mut().for_each(|x| *x = band.project(*x));
+        lap(0, &mut stats);
         stats.seconds = t0.elapsed().as_secs_f64();
         (ancestry, stats)
     }

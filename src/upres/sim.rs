@@ -1,0 +1,294 @@
+//! One `upres` run in memory: the whole of Figure 2.2 per frame, on owned state.
+//!
+//! [`Upres::step`] takes the next coarse frame and produces the surface of that frame:
+//! first frame (or after the liquid vanished): initialisation (§2.3.2) and
+//! `init_iterations` maintenance iterations; later frames: advection (Eq. 2.4) and
+//! `iterations` maintenance iterations; then normals, curvature (Eq. 2.13) and the waves
+//! (Algorithm 2.2, Eqs. 2.14–2.15) with automatic sub-stepping. The state is
+//! checkpointable bit-exactly ([`Upres::to_checkpoint`]).
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::band::Band;
+use super::correspondence::{displacements, MatchError, Matching};
+use super::curvature::{curvature, thresholds};
+use super::ghost::{Extended, Mirror};
+use super::kernel::surface_weights_first;
+use super::laplacian::laplacian;
+use super::params::{Lengths, Params};
+use super::surface::{remap, Surface, SurfaceParams};
+use super::wave::{self, WaveParams, WaveState};
+use crate::geom::V3;
+use crate::io::checkpoint::Checkpoint;
+use crate::io::particles::ParticleFrame;
+use crate::math::Real;
+use crate::spatial::Grid;
+
+/// Per-frame numbers for the run report (the columns of Table 2.1 and more).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FrameStats {
+    pub coarse_particles: usize,
+    pub surface_points: usize,
+    pub ghosts: usize,
+    pub inserted: usize,
+    pub deleted: usize,
+    pub iterations: usize,
+    pub initialised: bool,
+    pub matching: Option<Matching>,
+    pub wave_substeps: usize,
+    pub advection_s: Real,
+    pub regularisation_s: Real,
+    pub curvature_s: Real,
+    pub laplacian_s: Real,
+    pub wave_s: Real,
+    /// Sub-stages of regularisation: band, normals, normal step, tangent step, deletion, insertion.
+    pub regularisation_stages_s: [Real; 6],
+}
+
+/// Per-point outputs of the last frame.
+#[derive(Clone, Debug, Default)]
+pub struct Outputs {
+    pub normals: Vec<V3>,
+    pub curvature: Vec<Real>,
+}
+
+/// The run state.
+#[derive(Clone, Debug)]
+pub struct Upres {
+    pub lengths: Lengths,
+    pub surface_params: SurfaceParams,
+    pub wave_params: WaveParams,
+    params: Params,
+    pub surface: Surface,
+    pub waves: WaveState,
+    /// Wave time (frames).
+    pub time: Real,
+    pub prev: Option<ParticleFrame>,
+    pub out: Outputs,
+}
+
+fn v3s(p: &[[Real; 3]]) -> Vec<V3> {
+    p.iter().map(|&a| V3(a)).collect()
+}
+
+impl Upres {
+    /// A run with resolved parameters and λc.
+    pub fn new(params: &Params, lambda_c: Real) -> Self {
+        let lengths = params.lengths(lambda_c);
+        let sp = params.surface(&lengths);
+        let (cmin, cmax) = thresholds(params.curvature_radius);
+        let lf = lengths.lambda_f;
+        let wp = WaveParams {
+            speed: params.wave_speed.unwrap_or(2.0 * lf),
+            damping: params.damping,
+            seed_freq: params.seed_frequency.unwrap_or(1.0 / (4.0 * lf)),
+            octaves: params.octaves,
+            max_amplitude: params.max_amplitude.unwrap_or(0.5 * lf),
+            max_freq: params.max_frequency.unwrap_or(1.0 / lf),
+            seed_step: params.seed_step,
+            seed_max: params.seed_max,
+            c_min: params.curvature_min.unwrap_or(cmin * lambda_c),
+            c_max: params.curvature_max.unwrap_or(cmax * lambda_c),
+        };
+        Upres {
+            lengths,
+            surface_params: sp,
+            wave_params: wp,
+            params: params.clone(),
+            surface: Surface::default(),
+            waves: WaveState::default(),
+            time: 0.0,
+            prev: None,
+            out: Outputs::default(),
+        }
+    }
+
+    /// Wave sub-steps per frame (CFL-type bound c·Δt ≲ λf).
+    pub fn substeps(&self) -> usize {
+        wave::substeps(1.0, self.wave_params.speed, self.lengths.lambda_f)
+    }
+
+    /// Processes the next coarse frame.
+    pub fn step(
+        &mut self,
+        coarse: &ParticleFrame,
+        bounds: &[&dyn Mirror],
+    ) -> Result<FrameStats, MatchError> {
+        let mut st = FrameStats {
+            coarse_particles: coarse.len(),
+            ..Default::default()
+        };
+        let cur = v3s(&coarse.positions);
+        let band = Band::new(&cur, self.params.band(&self.lengths));
+        let t0 = Instant::now();
+        if coarse.is_empty() {
+            // The liquid vanished: the surface empties and re-initialises when it returns.
+            self.surface = Surface::default();
+            self.waves = WaveState::default();
+            self.prev = Some(coarse.clone());
+            self.out = Outputs::default();
+            return Ok(st);
+        }
+        let (ancestry, ms) = match (&self.prev, self.surface.is_empty()) {
+            (Some(prev), false) => {
+                let d = displacements(prev, coarse, self.params.frame_time)?;
+                st.matching = Some(d.matching);
+                let disp: Vec<Option<V3>> = d.of_previous.iter().map(|o| o.map(V3)).collect();
+                let grid = Grid::build(
+                    &v3s(&prev.positions),
+                    0.5 * self.surface_params.advect_radius,
+                );
+                self.surface
+                    .advect(&grid, &disp, self.surface_params.advect_radius);
+                st.advection_s = t0.elapsed().as_secs_f64();
+                self.surface
+                    .maintain(&band, bounds, &self.surface_params, self.params.iterations)
+            }
+            _ => {
+                st.initialised = true;
+                self.surface = Surface::seeded(&band, &self.surface_params);
+                self.waves = WaveState::default();
+                self.surface.maintain(
+                    &band,
+                    bounds,
+                    &self.surface_params,
+                    self.params.init_iterations,
+                )
+            }
+        };
+        self.waves = self.waves.remapped(&ancestry);
+        st.iterations = ms.iterations;
+        st.inserted = ms.inserted;
+        st.deleted = ms.deleted;
+        st.regularisation_s = ms.seconds;
+        st.regularisation_stages_s = ms.stage_seconds;
+        self.prev = Some(coarse.clone());
+
+        // Normals at the final positions and curvature (Eq. 2.13).
+        let t1 = Instant::now();
+        let sp = self.surface_params;
+        let (frame, _) = self.surface.compute_normals(&band, bounds, &sp);
+        self.surface.normal = frame.normals[..self.surface.len()].to_vec();
+        st.ghosts = frame.ext.pos.len() - frame.ext.n_real;
+        let rc = self.params.curvature_radius * self.lengths.lambda_c;
+        let grid = Grid::build(&frame.ext.pos, rc);
+        let nb_c = surface_weights_first(&grid, rc, frame.ext.n_real);
+        let curv = curvature(&frame.ext.pos, &frame.normals, &nb_c);
+        st.curvature_s = t1.elapsed().as_secs_f64();
+
+        // Waves (Algorithm 2.2) with the Laplacian of Eq. 2.15 (or a variant).
+        let t2 = Instant::now();
+        let rl = self.params.laplacian_radius * self.lengths.lambda_f;
+        let ext = Extended::build(&self.surface.pos, bounds, rl);
+        let normals = ext.directions(&self.surface.normal);
+        let grid = Grid::build(&ext.pos, rl);
+        let nb_l = surface_weights_first(&grid, rl, ext.n_real);
+        let n = self.substeps();
+        let dt = 1.0 / n as Real;
+        let mut lap = vec![0.0; ext.n_real];
+        for _ in 0..n {
+            wave::seed(&mut self.waves, &curv, self.time, &self.wave_params);
+            let tl = Instant::now();
+            let h = ext.scalars(&self.waves.h);
+            laplacian(
+                self.params.laplacian,
+                &ext.pos,
+                &normals,
+                &h,
+                &nb_l,
+                &mut lap,
+            );
+            st.laplacian_s += tl.elapsed().as_secs_f64();
+            wave::step(&mut self.waves, &lap, dt, &self.wave_params);
+            self.time += dt;
+        }
+        st.wave_s = t2.elapsed().as_secs_f64() - st.laplacian_s;
+        st.wave_substeps = n;
+        st.surface_points = self.surface.len();
+        self.out = Outputs {
+            normals: self.surface.normal.clone(),
+            curvature: curv,
+        };
+        Ok(st)
+    }
+
+    /// The displayed wave height per point.
+    pub fn wave(&self) -> &[Real] {
+        &self.waves.d
+    }
+
+    /// Everything needed to continue the run bit-exactly.
+    pub fn to_checkpoint(&self) -> Checkpoint {
+        let mut c = Checkpoint::default();
+        let flat = |v: &[V3]| v.iter().flat_map(|p| p.0).collect::<Vec<_>>();
+        c.floats.insert("pos".into(), flat(&self.surface.pos));
+        c.floats.insert("normal".into(), flat(&self.surface.normal));
+        c.floats.insert("time".into(), vec![self.time]);
+        for (k, v) in self.waves.fields() {
+            c.floats.insert(format!("wave.{k}"), v.to_vec());
+        }
+        c.floats
+            .insert("curvature".into(), self.out.curvature.clone());
+        c.ints.insert("serial".into(), self.surface.serial.clone());
+        c.ints
+            .insert("next_serial".into(), vec![self.surface.next_serial]);
+        if let Some(p) = &self.prev {
+            c.floats.insert(
+                "prev.pos".into(),
+                p.positions.iter().flatten().copied().collect(),
+            );
+            if let Some(v) = &p.velocities {
+                c.floats
+                    .insert("prev.vel".into(), v.iter().flatten().copied().collect());
+            }
+            if let Some(ids) = &p.ids {
+                c.ints.insert("prev.ids".into(), ids.clone());
+            }
+        }
+        c
+    }
+
+    /// Restores the state written by [`Upres::to_checkpoint`] into a run built with the
+    /// same parameters.
+    pub fn restore(&mut self, c: &Checkpoint) -> Result<(), String> {
+        let v3 = |f: &[f64]| -> Vec<V3> {
+            f.chunks_exact(3)
+                .map(|c| V3::new(c[0], c[1], c[2]))
+                .collect()
+        };
+        let tri = |f: &[f64]| -> Vec<[Real; 3]> {
+            f.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+        };
+        self.surface.pos = v3(c.f64s("pos")?);
+        self.surface.normal = v3(c.f64s("normal")?);
+        self.surface.serial = c.u64s("serial")?.to_vec();
+        self.surface.next_serial = *c.u64s("next_serial")?.first().ok_or("empty next_serial")?;
+        self.time = *c.f64s("time")?.first().ok_or("empty time")?;
+        let n = self.surface.pos.len();
+        let mut w = WaveState::default();
+        for k in WaveState::FIELD_NAMES {
+            w.set_field(k, c.f64s(&format!("wave.{k}"))?.to_vec());
+        }
+        if w.len() != n || self.surface.normal.len() != n || self.surface.serial.len() != n {
+            return Err("inconsistent array lengths".into());
+        }
+        self.waves = w;
+        self.out = Outputs {
+            normals: self.surface.normal.clone(),
+            curvature: c.f64s("curvature")?.to_vec(),
+        };
+        self.prev = c.floats.get("prev.pos").map(|p| ParticleFrame {
+            positions: tri(p),
+            velocities: c.floats.get("prev.vel").map(|v| tri(v)),
+            ids: c.ints.get("prev.ids").cloned(),
+        });
+        Ok(())
+    }
+}
+
+/// `remap` re-exported for per-point arrays held by callers.
+pub fn follow<T: Copy>(v: &[T], ancestry: &[u32]) -> Vec<T> {
+    remap(v, ancestry)
+}
