@@ -11,3 +11,6 @@ mod decompose_cli;
 
 #[path = "integration/pipeline_cli.rs"]
 mod pipeline_cli;
+
+#[path = "integration/upres_cli.rs"]
+mod upres_cli;

@@ -98,7 +98,7 @@ pub struct Args {
         long,
         value_name = "X0,Y0,Z0,X1,Y1,Z1",
         value_delimiter = ',',
-        num_args = 6
+        allow_hyphen_values = true
     )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub walls: Option<Vec<Real>>,
@@ -276,6 +276,12 @@ pub struct Args {
 pub fn resolve(args: &Args) -> Result<Params> {
     let mut p: Params = config::resolve(args.config.as_deref(), args)?;
     if let Some(w) = &args.walls {
+        if w.len() != 6 {
+            return Err(usage(format!(
+                "--walls: expected 6 numbers xmin,ymin,zmin,xmax,ymax,zmax, got {}",
+                w.len()
+            )));
+        }
         p.walls = Some([w[0], w[1], w[2], w[3], w[4], w[5]]);
     }
     let problems = p.problems();

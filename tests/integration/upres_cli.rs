@@ -1,0 +1,445 @@
+//! `iterfx upres` end to end: outputs, resume, thread independence, extremes, bad input.
+
+use crate::util::{assert_one_line_error, bin, fixture, run};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+/// Fast settings for tests: coarse surface (density 6), few iterations.
+const FAST: &[&str] = &[
+    "--density",
+    "6",
+    "--init-iterations",
+    "8",
+    "--iterations",
+    "2",
+];
+
+fn ascii_ply(path: &Path, pts: &[[f64; 3]]) {
+    let mut s = format!("ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n", pts.len());
+    for p in pts {
+        s.push_str(&format!("{} {} {}\n", p[0], p[1], p[2]));
+    }
+    fs::write(path, s).unwrap();
+}
+
+/// A blob of particles on a jittered lattice of spacing λc/2 inside a sphere.
+fn blob(center: [f64; 3], radius: f64, lc: f64) -> Vec<[f64; 3]> {
+    let h = 0.5 * lc;
+    let n = (radius / h).ceil() as i64;
+    let mut out = Vec::new();
+    for i in -n..=n {
+        for j in -n..=n {
+            for k in -n..=n {
+                let j2 = ((i * 31 + j * 17 + k * 7) as f64).sin() * 0.1 * h;
+                let p = [
+                    i as f64 * h + j2,
+                    j as f64 * h - j2,
+                    k as f64 * h + 0.5 * j2,
+                ];
+                if p.iter().map(|v| v * v).sum::<f64>() <= radius * radius {
+                    out.push([p[0] + center[0], p[1] + center[1], p[2] + center[2]]);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Reads the float vertex columns of a binary little-endian PLY written by iterfx.
+fn read_columns(path: &Path) -> (Vec<String>, Vec<Vec<f32>>) {
+    let bytes = fs::read(path).unwrap();
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    let header = std::str::from_utf8(&bytes[..end]).unwrap();
+    assert!(
+        header.contains("format binary_little_endian 1.0"),
+        "{header}"
+    );
+    let n: usize = header
+        .lines()
+        .find_map(|l| l.strip_prefix("element vertex "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let names: Vec<String> = header
+        .lines()
+        .filter_map(|l| l.strip_prefix("property float "))
+        .map(String::from)
+        .collect();
+    let body = &bytes[end..];
+    assert_eq!(body.len(), n * names.len() * 4, "{}", path.display());
+    let mut cols = vec![Vec::with_capacity(n); names.len()];
+    for (k, c) in body.chunks_exact(4).enumerate() {
+        cols[k % names.len()].push(f32::from_le_bytes(c.try_into().unwrap()));
+    }
+    (names, cols)
+}
+
+fn fixture_pattern() -> String {
+    fixture("upres/double_drop/frame_{:04}.ply")
+        .display()
+        .to_string()
+}
+
+fn upres(out: &Path, extra: &[&str]) -> crate::util::Run {
+    let mut c = bin();
+    c.arg("-q").arg("upres").arg("-o").arg(out).args(extra);
+    // Fast settings unless the case sets its own.
+    for pair in FAST.chunks(2) {
+        if !extra.contains(&pair[0]) {
+            c.args(pair);
+        }
+    }
+    run(&mut c)
+}
+
+#[test]
+fn outputs_are_binary_ply_and_displaced_is_point_plus_wave_normal() {
+    let d = tempfile::tempdir().unwrap();
+    let r = upres(
+        d.path(),
+        &[
+            "--input",
+            &fixture_pattern(),
+            "--frames",
+            "4-5",
+            "--lambda-c",
+            "0.03125",
+            "--walls",
+            "0.0625,0.0625,0.0625,0.9375,0.9375,0.9375",
+            "--extras",
+        ],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let (names, s) = read_columns(&d.path().join("surface_0005.ply"));
+    assert_eq!(
+        names,
+        ["x", "y", "z", "nx", "ny", "nz", "wave", "seed", "curvature"]
+    );
+    let (dn, disp) = read_columns(&d.path().join("displaced_0005.ply"));
+    assert_eq!(dn, ["x", "y", "z"]);
+    assert!(s[0].len() > 500);
+    for i in 0..s[0].len() {
+        let n = (s[3][i] as f64).hypot(s[4][i] as f64).hypot(s[5][i] as f64);
+        assert!((n - 1.0).abs() < 1e-5, "unit normals");
+        for a in 0..3 {
+            let want = s[a][i] + s[6][i] * s[3 + a][i];
+            assert!((disp[a][i] - want).abs() <= 1e-6, "displaced = x + wave·n");
+        }
+        // Inside the walls.
+        for a in 0..3 {
+            assert!(s[a][i] >= 0.0625 && s[a][i] <= 0.9375);
+        }
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(d.path().join("report.json")).unwrap()).unwrap();
+    let f = &report["frames"][1]["stats"];
+    for key in [
+        "advection_s",
+        "regularisation_s",
+        "curvature_s",
+        "laplacian_s",
+        "wave_s",
+    ] {
+        assert!(f[key].as_f64().unwrap() >= 0.0, "{key}");
+    }
+    assert!(report["frames"][1]["disk_io_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(f["iterations"], 2);
+    assert_eq!(f["matching"], "index");
+}
+
+#[test]
+fn a_resumed_run_writes_identical_files_at_any_thread_count() {
+    let full = tempfile::tempdir().unwrap();
+    let part = tempfile::tempdir().unwrap();
+    let args = ["--input", &fixture_pattern(), "--lambda-c", "0.03125"];
+    let mut c = bin();
+    c.env("RAYON_NUM_THREADS", "1")
+        .arg("-q")
+        .arg("upres")
+        .args(FAST)
+        .args(args)
+        .args(["--frames", "4-7", "-o"])
+        .arg(full.path());
+    assert_eq!(run(&mut c).code, 0);
+    // First two frames on 2 threads, then resume to the end on 3 threads.
+    let mut c = bin();
+    c.env("RAYON_NUM_THREADS", "2")
+        .arg("-q")
+        .arg("upres")
+        .args(FAST)
+        .args(args)
+        .args(["--frames", "4-5", "-o"])
+        .arg(part.path());
+    assert_eq!(run(&mut c).code, 0);
+    assert!(!part.path().join("surface_0006.ply").exists());
+    let mut c = bin();
+    c.env("RAYON_NUM_THREADS", "3")
+        .arg("-q")
+        .arg("upres")
+        .args(FAST)
+        .args(args)
+        .args(["--frames", "4-7", "--resume", "-o"])
+        .arg(part.path());
+    let r = run(&mut c);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    for f in 4..=7 {
+        for kind in ["surface", "displaced"] {
+            let name = format!("{kind}_{f:04}.ply");
+            assert_eq!(
+                fs::read(full.path().join(&name)).unwrap(),
+                fs::read(part.path().join(&name)).unwrap(),
+                "{name}"
+            );
+        }
+    }
+}
+
+#[test]
+fn lambda_c_is_inferred_with_a_warning() {
+    let d = tempfile::tempdir().unwrap();
+    let r = upres(
+        d.path(),
+        &[
+            "--input",
+            &fixture_pattern(),
+            "--frames",
+            "4-4",
+            "--print-config",
+        ],
+    );
+    assert_eq!(r.code, 0);
+    let mut c = bin();
+    c.arg("upres")
+        .args(FAST)
+        .args(["--input", &fixture_pattern(), "--frames", "4-4", "-o"])
+        .arg(d.path());
+    let r = run(&mut c);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stderr.contains("inferred"), "{}", r.stderr);
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(d.path().join("report.json")).unwrap()).unwrap();
+    let lc = report["params"]["resolved_lengths"]["lambda_c"]
+        .as_f64()
+        .unwrap();
+    // The FLIP cell size of double_drop is 1/32.
+    assert!((lc * 32.0 - 1.0).abs() < 0.15, "inferred λc {lc}");
+}
+
+#[test]
+fn lone_and_coincident_particles_and_an_empty_frame() {
+    let d = tempfile::tempdir().unwrap();
+    let lc = 0.1;
+    let ids = |path: &PathBuf, pts: &[[f64; 3]]| {
+        let mut s = format!("ply\nformat ascii 1.0\nelement vertex {}\nproperty double x\nproperty double y\nproperty double z\nproperty int id\nend_header\n", pts.len());
+        for (i, p) in pts.iter().enumerate() {
+            s.push_str(&format!("{} {} {} {i}\n", p[0], p[1], p[2]));
+        }
+        fs::write(path, s).unwrap();
+    };
+    ids(&d.path().join("f_0000.ply"), &[[0.0, 0.0, 0.0]]);
+    ids(&d.path().join("f_0001.ply"), &[[0.01, 0.0, 0.0]]);
+    ids(&d.path().join("f_0002.ply"), &[[0.0; 3], [0.0; 3]]);
+    ids(&d.path().join("f_0003.ply"), &[]);
+    ids(&d.path().join("f_0004.ply"), &blob([0.0; 3], 0.25, lc));
+    let pat = d.path().join("f_{:04}.ply").display().to_string();
+    let out = d.path().join("out");
+    let r = upres(
+        &out,
+        &[
+            "--input",
+            &pat,
+            "--frames",
+            "0-4",
+            "--lambda-c",
+            "0.1",
+            "--density",
+            "16",
+        ],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let count = |f: usize| read_columns(&out.join(format!("surface_{f:04}.ply"))).1[0].len();
+    // One particle: a sphere of radius between r = R/2 and R around it.
+    let (_, s0) = read_columns(&out.join("surface_0000.ply"));
+    assert!(s0[0].len() > 20);
+    for i in 0..s0[0].len() {
+        let r = (s0[0][i] as f64)
+            .hypot(s0[1][i] as f64)
+            .hypot(s0[2][i] as f64);
+        assert!(r > 0.05 && r < 0.11, "radius {r}");
+    }
+    assert!(
+        count(2) > 20,
+        "two coincident particles still give a surface"
+    );
+    assert_eq!(count(3), 0, "empty frame, empty surface");
+    assert!(
+        count(4) > count(0),
+        "the surface re-initialises when particles return"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"][4]["stats"]["initialised"], true);
+}
+
+#[test]
+fn too_many_points_are_refused_with_a_memory_estimate() {
+    let d = tempfile::tempdir().unwrap();
+    let r = upres(
+        d.path(),
+        &[
+            "--input",
+            &fixture_pattern(),
+            "--frames",
+            "4-5",
+            "--lambda-c",
+            "0.03125",
+            "--lambda-f",
+            "0.0015625",
+            "--max-points",
+            "100000",
+        ],
+    );
+    assert_one_line_error(&r, 2, "GiB");
+    assert!(
+        r.stderr.contains("frame 4") && r.stderr.contains("--max-points"),
+        "{}",
+        r.stderr
+    );
+    assert!(!d.path().join("surface_0004.ply").exists());
+}
+
+fn bad_input_case(files: &[(&str, Vec<u8>)], extra: &[&str], code: i32, needles: &[&str]) {
+    let d = tempfile::tempdir().unwrap();
+    for (name, bytes) in files {
+        fs::write(d.path().join(name), bytes).unwrap();
+    }
+    let pat = d.path().join("f_{:04}.ply").display().to_string();
+    let out = d.path().join("out");
+    let r = upres(
+        &out,
+        &[
+            &[
+                "--input",
+                pat.as_str(),
+                "--frames",
+                "0-1",
+                "--lambda-c",
+                "0.1",
+            ],
+            extra,
+        ]
+        .concat(),
+    );
+    assert_one_line_error(&r, code, needles[0]);
+    for n in needles {
+        assert!(r.stderr.contains(n), "{:?} should contain {n:?}", r.stderr);
+    }
+    // No partial output: only complete files of finished frames, no temporaries.
+    if out.exists() {
+        for e in fs::read_dir(&out).unwrap() {
+            let name = e.unwrap().file_name().into_string().unwrap();
+            assert!(!name.starts_with('.'), "temporary left: {name}");
+            assert!(
+                !name.contains("_0001"),
+                "output of the failing frame: {name}"
+            );
+        }
+    }
+}
+
+fn ply_bytes(pts: &[[f64; 3]]) -> Vec<u8> {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("a.ply");
+    ascii_ply(&p, pts);
+    fs::read(p).unwrap()
+}
+
+fn binary_ply(n_claimed: u64, pts: &[[f32; 3]]) -> Vec<u8> {
+    let mut b = format!("ply\nformat binary_little_endian 1.0\nelement vertex {n_claimed}\nproperty float x\nproperty float y\nproperty float z\nend_header\n").into_bytes();
+    for p in pts {
+        for v in p {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    b
+}
+
+#[test]
+fn bad_inputs_are_one_line_errors_naming_file_and_frame() {
+    let a = blob([0.0; 3], 0.15, 0.1);
+    let fewer = &a[1..];
+    bad_input_case(
+        &[
+            ("f_0000.ply", ply_bytes(&a)),
+            ("f_0001.ply", ply_bytes(fewer)),
+        ],
+        &[],
+        1,
+        &["frame 1", "f_0001.ply", "export"],
+    );
+    let pts: Vec<[f32; 3]> = a
+        .iter()
+        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+        .collect();
+    let mut nan = pts.clone();
+    nan[3][1] = f32::NAN;
+    bad_input_case(
+        &[
+            ("f_0000.ply", ply_bytes(&a)),
+            ("f_0001.ply", binary_ply(nan.len() as u64, &nan)),
+        ],
+        &[],
+        1,
+        &["frame 1", "f_0001.ply", "finite"],
+    );
+    let mut trunc = binary_ply(pts.len() as u64, &pts);
+    trunc.truncate(trunc.len() - 7);
+    bad_input_case(
+        &[("f_0000.ply", ply_bytes(&a)), ("f_0001.ply", trunc)],
+        &[],
+        1,
+        &["frame 1", "f_0001.ply"],
+    );
+    bad_input_case(
+        &[("f_0000.ply", binary_ply(1_000_000_000_000, &pts))],
+        &[],
+        1,
+        &["frame 0", "f_0000.ply"],
+    );
+    let no_z = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n".to_vec();
+    bad_input_case(
+        &[("f_0000.ply", no_z)],
+        &[],
+        1,
+        &["frame 0", "f_0000.ply", "z"],
+    );
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("c.json");
+    fs::write(&cfg, r#"{"density": 8, "wave_sped": 2}"#).unwrap();
+    bad_input_case(
+        &[("f_0000.ply", ply_bytes(&a))],
+        &["--config", cfg.to_str().unwrap()],
+        2,
+        &["c.json", "wave_sped"],
+    );
+}
+
+#[test]
+fn help_and_config_keys_agree() {
+    let r = run(bin().args(["upres", "--print-config"]));
+    assert_eq!(r.code, 0);
+    let v: serde_json::Value = serde_json::from_str(&r.stdout).unwrap();
+    let help = run(bin().args(["upres", "--help"])).stdout;
+    for k in v.as_object().unwrap().keys() {
+        // Config-only keys (structured values): obstacles; flag-less toggles: checkpoint.
+        if k == "obstacles" || k == "checkpoint" {
+            continue;
+        }
+        let flag = format!("--{}", k.replace('_', "-"));
+        assert!(help.contains(&flag), "config key {k} has no flag {flag}");
+    }
+}
