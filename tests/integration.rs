@@ -14,3 +14,6 @@ mod pipeline_cli;
 
 #[path = "integration/upres_cli.rs"]
 mod upres_cli;
+
+#[path = "integration/smoke_cli.rs"]
+mod smoke_cli;

@@ -7,6 +7,7 @@ pub mod decompose;
 pub mod demo;
 pub mod focal_stack;
 pub mod progress;
+pub mod smoke;
 pub mod upres;
 
 use crate::pipeline::UsageError;
@@ -40,6 +41,8 @@ pub enum Command {
     Decompose(Box<decompose::Args>),
     /// Add fine surface waves to a coarse particle liquid simulation (thesis ch. 2).
     Upres(Box<upres::Args>),
+    /// Model-reduced smoke with local bases (thesis ch. 3); so far `smoke basis`.
+    Smoke(smoke::Args),
     /// Synthesise a focal stack from RGB + depth with thin-lens defocus (ground truths).
     FocalStack(focal_stack::Args),
     /// Run every subcommand on its embedded default scene and print where outputs went.
@@ -71,6 +74,7 @@ where
     let result = match cli.command {
         Command::Decompose(a) => decompose::run(&a),
         Command::Upres(a) => upres::run(&a),
+        Command::Smoke(a) => smoke::run(a),
         Command::FocalStack(a) => focal_stack::run(&a),
         Command::Demo(a) => demo::run(&a),
         Command::Bench(a) => demo::bench(&a),

@@ -1,2 +1,12 @@
 //! `iterfx smoke`: model-reduced smoke with local divergence-free bases, thesis chapter 3
-//! (issue 4). Nothing landed yet.
+//! (issue 4). So far the basis construction of §3.4 and Appendix 3.9: the constraint
+//! system and its solver ([`constraints`], [`homotopy`]), the analytic templates and their
+//! scaling ([`basis`]), the tabulated templates with fast C¹ evaluation and quadrature
+//! ([`template`]), and the measured properties that `iterfx smoke basis` prints
+//! ([`measure`]). Read `notes/smoke-basis.md` for the errata of the text applied here.
+
+pub mod basis;
+pub mod constraints;
+pub mod homotopy;
+pub mod measure;
+pub mod template;

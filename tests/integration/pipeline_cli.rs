@@ -561,13 +561,16 @@ fn documented_help_is_current() {
     for sub in [
         None,
         Some("decompose"),
+        Some("upres"),
+        Some("smoke"),
+        Some("smoke basis"),
         Some("focal-stack"),
         Some("demo"),
         Some("bench"),
     ] {
         let mut cmd = crate::util::bin();
         if let Some(s) = sub {
-            cmd.arg(s);
+            cmd.args(s.split(' '));
         }
         let r = crate::util::run(cmd.arg("--help").env("COLUMNS", "100"));
         assert_eq!(r.code, 0);
