@@ -5,7 +5,9 @@
 use super::config;
 use super::progress;
 use crate::geom::V3;
+use crate::geom::{PlacedShape, Shape, Transform};
 use crate::io::checkpoint::Checkpoint;
+use crate::io::mesh::read_mesh;
 use crate::io::particles::{read_particles, ParticleFrame};
 use crate::io::ply_out::{write_points, Column};
 use crate::math::Real;
@@ -13,7 +15,7 @@ use crate::pipeline::{usage, FramePattern, FrameRange, Report};
 use crate::spatial::Grid;
 use crate::upres::ghost::{Mirror, Walls};
 use crate::upres::laplacian::LaplacianKind;
-use crate::upres::params::Params;
+use crate::upres::params::{ObstacleSpec, Params};
 use crate::upres::preview::{render, View};
 use crate::upres::sim::Upres;
 use anyhow::{anyhow, Context, Result};
@@ -441,11 +443,7 @@ pub fn run_params(p: &Params) -> Result<Report> {
         } else {
             None
         });
-    if !p.obstacles.is_empty() {
-        return Err(usage(
-            "obstacles: not supported yet in this build (walls are)",
-        ));
-    }
+    let mut meshes = MeshCache::default();
 
     let first = *frames
         .first()
@@ -496,7 +494,6 @@ pub fn run_params(p: &Params) -> Result<Report> {
             .unwrap_or(frames.len());
         log::info!("resuming after frame {done} from {}", ck_path.display());
     }
-    let bounds_walls: Vec<&dyn Mirror> = walls.iter().map(|w| w as &dyn Mirror).collect();
 
     let bar = progress::frame_bar((frames.len() - start) as u64, "upres");
     let result: Result<()> = (|| {
@@ -534,8 +531,11 @@ pub fn run_params(p: &Params) -> Result<Report> {
                 Source::Pattern(pat) => pat.path(frame).display().to_string(),
                 Source::Embedded => format!("embedded frame {frame}"),
             };
+            let obstacles = obstacles_at(&p.obstacles, frame, &mut meshes, &mut report)?;
+            let mut bounds: Vec<&dyn Mirror> = walls.iter().map(|w| w as &dyn Mirror).collect();
+            bounds.extend(obstacles.iter().map(|o| o as &dyn Mirror));
             let st = sim
-                .step(&coarse, &bounds_walls)
+                .step(&coarse, &bounds)
                 .map_err(|e| anyhow!("frame {frame} ({path_in}): {e}"))?;
             let t_w = Instant::now();
             write_frame(&out, frame, &sim, p)?;
@@ -567,6 +567,74 @@ pub fn run_params(p: &Params) -> Result<Report> {
     report.save()?;
     result?;
     Ok(report)
+}
+
+/// Meshes read so far, by path (a static mesh is read once).
+#[derive(Default)]
+struct MeshCache(std::collections::HashMap<PathBuf, std::sync::Arc<crate::geom::TriMesh>>);
+
+/// The obstacles of `frame`: spheres and boxes moved along their `path` (keyed by frame
+/// number; frames without an entry keep the shape's own position), meshes read from a file
+/// or a per-frame pattern. An unreadable mesh is an error naming file and frame; an open
+/// mesh is used with a warning (its inside is only locally defined).
+fn obstacles_at(
+    specs: &[ObstacleSpec],
+    frame: i64,
+    cache: &mut MeshCache,
+    report: &mut Report,
+) -> Result<Vec<PlacedShape>> {
+    let mut out = Vec::new();
+    for (k, spec) in specs.iter().enumerate() {
+        let moved = |path: &Option<std::collections::BTreeMap<String, [Real; 3]>>| {
+            path.as_ref()
+                .and_then(|m| m.get(&frame.to_string()))
+                .copied()
+        };
+        let shape = match spec {
+            ObstacleSpec::Sphere {
+                center,
+                radius,
+                path,
+            } => {
+                let c = moved(path).unwrap_or(*center);
+                Shape::sphere(V3(c), *radius)
+                    .map_err(|e| usage(format!("obstacles[{k}] (sphere): {e}")))?
+            }
+            ObstacleSpec::Box { min, max, path } => {
+                let (lo, hi) = (V3(*min), V3(*max));
+                let off = moved(path)
+                    .map(|c| V3(c) - (lo + hi) * 0.5)
+                    .unwrap_or(V3::ZERO);
+                Shape::cuboid(lo + off, hi + off)
+                    .map_err(|e| usage(format!("obstacles[{k}] (box): {e}")))?
+            }
+            ObstacleSpec::Mesh { file } => {
+                let pat = FramePattern::parse(file).map_err(usage)?;
+                let path = pat.path(frame);
+                let mesh = match cache.0.get(&path) {
+                    Some(m) => m.clone(),
+                    None => {
+                        let m = read_mesh(&path)
+                            .map_err(|e| anyhow!("frame {frame}: obstacle mesh: {e}"))?;
+                        if !m.is_closed() {
+                            report.warn(format!(
+                                "frame {frame}: obstacle mesh {} is not closed: inside/outside is only defined near its surface",
+                                path.display()
+                            ));
+                        }
+                        let m = std::sync::Arc::new(m);
+                        if !pat.is_sequence() {
+                            cache.0.insert(path.clone(), m.clone());
+                        }
+                        m
+                    }
+                };
+                Shape::Mesh(mesh)
+            }
+        };
+        out.push(PlacedShape::new(shape, Transform::IDENTITY));
+    }
+    Ok(out)
 }
 
 /// Rough surface point count before initialisation: kept sphere samples at a pilot spacing,

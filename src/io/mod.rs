@@ -1,4 +1,6 @@
-//! Files in and out: typed errors that name the path, atomic writes, PNG and EXR images.
+//! Files in and out: typed errors that name the path, atomic writes, PNG and EXR images,
+//! particle frames (PLY, legacy VTK, XYZ text), obstacle meshes (OBJ, PLY), point-set PLY
+//! output and checkpoints.
 //!
 //! Every fallible function here returns [`IoError`], whose message is one line that starts
 //! with the file's path. Outputs go through [`atomic::write_atomic`], so a file that exists
@@ -8,9 +10,11 @@ pub mod atomic;
 pub mod checkpoint;
 pub mod error;
 pub mod image;
+pub mod mesh;
 pub mod particles;
 pub mod ply;
 pub mod ply_out;
 pub mod stack;
+pub mod vtk;
 
 pub use error::IoError;

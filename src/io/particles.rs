@@ -5,6 +5,10 @@
 //! - `.ply` — see [`crate::io::ply`]: element `vertex` with `x, y, z` (float or double),
 //!   optional `vx, vy, vz` (float or double, all three or none) and optional `id` (any
 //!   integer type, non-negative). Other properties and other elements are ignored.
+//! - `.vtk` — see [`crate::io::vtk`]: legacy VTK (ASCII or big-endian binary), `DATASET
+//!   POLYDATA` or `UNSTRUCTURED_GRID` with `POINTS n float|double`; optional point-data
+//!   arrays (`SCALARS`, `VECTORS` or `FIELD`) named `id`/`ids`/`particle_id` (ids) and
+//!   `v`/`vel`/`velocity` (3 components, velocities), names case-insensitive.
 //! - `.xyz`, `.txt` — whitespace-separated text, one particle per line: 3 columns `x y z` or 6
 //!   columns `x y z vx vy vz` (every line the same). `#` starts a comment (whole line or the
 //!   rest of a line); blank lines are skipped. No ids.
@@ -43,7 +47,8 @@ impl ParticleFrame {
     }
 }
 
-/// Reads one particle frame, choosing the format by extension (`.ply`, `.xyz`, `.txt`).
+/// Reads one particle frame, choosing the format by extension (`.ply`, `.vtk`, `.xyz`,
+/// `.txt`).
 ///
 /// Errors name the file: [`IoError::NotFound`], [`IoError::Corrupt`] for malformed or
 /// truncated files, [`IoError::Invalid`] for missing attributes, non-finite values, an
@@ -57,6 +62,7 @@ pub fn read_particles(path: &Path) -> Result<ParticleFrame, IoError> {
         .unwrap_or_default();
     let frame = match ext.as_str() {
         "ply" => super::ply::read_ply_particles(path)?,
+        "vtk" => super::vtk::read_vtk_particles(path)?,
         "xyz" | "txt" => read_xyz(path)?,
         _ => {
             let shown = if ext.is_empty() {
@@ -67,7 +73,7 @@ pub fn read_particles(path: &Path) -> Result<ParticleFrame, IoError> {
             return Err(IoError::Invalid {
                 path: path.to_path_buf(),
                 detail: format!(
-                    "unsupported particle file extension {shown} (expected .ply, .xyz or .txt)"
+                    "unsupported particle file extension {shown} (expected .ply, .vtk, .xyz or .txt)"
                 ),
             });
         }

@@ -140,7 +140,7 @@ fn check_vertex_properties(path: &Path, header: &Header) -> Result<Layout, IoErr
     Ok(Layout { velocity: v[0], id })
 }
 
-fn describe(t: &PropertyType) -> String {
+pub(crate) fn describe(t: &PropertyType) -> String {
     match t {
         PropertyType::Scalar(s) => scalar_name(s).to_string(),
         PropertyType::List(i, s) => format!("list {} {}", scalar_name(i), scalar_name(s)),
@@ -170,7 +170,7 @@ fn scalar_size(s: &ScalarType) -> u64 {
 }
 
 /// Fewest payload bytes one element of `def` can take.
-fn min_element_bytes(def: &ElementDef, encoding: Encoding) -> u64 {
+pub(crate) fn min_element_bytes(def: &ElementDef, encoding: Encoding) -> u64 {
     match encoding {
         // Each value needs a digit and a separator (space or the final newline).
         Encoding::Ascii => 2 * def.properties.len() as u64,
@@ -235,12 +235,12 @@ fn to_frame(path: &Path, layout: &Layout, vertices: Vec<Vertex>) -> Result<Parti
 }
 
 /// Runs a parser step, turning a panic inside the dependency into an error naming the file.
-fn no_panic<T>(path: &Path, f: impl FnOnce() -> T) -> Result<T, IoError> {
+pub(crate) fn no_panic<T>(path: &Path, f: impl FnOnce() -> T) -> Result<T, IoError> {
     catch_unwind(AssertUnwindSafe(f)).map_err(|_| IoError::corrupt(path, FORMAT, "parser panicked"))
 }
 
 /// An element we do not need: every property is ignored.
-struct Skip;
+pub(crate) struct Skip;
 
 impl PropertyAccess for Skip {
     fn new() -> Self {

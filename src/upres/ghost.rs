@@ -78,6 +78,24 @@ impl Mirror for Walls {
     }
 }
 
+/// Obstacles (spheres, boxes, triangle meshes, possibly moved): the liquid is outside.
+impl Mirror for crate::geom::PlacedShape {
+    fn planes(&self, p: V3, reach: Real, out: &mut Vec<Plane>) {
+        if let Some(c) = self.closest_within(p, reach) {
+            if c.distance.is_finite() && c.normal.is_finite() {
+                out.push(Plane {
+                    point: c.point,
+                    normal: c.normal,
+                });
+            }
+        }
+    }
+
+    fn excludes(&self, p: V3) -> bool {
+        self.sdf(p) < 0.0
+    }
+}
+
 /// The real points followed by their ghosts.
 #[derive(Clone, Debug, Default)]
 pub struct Extended {
@@ -156,5 +174,16 @@ mod tests {
         assert_eq!(d[3], V3::new(-0.6, -0.8, 0.0));
         assert_eq!(ext.scalars(&[3.0, 4.0]), vec![3.0, 4.0, 3.0, 3.0]);
         assert!(w.excludes(V3::new(1.01, 0.5, 0.5)) && !w.excludes(p));
+    }
+
+    #[test]
+    fn sphere_obstacle_ghost_is_the_reflection_across_its_tangent_plane() {
+        use crate::geom::{PlacedShape, Shape, Transform};
+        let s = PlacedShape::new(Shape::sphere(V3::ZERO, 1.0).unwrap(), Transform::IDENTITY);
+        let p = V3::new(0.0, 1.05, 0.0);
+        let ext = Extended::build(&[p, V3::new(0.0, 3.0, 0.0)], &[&s], 0.1);
+        assert_eq!(ext.pos.len(), 3);
+        assert!((ext.pos[2] - V3::new(0.0, 0.95, 0.0)).norm() < 1e-12);
+        assert!(s.excludes(V3::new(0.0, 0.5, 0.0)) && !s.excludes(p));
     }
 }

@@ -443,3 +443,94 @@ fn help_and_config_keys_agree() {
         assert!(help.contains(&flag), "config key {k} has no flag {flag}");
     }
 }
+
+#[test]
+fn obstacles_keep_points_outside_and_an_unreadable_mesh_is_an_error() {
+    let d = tempfile::tempdir().unwrap();
+    let lc = 0.1;
+    let pts = blob([0.0; 3], 0.3, lc);
+    ascii_ply(&d.path().join("f_0000.ply"), &pts);
+    ascii_ply(&d.path().join("f_0001.ply"), &pts);
+    let pat = d.path().join("f_{:04}.ply").display().to_string();
+    // A sphere cutting into the blob's top, moving up in frame 1; a cube mesh at the side.
+    let obj = d.path().join("cube.obj");
+    let mut o = String::new();
+    for v in 0..8 {
+        let c = |b: i32| if v & b != 0 { 0.45 } else { 0.25 };
+        o.push_str(&format!("v {} {} {}\n", c(1), c(2) - 0.1, c(4) - 0.1));
+    }
+    for f in [
+        "1 3 4 2", "5 6 8 7", "1 2 6 5", "3 7 8 4", "1 5 7 3", "2 4 8 6",
+    ] {
+        o.push_str(&format!("f {f}\n"));
+    }
+    fs::write(&obj, o).unwrap();
+    let cfg = d.path().join("c.json");
+    fs::write(
+        &cfg,
+        format!(
+            r#"{{"obstacles": [{{"type": "sphere", "center": [0, 0.35, 0], "radius": 0.15, "path": {{"1": [0, 0.4, 0]}}}},
+                               {{"type": "mesh", "file": "{}"}}]}}"#,
+            obj.display()
+        ),
+    )
+    .unwrap();
+    let out = d.path().join("out");
+    let r = upres(
+        &out,
+        &[
+            "--input",
+            &pat,
+            "--frames",
+            "0-1",
+            "--lambda-c",
+            "0.1",
+            "--density",
+            "12",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let report = fs::read_to_string(out.join("report.json")).unwrap();
+    assert!(report.contains("\"ghosts\""));
+    for (f, cy) in [(0, 0.35), (1, 0.4)] {
+        let (_, s) = read_columns(&out.join(format!("surface_{f:04}.ply")));
+        assert!(s[0].len() > 100);
+        for i in 0..s[0].len() {
+            let p = [s[0][i] as f64, s[1][i] as f64, s[2][i] as f64];
+            let ds = (p[0] * p[0] + (p[1] - cy).powi(2) + p[2] * p[2]).sqrt();
+            assert!(ds >= 0.15 - 1e-6, "frame {f}: point inside the sphere");
+            let inside_cube = p[0] > 0.25
+                && p[0] < 0.45
+                && p[1] > 0.15
+                && p[1] < 0.35
+                && p[2] > 0.15
+                && p[2] < 0.35;
+            assert!(!inside_cube, "frame {f}: point inside the mesh");
+        }
+    }
+    // Unreadable mesh: one line naming the file and the frame, no outputs.
+    fs::write(
+        &cfg,
+        r#"{"obstacles": [{"type": "mesh", "file": "/nonexistent/rock.obj"}]}"#,
+    )
+    .unwrap();
+    let out2 = d.path().join("out2");
+    let r = upres(
+        &out2,
+        &[
+            "--input",
+            &pat,
+            "--frames",
+            "0-1",
+            "--lambda-c",
+            "0.1",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert_one_line_error(&r, 1, "rock.obj");
+    assert!(r.stderr.contains("frame 0"), "{}", r.stderr);
+    assert!(!out2.join("surface_0000.ply").exists());
+}
