@@ -1,4 +1,5 @@
 //! `iterfx upres` end to end: outputs, resume, thread independence, extremes, bad input.
+#![allow(clippy::needless_range_loop)]
 
 use crate::util::{assert_one_line_error, bin, fixture, run};
 use std::fs;
