@@ -207,31 +207,31 @@ pub struct Args {
     #[arg(long, value_name = "C", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wave_speed: Option<Real>,
-    /// Wave damping per frame [default: 0.05].
+    /// Wave damping γ per frame, free modes decay like e^(−γt); keep γ ≳ 0.002·c/λf for stability on irregular points [default: 0.05].
     #[arg(long, value_name = "D", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub damping: Option<Real>,
-    /// Base seeding frequency f_b, per input unit [default: 1/(4λf)].
+    /// Base seeding frequency f_b, radians per input unit (wavelength 2π/f_b) [default: 1/λf].
     #[arg(long, value_name = "F", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed_frequency: Option<Real>,
-    /// Seeding octaves f_o [default: 2].
+    /// Seeding octaves f_o [default: 1].
     #[arg(long, value_name = "N", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub octaves: Option<usize>,
-    /// Maximum wave amplitude W, input units [default: 0.5λf].
+    /// Maximum wave amplitude W, input units [default: λf].
     #[arg(long, value_name = "W", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_amplitude: Option<Real>,
-    /// Maximum wave frequency F (wave velocity clamp W·F), per frame [default: 1/λf·c].
+    /// Maximum wave frequency F (wave velocity clamp W·F), radians per frame [default: 4c/λf].
     #[arg(long, value_name = "F", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_frequency: Option<Real>,
-    /// Oscillator amplitude step Δa per wave step [default: 0.05].
+    /// Oscillator amplitude step Δa per frame, input units [default: A/20].
     #[arg(long, value_name = "A", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed_step: Option<Real>,
-    /// Maximum oscillator amplitude A [default: 1].
+    /// Maximum oscillator amplitude A, input units [default: W/2].
     #[arg(long, value_name = "A", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed_max: Option<Real>,

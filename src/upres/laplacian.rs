@@ -224,7 +224,7 @@ fn solve<const N: usize>(a: &mut [[Real; N]; N], b: &mut [Real; N], rel: Real) -
         for m in 0..k {
             d -= a[k][m] * a[k][m];
         }
-        if d.partial_cmp(&tol) != Some(std::cmp::Ordering::Greater) {
+        if d.is_nan() || d <= tol {
             return false;
         }
         let l = d.sqrt();
@@ -367,8 +367,10 @@ mod tests {
 
     /// Degree-l harmonic homogeneous polynomials: on the unit sphere they are spherical
     /// harmonics, eigenfunctions of Δ_M with eigenvalue −l(l+1).
-    #[allow(clippy::type_complexity)]
-    fn harmonics() -> Vec<(u32, fn(V3) -> Real)> {
+    /// A degree and a function of the point.
+    type Harmonic = (u32, fn(V3) -> Real);
+
+    fn harmonics() -> Vec<Harmonic> {
         vec![
             (1, |p| p.z()),
             (1, |p| p.x() + 0.5 * p.y()),
@@ -393,11 +395,20 @@ mod tests {
     #[test]
     fn spherical_harmonics_are_eigenfunctions_on_a_dense_sphere() {
         // Fibonacci sphere of radius ρ = 2 with exact normals, N = 6000 points (spacing
-        // λf ≈ 0.098ρ on the hex-like lattice), radius 2λf (≈ 14 neighbours). The functions
+        // λf ≈ 0.049ρ on the hex-like lattice), radius 2λf (≈ 14 neighbours). The functions
         // are evaluated in a rotated frame so they do not align with the spiral's axis.
-        // Expected −l(l+1)/ρ². Errors: the Rayleigh quotient −Σ h·Δh / Σ h² and the
-        // pointwise relative RMS ‖Δh + l(l+1)h/ρ²‖ / ‖l(l+1)h/ρ²‖ (see the table in the
-        // report at the end of this test).
+        // Expected −l(l+1)/ρ². Errors: the Rayleigh quotient Σ h·Δh / Σ h² against the
+        // eigenvalue, and the pointwise relative RMS ‖Δh + l(l+1)h/ρ²‖ / ‖l(l+1)h/ρ²‖.
+        // Measured (l = 1…4, two functions each):
+        //   Eq. 2.15 (and LB, identical with exact normals): Rayleigh −0.02%…−0.46%,
+        //     RMS 0.07% (l = 1), 4.1–4.7% (l ≥ 2);
+        //   quadric fit: Rayleigh +0.23%…−0.86%, RMS 0.23%…1.4%.
+        // The Rayleigh quotient averages the lattice out and is left with the
+        // discretisation error, growing like (l·λf/ρ)². The pointwise error of Eq. 2.15 for
+        // l ≥ 2 is the first-order effect of the local anisotropy of the Fibonacci lattice
+        // on a non-isotropic Hessian (the h = 2x² case of the flat test; for l = 1 the
+        // tangent-plane Hessian is isotropic, −(a·n)/ρ·I, hence the small error); it does
+        // not shrink with λf. Tolerances ≈ 1.5–2× the measured values.
         let rho = 2.0;
         let n = 6000;
         let pts = fibonacci_sphere(n, rho);
@@ -422,8 +433,8 @@ mod tests {
                 let ray_err = ray / want - 1.0;
                 report += &format!("{kind:?} l={l}: rayleigh {ray_err:+.4} rms {rel:.4}\n");
                 let (tr, tp) = match kind {
-                    LaplacianKind::Quadratic => (0.02, 0.06),
-                    _ => (0.02, 0.06),
+                    LaplacianKind::Quadratic => (0.015, 0.025),
+                    _ => (0.008, 0.07),
                 };
                 assert!(ray_err.abs() < tr && rel < tp, "{report}");
             }

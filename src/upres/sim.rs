@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::band::Band;
 use super::correspondence::{displacements, MatchError, Matching};
-use super::curvature::{curvature, thresholds};
+use super::curvature::curvature;
 use super::ghost::{Extended, Mirror};
 use super::kernel::surface_weights_first;
 use super::laplacian::laplacian;
@@ -78,19 +78,22 @@ impl Upres {
     pub fn new(params: &Params, lambda_c: Real) -> Self {
         let lengths = params.lengths(lambda_c);
         let sp = params.surface(&lengths);
-        let (cmin, cmax) = thresholds(params.curvature_radius);
         let lf = lengths.lambda_f;
+        let base = WaveParams::for_scales(lf, lambda_c, params.curvature_radius);
+        let speed = params.wave_speed.unwrap_or(2.0 * lf);
+        let max_amplitude = params.max_amplitude.unwrap_or(base.max_amplitude);
+        let seed_max = params.seed_max.unwrap_or(0.5 * max_amplitude);
         let wp = WaveParams {
-            speed: params.wave_speed.unwrap_or(2.0 * lf),
+            speed,
             damping: params.damping,
-            seed_freq: params.seed_frequency.unwrap_or(1.0 / (4.0 * lf)),
+            seed_freq: params.seed_frequency.unwrap_or(base.seed_freq),
             octaves: params.octaves,
-            max_amplitude: params.max_amplitude.unwrap_or(0.5 * lf),
-            max_freq: params.max_frequency.unwrap_or(1.0 / lf),
-            seed_step: params.seed_step,
-            seed_max: params.seed_max,
-            c_min: params.curvature_min.unwrap_or(cmin * lambda_c),
-            c_max: params.curvature_max.unwrap_or(cmax * lambda_c),
+            max_amplitude,
+            max_freq: params.max_frequency.unwrap_or(4.0 * speed / lf),
+            seed_step: params.seed_step.unwrap_or(seed_max / 20.0),
+            seed_max,
+            c_min: params.curvature_min.unwrap_or(base.c_min),
+            c_max: params.curvature_max.unwrap_or(base.c_max),
         };
         Upres {
             lengths,
@@ -158,7 +161,12 @@ impl Upres {
                 )
             }
         };
-        self.waves = self.waves.remapped(&ancestry);
+        self.waves = if self.waves.is_empty() {
+            WaveState::new(ancestry.len())
+        } else {
+            let src: Vec<Option<usize>> = ancestry.iter().map(|&a| Some(a as usize)).collect();
+            self.waves.remap(&src)
+        };
         st.iterations = ms.iterations;
         st.inserted = ms.inserted;
         st.deleted = ms.deleted;
@@ -188,8 +196,14 @@ impl Upres {
         let n = self.substeps();
         let dt = 1.0 / n as Real;
         let mut lap = vec![0.0; ext.n_real];
-        for _ in 0..n {
-            wave::seed(&mut self.waves, &curv, self.time, &self.wave_params);
+        for k in 0..n {
+            // Δa is a per-frame step (Algorithm 2.2 line 3): the oscillator amplitudes move
+            // once per frame, the oscillators themselves are evaluated every sub-step.
+            if k == 0 {
+                wave::seed(&mut self.waves, &curv, self.time, &self.wave_params);
+            } else {
+                wave::seed_oscillators(&mut self.waves, self.time, &self.wave_params);
+            }
             let tl = Instant::now();
             let h = ext.scalars(&self.waves.h);
             laplacian(
@@ -226,8 +240,15 @@ impl Upres {
         c.floats.insert("pos".into(), flat(&self.surface.pos));
         c.floats.insert("normal".into(), flat(&self.surface.normal));
         c.floats.insert("time".into(), vec![self.time]);
-        for (k, v) in self.waves.fields() {
-            c.floats.insert(format!("wave.{k}"), v.to_vec());
+        let w = &self.waves;
+        for (k, v) in [
+            ("h", &w.h),
+            ("v", &w.v),
+            ("d", &w.d),
+            ("a", &w.a),
+            ("s", &w.s),
+        ] {
+            c.floats.insert(format!("wave.{k}"), v.clone());
         }
         c.floats
             .insert("curvature".into(), self.out.curvature.clone());
@@ -267,9 +288,19 @@ impl Upres {
         self.surface.next_serial = *c.u64s("next_serial")?.first().ok_or("empty next_serial")?;
         self.time = *c.f64s("time")?.first().ok_or("empty time")?;
         let n = self.surface.pos.len();
-        let mut w = WaveState::default();
-        for k in WaveState::FIELD_NAMES {
-            w.set_field(k, c.f64s(&format!("wave.{k}"))?.to_vec());
+        let get = |k: &str| c.f64s(&format!("wave.{k}")).map(<[f64]>::to_vec);
+        let w = WaveState {
+            h: get("h")?,
+            v: get("v")?,
+            d: get("d")?,
+            a: get("a")?,
+            s: get("s")?,
+        };
+        if [&w.h, &w.v, &w.a, &w.s]
+            .iter()
+            .any(|x| x.len() != w.d.len())
+        {
+            return Err("inconsistent wave arrays".into());
         }
         if w.len() != n || self.surface.normal.len() != n || self.surface.serial.len() != n {
             return Err("inconsistent array lengths".into());

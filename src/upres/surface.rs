@@ -265,10 +265,11 @@ impl Surface {
             self.keep(&keep);
             ancestry = remap(&ancestry, &keep);
             lap(4, &mut stats);
-            // Insertion along the recomputed tangent push.
+            // Insertion along the tangent push of the tangent step (the paper: "as it was
+            // computed in the previous tangent regularization step"), for the survivors.
+            let push = remap(&push, &keep);
             let ext = Extended::build(&self.pos, bounds, reach);
-            let (grid, nb_f) = rows(&ext, p.tangent_radius.max(p.lambda_f), None);
-            let push = regularise::tangent_push(&ext.pos, &self.normal, &nb_f);
+            let grid = Grid::build(&ext.pos, p.lambda_f);
             let fallback: Vec<V3> = self.normal.iter().map(|n| n.tangent_frame().0).collect();
             let new = maintain::insertions(&grid, ext.n_real, &push, &fallback, p.lambda_f);
             let new: Vec<(u32, V3)> = new
@@ -285,6 +286,26 @@ impl Surface {
             }
             lap(5, &mut stats);
         }
+        // Final constraint; points the last steps carried out of reach of the band (no
+        // gradient to project along) or out of the domain are dropped, so every output
+        // point has a band normal.
+        let eval: Vec<(Real, V3)> = self
+            .pos
+            .par_iter()
+            .map(|&x| band.level_and_direction(x))
+            .collect();
+        let keep: Vec<u32> = (0..self.len() as u32)
+            .filter(|&i| {
+                let (l, g) = eval[i as usize];
+                l >= lo
+                    && l <= hi
+                    && g != V3::ZERO
+                    && !bounds.iter().any(|b| b.excludes(self.pos[i as usize]))
+            })
+            .collect();
+        stats.deleted += self.len() - keep.len();
+        self.keep(&keep);
+        ancestry = remap(&ancestry, &keep);
         self.pos.par_iter_mut().for_each(|x| *x = band.project(*x));
         lap(0, &mut stats);
         stats.seconds = t0.elapsed().as_secs_f64();

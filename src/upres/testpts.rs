@@ -1,4 +1,3 @@
-#![allow(dead_code)]
 //! Test point sets for the surface operators of §2.4 (curvature, Laplacians, waves):
 //! jittered hexagonal and square patches, Fibonacci spheres, a sampled thin sheet
 //! (the Appendix 2.7 geometry), and periodic patches whose neighbourhoods see mirrored
