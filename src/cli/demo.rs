@@ -32,7 +32,25 @@ pub fn run(a: &Args) -> Result<()> {
     );
     println!("  displays and reconstructions: {}", dir.display());
     println!("  report: {}", dir.join("report.json").display());
-    println!("upres, smoke: not implemented yet (issues 3 and 4)");
+    let dir = a.output.join("upres");
+    let p = crate::upres::params::Params {
+        output: Some(dir.display().to_string()),
+        preview: true,
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let report = super::upres::run_params(&p)?;
+    let last = report
+        .frames
+        .last()
+        .map(|f| f["stats"]["surface_points"].clone());
+    println!(
+        "upres: embedded double_drop frames 4-11 (20321 FLIP particles, λc = 1/32): {} surface points in the last frame; {:.1} s",
+        last.unwrap_or_default(),
+        t.elapsed().as_secs_f64()
+    );
+    println!("  surfaces, displaced points, previews: {}", dir.display());
+    println!("smoke: only `iterfx smoke basis` so far (issue 4)");
     Ok(())
 }
 

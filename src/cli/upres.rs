@@ -256,7 +256,7 @@ pub struct Args {
     #[arg(long, help_heading = "Output")]
     #[serde(skip_serializing_if = "is_false")]
     pub extras: bool,
-    /// Write preview_NNNN.png (points shaded by wave height).
+    /// Write preview_NNNN.png (displaced points shaded by wave height) and preview_coarse_NNNN.png (input particles).
     #[arg(long, help_heading = "Output")]
     #[serde(skip_serializing_if = "is_false")]
     pub preview: bool,
@@ -787,6 +787,20 @@ fn write_preview(
         0.6 * sim.lengths.lambda_f,
         &view,
     );
+    let coarse_pts: Vec<V3> = coarse.positions.iter().map(|&q| V3(q)).collect();
+    let coarse_img = render(
+        &coarse_pts,
+        &[],
+        &[],
+        1.0,
+        0.35 * sim.lengths.lambda_c,
+        &view,
+    );
+    crate::io::image::write_png8(
+        &out.join(format!("preview_coarse_{frame:04}.png")),
+        &coarse_img,
+    )
+    .with_context(|| format!("frame {frame}: preview"))?;
     crate::io::image::write_png8(&out.join(format!("preview_{frame:04}.png")), &img)
         .with_context(|| format!("frame {frame}: preview"))?;
     Ok(())
