@@ -323,3 +323,224 @@ impl Upres {
 pub fn follow<T: Copy>(v: &[T], ancestry: &[u32]) -> Vec<T> {
     remap(v, ancestry)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::upres::band::Band;
+    use crate::upres::params::Params;
+
+    /// Particles on a jittered lattice of spacing λc/2 inside a ball.
+    fn blob(center: V3, radius: Real, lc: Real) -> Vec<[Real; 3]> {
+        let h = 0.5 * lc;
+        let n = (radius / h).ceil() as i64;
+        let mut out = Vec::new();
+        for i in -n..=n {
+            for j in -n..=n {
+                for k in -n..=n {
+                    let jit = ((i * 31 + j * 17 + k * 7) as Real).sin() * 0.1 * h;
+                    let p = V3::new(i as Real * h + jit, j as Real * h - jit, k as Real * h);
+                    if p.norm() <= radius {
+                        out.push((p + center).0);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn frame(p: Vec<[Real; 3]>) -> ParticleFrame {
+        ParticleFrame {
+            positions: p,
+            velocities: None,
+            ids: None,
+        }
+    }
+
+    fn spacing_cv(s: &Surface, lf: Real) -> (Real, Real) {
+        let g = Grid::build(&s.pos, lf);
+        let d: Vec<Real> = (0..s.len())
+            .filter_map(|i| g.nearest(s.pos[i], Some(i), 4.0 * lf).map(|x| x.1))
+            .collect();
+        let m = d.iter().sum::<Real>() / d.len() as Real;
+        let sd = (d.iter().map(|x| (x - m).powi(2)).sum::<Real>() / d.len() as Real).sqrt();
+        (m / lf, sd / m)
+    }
+
+    #[test]
+    fn maintained_surface_sits_in_the_band_with_uniform_spacing_and_smooth_counts() {
+        let lc = 0.1;
+        let params = Params {
+            density: 12.0,
+            iterations: 4,
+            ..Params::default()
+        };
+        let mut sim = Upres::new(&params, lc);
+        let lf = sim.lengths.lambda_f;
+        let base = blob(V3::ZERO, 0.3, lc);
+        let mut counts = Vec::new();
+        for f in 0..8 {
+            // A slow rigid drift: the surface must follow without churning its count.
+            let shift = V3::new(0.01 * f as Real, 0.0, 0.0);
+            let pts: Vec<[Real; 3]> = base.iter().map(|&p| (V3(p) + shift).0).collect();
+            let st = sim.step(&frame(pts.clone()), &[]).unwrap();
+            counts.push(st.surface_points);
+            let band = Band::new(
+                &pts.iter().map(|&p| V3(p)).collect::<Vec<_>>(),
+                params.band(&sim.lengths),
+            );
+            let levels: Vec<Real> = sim.surface.pos.iter().map(|&x| band.level(x)).collect();
+            assert!(
+                levels.iter().all(|l| (-0.2..=1.2).contains(l)),
+                "frame {f}: level out of range"
+            );
+            let inside = levels
+                .iter()
+                .filter(|l| (-0.02..=1.02).contains(*l))
+                .count() as Real
+                / levels.len() as Real;
+            assert!(
+                inside > 0.95,
+                "frame {f}: {inside} of the points in the band"
+            );
+            let (mean, cv) = spacing_cv(&sim.surface, lf);
+            // Maintenance keeps neighbours between the deletion distance (0.75λf) and the
+            // insertion sphere (λf): mean near λf, coefficient of variation small.
+            assert!(
+                mean > 0.75 && mean < 1.25 && cv < 0.2,
+                "frame {f}: spacing mean {mean} λf, CV {cv}"
+            );
+            // Normals are unit and point outward.
+            for (x, n) in sim.surface.pos.iter().zip(&sim.surface.normal) {
+                assert!((n.norm() - 1.0).abs() < 1e-9);
+                assert!(n.dot(*x - shift) > 0.0);
+            }
+        }
+        // After the first frame (30 initial iterations, then 4 per frame) the count changes
+        // by at most a few percent per frame.
+        for w in counts[1..].windows(2) {
+            let change = (w[1] as Real - w[0] as Real).abs() / (w[0] as Real);
+            assert!(change < 0.03, "counts {counts:?}");
+        }
+    }
+
+    #[test]
+    fn very_fast_motion_is_followed() {
+        // Three coarse lengths per frame: much faster than the band is thick.
+        let lc = 0.1;
+        let params = Params {
+            density: 10.0,
+            iterations: 4,
+            ..Params::default()
+        };
+        let mut sim = Upres::new(&params, lc);
+        let base = blob(V3::ZERO, 0.25, lc);
+        let mut first = 0;
+        let mut c0 = V3::ZERO;
+        for f in 0..6 {
+            let shift = V3::new(0.3 * f as Real, -0.1 * f as Real, 0.0);
+            let pts: Vec<[Real; 3]> = base.iter().map(|&p| (V3(p) + shift).0).collect();
+            let st = sim.step(&frame(pts.clone()), &[]).unwrap();
+            if f == 0 {
+                first = st.surface_points;
+            }
+            assert!(!st.initialised || f == 0, "frame {f}: the surface was lost");
+            let n = st.surface_points as Real;
+            assert!(
+                (n / first as Real - 1.0).abs() < 0.15,
+                "frame {f}: {n} points vs {first}"
+            );
+            let c = sim.surface.pos.iter().fold(V3::ZERO, |a, &x| a + x) * (1.0 / n);
+            if f == 0 {
+                c0 = c;
+            }
+            // Eq. 2.4 reproduces a rigid translation exactly; only maintenance (insertion and
+            // deletion redistributing points) can move the centroid, by less than a spacing.
+            let off = (c - c0 - shift).norm();
+            assert!(
+                off < sim.lengths.lambda_f,
+                "frame {f}: the surface lags by {off}"
+            );
+        }
+    }
+
+    #[test]
+    fn lambda_f_from_half_to_a_twentieth_of_lambda_c() {
+        let lc = 0.1;
+        let mut counts = Vec::new();
+        for ratio in [0.5, 0.2, 0.1, 0.05] {
+            let params = Params {
+                lambda_f: Some(ratio * lc),
+                init_iterations: 30,
+                ..Params::default()
+            };
+            let mut sim = Upres::new(&params, lc);
+            let st = sim.step(&frame(vec![[0.0; 3]]), &[]).unwrap();
+            let n = st.surface_points;
+            let r = sim.surface.pos.iter().map(|p| p.norm()).sum::<Real>() / n as Real;
+            // A lone particle: points on the band between r = λc/2 and R = λc.
+            assert!(
+                r > 0.5 * lc && r < 1.05 * lc,
+                "λf/λc = {ratio}: mean radius {r}"
+            );
+            assert!(sim.wave().iter().all(|w| w.is_finite()));
+            counts.push(n as Real);
+        }
+        // Points on a fixed surface scale as 1/λf² once λf is small against its curvature
+        // radius: halving λf (1/10 → 1/20) must give ≈ 4× the points.
+        assert!(counts.windows(2).all(|w| w[1] > w[0]), "{counts:?}");
+        let q = counts[3] / counts[2];
+        assert!(
+            (q / 4.0 - 1.0).abs() < 0.2,
+            "1/10 → 1/20: ×{q} points ({counts:?})"
+        );
+    }
+
+    #[test]
+    fn two_thousand_frames_of_waves_on_a_static_pool_stay_bounded() {
+        let lc = 0.1;
+        // A flat pool slab (10×2×10 particles): a curved rim seeds waves, the flat top carries them.
+        let mut pts = Vec::new();
+        for i in 0..6 {
+            for j in 0..2 {
+                for k in 0..6 {
+                    pts.push([i as Real * 0.05, j as Real * 0.05, k as Real * 0.05]);
+                }
+            }
+        }
+        let params = Params {
+            density: 6.0,
+            iterations: 1,
+            init_iterations: 10,
+            ..Params::default()
+        };
+        let mut sim = Upres::new(&params, lc);
+        let w_max = sim.wave_params.max_amplitude;
+        let f = frame(pts);
+        let mut peak: Real = 0.0;
+        let mut n0 = 0;
+        for k in 0..2000 {
+            let st = sim.step(&f, &[]).unwrap();
+            if k == 0 {
+                n0 = st.surface_points;
+            }
+            assert!(sim
+                .wave()
+                .iter()
+                .all(|d| d.is_finite() && d.abs() <= w_max * (1.0 + 1e-12)));
+            assert!(sim.waves.v.iter().all(|v| v.is_finite()));
+            peak = peak.max(sim.wave().iter().fold(0.0, |a: Real, d| a.max(d.abs())));
+            if k == 1000 {
+                n0 = st.surface_points;
+            }
+            if k > 1000 {
+                // Settled after the first frames: the count holds still on a static pool.
+                assert!(
+                    (st.surface_points as Real / n0 as Real - 1.0).abs() < 0.05,
+                    "frame {k}"
+                );
+            }
+        }
+        assert!(peak > 0.0, "waves were seeded");
+    }
+}
