@@ -110,15 +110,21 @@ impl Grid {
             return;
         }
         let r2 = r * r;
+        let inv = 1.0 / self.cell;
+        // Cell coordinates by truncation of non-negative values (`floor` is a library call
+        // on the baseline x86-64 target, and this is the innermost setup of every query).
         let mut range = [(0usize, 0usize); 3];
         for a in 0..3 {
-            let lo = ((p[a] - r - self.origin[a]) / self.cell).floor();
-            let hi = ((p[a] + r - self.origin[a]) / self.cell).floor();
-            let max = (self.dims[a] - 1) as Real;
-            if hi < 0.0 || lo > max {
+            let lo = (p[a] - r - self.origin[a]) * inv;
+            let hi = (p[a] + r - self.origin[a]) * inv;
+            let max = self.dims[a] - 1;
+            if hi < 0.0 || lo >= (max + 1) as Real {
                 return;
             }
-            range[a] = (lo.max(0.0) as usize, hi.min(max) as usize);
+            range[a] = (
+                if lo < 0.0 { 0 } else { lo as usize },
+                (hi as usize).min(max),
+            );
         }
         // Visit only the cells the ball can reach: per (y, z) row, the x range shrinks to
         // the chord of the ball at that row's nearest y and z.
@@ -126,7 +132,7 @@ impl Grid {
             let lo = self.origin[a] + c as Real * self.cell;
             (lo - p[a]).max(p[a] - lo - self.cell).max(0.0)
         };
-        let max_x = (self.dims[0] - 1) as Real;
+        let max_x = self.dims[0] - 1;
         for cz in range[2].0..=range[2].1 {
             let dz = gap(cz, 2);
             let rz2 = r2 - dz * dz;
@@ -140,16 +146,19 @@ impl Grid {
                     continue;
                 }
                 let rx = ryz2.sqrt();
-                let x0 = ((p[0] - rx - self.origin[0]) / self.cell).floor().max(0.0);
-                let x1 = ((p[0] + rx - self.origin[0]) / self.cell)
-                    .floor()
-                    .min(max_x);
+                let lo = (p[0] - rx - self.origin[0]) * inv;
+                let hi = (p[0] + rx - self.origin[0]) * inv;
+                if hi < 0.0 {
+                    continue;
+                }
+                let x0 = if lo < 0.0 { 0 } else { lo as usize };
+                let x1 = (hi as usize).min(max_x);
                 if x1 < x0 {
                     continue;
                 }
                 let row = (cz * self.dims[1] + cy) * self.dims[0];
-                let a = self.cell_start[row + x0 as usize] as usize;
-                let b = self.cell_start[row + x1 as usize + 1] as usize;
+                let a = self.cell_start[row + x0] as usize;
+                let b = self.cell_start[row + x1 + 1] as usize;
                 for k in a..b {
                     let d2 = (self.sorted[k] - p).norm2();
                     if d2 < r2 {

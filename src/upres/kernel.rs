@@ -83,46 +83,95 @@ pub fn surface_weights(grid: &Grid, delta: Real) -> Neighbours {
 /// the densities of Eq. 2.2, and are then normalised into Eq. 2.3 for the requested rows.
 /// Equal to [`weights`] with [`densities`] (tested).
 pub fn surface_weights_first(grid: &Grid, delta: Real, rows: usize) -> Neighbours {
-    let k_rows: Vec<Vec<(u32, Real)>> = grid
-        .points()
-        .par_iter()
+    // Points are processed in fixed chunks, each gathering its rows into one flat buffer
+    // (no allocation per point); chunk order, and so the output, is independent of threads.
+    const CHUNK: usize = 256;
+    let pts = grid.points();
+    let n = pts.len();
+    let n_chunks = n.div_ceil(CHUNK);
+    // Per chunk: neighbour count of each point, then all (index, kernel value) entries.
+    type Chunk = (Vec<u32>, Vec<(u32, Real)>);
+    let mut chunks: Vec<Chunk> = (0..n_chunks)
+        .into_par_iter()
+        .map(|c| {
+            let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+            let mut counts = Vec::with_capacity(hi - lo);
+            let mut entries: Vec<(u32, Real)> = Vec::with_capacity((hi - lo) * 16);
+            for i in lo..hi {
+                let at = entries.len();
+                grid.for_each_within(pts[i], delta, |j, d2| {
+                    if j != i {
+                        let k = tri(d2.sqrt(), delta);
+                        if k > 0.0 {
+                            entries.push((j as u32, k));
+                        }
+                    }
+                });
+                entries[at..].sort_unstable_by_key(|e| e.0);
+                counts.push((entries.len() - at) as u32);
+            }
+            (counts, entries)
+        })
+        .collect();
+    // Densities of Eq. 2.2 (self included).
+    let mut rho = Vec::with_capacity(n);
+    for (counts, entries) in &chunks {
+        let mut at = 0;
+        for &c in counts {
+            let c = c as usize;
+            rho.push(1.0 + entries[at..at + c].iter().map(|e| e.1).sum::<Real>());
+            at += c;
+        }
+    }
+    // Eq. 2.3 for the requested rows, in place.
+    let keep_chunks = rows.div_ceil(CHUNK);
+    chunks.truncate(keep_chunks);
+    chunks
+        .par_iter_mut()
         .enumerate()
-        .map(|(i, &p)| {
-            let mut row: Vec<(u32, Real)> = Vec::new();
-            grid.for_each_within(p, delta, |j, d2| {
-                if j != i {
-                    let k = tri(d2.sqrt(), delta);
-                    if k > 0.0 {
-                        row.push((j as u32, k));
+        .for_each(|(c, (counts, entries))| {
+            let lo = c * CHUNK;
+            let valid = rows.saturating_sub(lo).min(counts.len());
+            counts.truncate(valid);
+            let used: usize = counts.iter().map(|&c| c as usize).sum();
+            entries.truncate(used);
+            let mut at = 0;
+            for &cnt in counts.iter() {
+                let row = &mut entries[at..at + cnt as usize];
+                let mut s = 0.0;
+                for e in row.iter_mut() {
+                    e.1 /= rho[e.0 as usize];
+                    s += e.1;
+                }
+                if s > 0.0 {
+                    for e in row.iter_mut() {
+                        e.1 /= s;
                     }
                 }
-            });
-            row.sort_unstable_by_key(|e| e.0);
-            row
-        })
-        .collect();
-    let rho: Vec<Real> = k_rows
-        .par_iter()
-        .map(|r| 1.0 + r.iter().map(|e| e.1).sum::<Real>())
-        .collect();
-    let out: Vec<Vec<(u32, Real)>> = k_rows
-        .into_par_iter()
-        .take(rows)
-        .map(|mut row| {
-            let mut s = 0.0;
-            for e in &mut row {
-                e.1 /= rho[e.0 as usize];
-                s += e.1;
+                at += cnt as usize;
             }
-            if s > 0.0 {
-                for e in &mut row {
-                    e.1 /= s;
-                }
+        });
+    let total: usize = chunks.iter().map(|c| c.1.len()).sum();
+    let mut start = Vec::with_capacity(rows + 1);
+    let mut index = Vec::with_capacity(total);
+    let mut weight = Vec::with_capacity(total);
+    start.push(0);
+    for (counts, entries) in chunks {
+        let mut at = 0;
+        for c in counts {
+            for &(j, w) in &entries[at..at + c as usize] {
+                index.push(j);
+                weight.push(w);
             }
-            row
-        })
-        .collect();
-    Neighbours::from_rows(out)
+            at += c as usize;
+            start.push(index.len());
+        }
+    }
+    Neighbours {
+        start,
+        index,
+        weight,
+    }
 }
 
 #[cfg(test)]

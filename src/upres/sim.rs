@@ -177,12 +177,17 @@ impl Upres {
         // Normals at the final positions and curvature (Eq. 2.13).
         let t1 = Instant::now();
         let sp = self.surface_params;
-        let (frame, _) = self.surface.compute_normals(&band, bounds, &sp);
+        let (frame, nb_n) = self.surface.compute_normals(&band, bounds, &sp);
         self.surface.normal = frame.normals[..self.surface.len()].to_vec();
         st.ghosts = frame.ext.pos.len() - frame.ext.n_real;
         let rc = self.params.curvature_radius * self.lengths.lambda_c;
-        let grid = Grid::build(&frame.ext.pos, rc);
-        let nb_c = surface_weights_first(&grid, rc, frame.ext.n_real);
+        // Same radius as the normals (the reference's 0.75λc for both): reuse their rows.
+        let nb_c = if rc == sp.normal_radius && sp.max_neighbours.is_none() {
+            nb_n
+        } else {
+            let grid = Grid::build(&frame.ext.pos, rc);
+            surface_weights_first(&grid, rc, frame.ext.n_real)
+        };
         let curv = curvature(&frame.ext.pos, &frame.normals, &nb_c);
         st.curvature_s = t1.elapsed().as_secs_f64();
 
