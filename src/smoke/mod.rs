@@ -3,10 +3,19 @@
 //! system and its solver ([`constraints`], [`homotopy`]), the analytic templates and their
 //! scaling ([`basis`]), the tabulated templates with fast C¹ evaluation and quadrature
 //! ([`template`]), and the measured properties that `iterfx smoke basis` prints
-//! ([`measure`]). Read `notes/smoke-basis.md` for the errata of the text applied here.
+//! ([`measure`]). The 2D dynamics of §3.5 build on them: the basis lattice ([`lattice`]),
+//! the interaction dictionary and per-basis cache ([`dictionary`]), force projection by
+//! multicolour Gauss–Seidel ([`project`]), rigid transport ([`transport`]) and the energy
+//! cascade ([`cascade`]). Read `notes/smoke-basis.md` for the errata of the text applied
+//! here.
 
 pub mod basis;
+pub mod cascade;
 pub mod constraints;
+pub mod dictionary;
 pub mod homotopy;
+pub mod lattice;
 pub mod measure;
+pub mod project;
 pub mod template;
+pub mod transport;
