@@ -17,3 +17,6 @@ mod upres_cli;
 
 #[path = "integration/smoke_cli.rs"]
 mod smoke_cli;
+
+#[path = "integration/bench_cli.rs"]
+mod bench_cli;

@@ -59,7 +59,7 @@ pub struct BenchArgs {
     /// What to benchmark.
     #[arg(value_enum, default_value = "decompose")]
     pub what: BenchWhat,
-    /// Image size (pixels per side).
+    /// Image size (pixels per side; decompose).
     #[arg(long, default_value_t = 512)]
     pub size: usize,
     /// Output directory for CSV, JSON and the plot.
@@ -68,14 +68,38 @@ pub struct BenchArgs {
     /// Small and fast (for smoke tests).
     #[arg(long)]
     pub quick: bool,
-    /// Timed repeats per measurement (medians are reported).
-    #[arg(long, default_value_t = 5)]
-    pub repeats: usize,
+    /// Timed repeats per measurement (medians are reported) [default: 5 for decompose, 3 for upres].
+    #[arg(long, value_name = "N")]
+    pub repeats: Option<usize>,
+    /// Frames of the speed–accuracy sweep and the neighbour test (upres) [default: 0-20].
+    #[arg(long, value_name = "A-B")]
+    pub frames: Option<String>,
+    /// Frames of the stage table (upres) [default: 0-30].
+    #[arg(long, value_name = "A-B")]
+    pub stage_frames: Option<String>,
+    /// Directory with the double_drop frames frame_0000.ply … (upres) [default: ../shared/data/double_drop next to the crate].
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum BenchWhat {
+    /// Multifocal decomposition solvers (issue 2).
     Decompose,
+    /// Surface turbulence on double_drop: stages, speed–accuracy, grid vs kd-tree (issue 3).
+    Upres,
+}
+
+fn range(s: &Option<String>, default: (i64, i64), flag: &str) -> Result<(i64, i64)> {
+    let Some(s) = s else { return Ok(default) };
+    let r = crate::pipeline::FrameRange::parse(s)
+        .map_err(|e| crate::pipeline::usage(format!("{flag}: {e}")))?;
+    if r.step != 1 || r.end <= r.start {
+        return Err(crate::pipeline::usage(format!(
+            "{flag} {s:?}: expected A-B with A < B (every frame; the first is initialisation)"
+        )));
+    }
+    Ok((r.start, r.end))
 }
 
 pub fn bench(a: &BenchArgs) -> Result<()> {
@@ -85,10 +109,25 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 size: a.size,
                 out_dir: a.output.clone(),
                 quick: a.quick,
-                repeats: a.repeats,
+                repeats: a.repeats.unwrap_or(5),
             };
             let report = crate::bench::decompose::run(&opts)?;
             println!("{}", crate::bench::decompose::markdown(&report));
+            println!("wrote {}", a.output.display());
+        }
+        BenchWhat::Upres => {
+            use crate::bench::upres::{self, BenchOptions};
+            let d = BenchOptions::default();
+            let opts = BenchOptions {
+                data_dir: a.data.clone().unwrap_or(d.data_dir),
+                out_dir: a.output.clone(),
+                frames: range(&a.frames, d.frames, "--frames")?,
+                stage_frames: range(&a.stage_frames, d.stage_frames, "--stage-frames")?,
+                quick: a.quick,
+                repeats: a.repeats.unwrap_or(d.repeats),
+            };
+            let report = upres::run(&opts)?;
+            println!("{}", upres::markdown(&report));
             println!("wrote {}", a.output.display());
         }
     }

@@ -3,10 +3,14 @@
 //! [`grid::Grid`] answers fixed-radius queries on a uniform grid of cells (the hashing
 //! structure of thesis §2.5). [`Neighbours`] stores the result for a whole point set in
 //! compressed rows, with a weight per pair, so each solver stage walks flat arrays.
+//! [`knn::KdTree`] wraps kiddo's kd-tree behind the same query (k-NN, sparse sets, and the
+//! grid-vs-tree comparison of `iterfx bench upres`).
 
 pub mod grid;
+pub mod knn;
 
 pub use grid::Grid;
+pub use knn::KdTree;
 
 use crate::math::Real;
 

@@ -1,0 +1,124 @@
+//! `iterfx bench upres --quick`: the harness runs on double_drop and writes its files.
+
+use std::path::PathBuf;
+
+#[test]
+fn bench_upres_quick_writes_csv_json_and_plots() {
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/double_drop");
+    if !data.join("frame_0003.ply").is_file() {
+        eprintln!(
+            "skipping bench_upres_quick: double_drop data not found at {}",
+            data.display()
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("bench");
+    let r = crate::util::run(
+        crate::util::bin()
+            .args(["bench", "upres", "--quick", "--data"])
+            .arg(&data)
+            .arg("-o")
+            .arg(&out),
+    );
+    assert_eq!(r.code, 0, "stderr: {}", r.stderr);
+    assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    assert!(r.stdout.contains("Speed–accuracy") && r.stdout.contains("kd-tree"));
+
+    let header = |name: &str| -> Vec<String> {
+        let text = std::fs::read_to_string(out.join(name)).unwrap();
+        assert!(text.lines().count() > 2, "{name}: no rows");
+        text.lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .map(String::from)
+            .collect()
+    };
+    let stages = header("upres_stages.csv");
+    for col in [
+        "setting",
+        "threads",
+        "advection_s",
+        "regularisation_s",
+        "total_s",
+        "points_mean",
+    ] {
+        assert!(
+            stages.iter().any(|c| c == col),
+            "upres_stages.csv lacks {col}"
+        );
+    }
+    let sweep = header("upres_speed_accuracy.csv");
+    for col in [
+        "axis",
+        "iterations",
+        "laplacian",
+        "density",
+        "max_neighbours",
+        "seconds_per_frame",
+        "dist_mean_lf",
+        "dist_p95_lf",
+        "level_rms_from_1",
+        "spacing_cv",
+        "wave_diff_rel",
+    ] {
+        assert!(
+            sweep.iter().any(|c| c == col),
+            "upres_speed_accuracy.csv lacks {col}"
+        );
+    }
+    let nb = header("upres_neighbours.csv");
+    for col in [
+        "query",
+        "radius",
+        "structure",
+        "build_s",
+        "query_s",
+        "identical",
+    ] {
+        assert!(
+            nb.iter().any(|c| c == col),
+            "upres_neighbours.csv lacks {col}"
+        );
+    }
+    let csv = std::fs::read_to_string(out.join("upres_neighbours.csv")).unwrap();
+    assert!(csv.contains(",kdtree,") && csv.contains(",grid,"));
+    assert!(
+        csv.lines().skip(1).all(|l| l.ends_with(",true")),
+        "grid and kd-tree rows differ:\n{csv}"
+    );
+
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("upres_summary.json")).unwrap()).unwrap();
+    for key in [
+        "machine",
+        "config",
+        "stages",
+        "sweep",
+        "neighbours",
+        "neighbour_frame",
+    ] {
+        assert!(json.get(key).is_some(), "upres_summary.json lacks {key}");
+    }
+    assert!(!json["sweep"].as_array().unwrap().is_empty());
+    for png in ["upres_error_vs_time.png", "upres_wave_error_vs_time.png"] {
+        assert!(
+            std::fs::metadata(out.join(png)).unwrap().len() > 1000,
+            "{png}"
+        );
+    }
+}
+
+#[test]
+fn bench_upres_reports_a_missing_data_dir_on_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = crate::util::run(
+        crate::util::bin()
+            .args(["bench", "upres", "--quick", "--data"])
+            .arg(dir.path().join("nowhere"))
+            .arg("-o")
+            .arg(dir.path().join("out")),
+    );
+    crate::util::assert_one_line_error(&r, 1, "nowhere");
+}
