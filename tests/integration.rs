@@ -20,3 +20,5 @@ mod smoke_cli;
 
 #[path = "integration/bench_cli.rs"]
 mod bench_cli;
+#[path = "integration/wrinkle_cli.rs"]
+mod wrinkle_cli;

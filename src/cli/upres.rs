@@ -244,6 +244,42 @@ pub struct Args {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub curvature_max: Option<Real>,
 
+    // wrinkles (§2.C, issue 5) -----------------------------------------------------------
+    /// Displacement model: surface waves (§2.4) or viscous wrinkles (§2.C) [default: waves].
+    #[arg(long, value_enum, help_heading = "Wrinkles")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<crate::upres::wrinkle::Model>,
+    /// Elastic coefficient α_h: fraction of the height pulled back to rest per iteration, in [0, 1); higher gives shorter, lower wrinkles and a higher compression threshold [default: 0.02].
+    #[arg(
+        long,
+        value_name = "A",
+        allow_hyphen_values = true,
+        help_heading = "Wrinkles"
+    )]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha_h: Option<Real>,
+    /// Bending coefficient α_Δ on the Laplacian (Eq. 2.15), × λf² per iteration, in [0, 0.35]; higher gives longer, smoother wrinkles and needs more compression to start [default: 0.1].
+    #[arg(
+        long,
+        value_name = "A",
+        allow_hyphen_values = true,
+        help_heading = "Wrinkles"
+    )]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha_laplacian: Option<Real>,
+    /// Stop a frame's iteration when no height changes more than this, × λf per iteration; lower is closer to the balance and slower [default: 1e-4].
+    #[arg(long, value_name = "T", help_heading = "Wrinkles")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrinkle_tolerance: Option<Real>,
+    /// Iteration cap per frame (the iteration slows but never fully stops, §2.C.2) [default: 100].
+    #[arg(long, value_name = "N", help_heading = "Wrinkles")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrinkle_max_iterations: Option<usize>,
+    /// Seed of the random gradients that start wrinkles on a flat membrane (footnote 1) [default: 1].
+    #[arg(long, value_name = "N", help_heading = "Wrinkles")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrinkle_seed: Option<u64>,
+
     /// Output directory (surface_NNNN.ply, displaced_NNNN.ply, …) [default: iterfx-out/upres].
     #[arg(short, long, value_name = "DIR", help_heading = "Output")]
     #[serde(skip_serializing_if = "Option::is_none")]

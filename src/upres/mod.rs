@@ -22,3 +22,4 @@ pub mod surface;
 #[cfg(test)]
 pub(crate) mod testpts;
 pub mod wave;
+pub mod wrinkle;

@@ -84,6 +84,13 @@ pub struct Params {
     pub resume: bool,
     pub skip_missing: bool,
     pub report: Option<String>,
+    // wrinkles (§2.C, issue 5)
+    pub model: super::wrinkle::Model,
+    pub alpha_h: Real,
+    pub alpha_laplacian: Real,
+    pub wrinkle_tolerance: Real,
+    pub wrinkle_max_iterations: usize,
+    pub wrinkle_seed: u64,
 }
 
 impl Default for Params {
@@ -136,6 +143,13 @@ impl Default for Params {
             resume: false,
             skip_missing: false,
             report: None,
+            // wrinkles
+            model: super::wrinkle::Model::Waves,
+            alpha_h: 0.02,
+            alpha_laplacian: 0.1,
+            wrinkle_tolerance: 1e-4,
+            wrinkle_max_iterations: 100,
+            wrinkle_seed: 1,
         }
     }
 }
@@ -199,6 +213,13 @@ impl Params {
                 p.push("walls: expected xmin,ymin,zmin,xmax,ymax,zmax with min < max".into());
             }
         }
+        // wrinkles
+        p.extend(super::wrinkle::problems(
+            self.alpha_h,
+            self.alpha_laplacian,
+            self.wrinkle_tolerance,
+            self.wrinkle_max_iterations,
+        ));
         p
     }
 

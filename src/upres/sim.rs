@@ -20,6 +20,8 @@ use super::laplacian::laplacian;
 use super::params::{Lengths, Params};
 use super::surface::{remap, Surface, SurfaceParams};
 use super::wave::{self, WaveParams, WaveState};
+// wrinkles (§2.C, issue 5)
+use super::wrinkle::{self, Deformation, Model, WrinkleState, WrinkleStats};
 use crate::geom::V3;
 use crate::io::checkpoint::Checkpoint;
 use crate::io::particles::ParticleFrame;
@@ -45,6 +47,9 @@ pub struct FrameStats {
     pub wave_s: Real,
     /// Sub-stages of regularisation: band, normals, normal step, tangent step, deletion, insertion.
     pub regularisation_stages_s: [Real; 6],
+    /// `--model wrinkles` only: iterations, final change, convergence (§2.C, issue 5).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrinkles: Option<WrinkleStats>,
 }
 
 /// Per-point outputs of the last frame.
@@ -63,6 +68,8 @@ pub struct Upres {
     params: Params,
     pub surface: Surface,
     pub waves: WaveState,
+    /// Wrinkle heights (`--model wrinkles`, §2.C).
+    pub wrinkles: WrinkleState,
     /// Wave time (frames).
     pub time: Real,
     pub prev: Option<ParticleFrame>,
@@ -102,6 +109,7 @@ impl Upres {
             params: params.clone(),
             surface: Surface::default(),
             waves: WaveState::default(),
+            wrinkles: WrinkleState::default(),
             time: 0.0,
             prev: None,
             out: Outputs::default(),
@@ -130,10 +138,15 @@ impl Upres {
             // The liquid vanished: the surface empties and re-initialises when it returns.
             self.surface = Surface::default();
             self.waves = WaveState::default();
+            self.wrinkles = WrinkleState::default();
             self.prev = Some(coarse.clone());
             self.out = Outputs::default();
             return Ok(st);
         }
+        // wrinkles: the previous frame's surface, to measure its deformation by advection.
+        let wrinkles = self.params.model == Model::Wrinkles;
+        let mut deform: Vec<Option<Deformation>> = Vec::new();
+        let old_serial = self.surface.next_serial;
         let (ancestry, ms) = match (&self.prev, self.surface.is_empty()) {
             (Some(prev), false) => {
                 let d = displacements(prev, coarse, self.params.frame_time)?;
@@ -143,8 +156,17 @@ impl Upres {
                     &v3s(&prev.positions),
                     0.5 * self.surface_params.advect_radius,
                 );
+                let before = wrinkles.then(|| self.surface.pos.clone());
                 self.surface
                     .advect(&grid, &disp, self.surface_params.advect_radius);
+                if let Some(before) = before {
+                    deform = wrinkle::deformations(
+                        &before,
+                        &self.surface.normal,
+                        &self.surface.pos,
+                        self.params.laplacian_radius * self.lengths.lambda_f,
+                    );
+                }
                 st.advection_s = t0.elapsed().as_secs_f64();
                 self.surface
                     .maintain(&band, bounds, &self.surface_params, self.params.iterations)
@@ -153,6 +175,7 @@ impl Upres {
                 st.initialised = true;
                 self.surface = Surface::seeded(&band, &self.surface_params);
                 self.waves = WaveState::default();
+                self.wrinkles = WrinkleState::default();
                 self.surface.maintain(
                     &band,
                     bounds,
@@ -167,6 +190,24 @@ impl Upres {
             let src: Vec<Option<usize>> = ancestry.iter().map(|&a| Some(a as usize)).collect();
             self.waves.remap(&src)
         };
+        // wrinkles: heights follow the points; new points have no previous area (c = 0).
+        if wrinkles {
+            self.wrinkles = if self.wrinkles.is_empty() {
+                WrinkleState::new(ancestry.len())
+            } else {
+                self.wrinkles.remap(&ancestry)
+            };
+            deform = (0..ancestry.len())
+                .map(|k| {
+                    let old = self.surface.serial[k] < old_serial;
+                    deform
+                        .get(ancestry[k] as usize)
+                        .copied()
+                        .flatten()
+                        .filter(|_| old)
+                })
+                .collect();
+        }
         st.iterations = ms.iterations;
         st.inserted = ms.inserted;
         st.deleted = ms.deleted;
@@ -193,6 +234,43 @@ impl Upres {
 
         // Waves (Algorithm 2.2) with the Laplacian of Eq. 2.15 (or a variant).
         let t2 = Instant::now();
+        if wrinkles {
+            // wrinkles (§2.C) instead of waves: rows for reals and ghosts.
+            let rl = self.params.laplacian_radius * self.lengths.lambda_f;
+            let ext = Extended::build(&self.surface.pos, bounds, rl);
+            let normals = ext.directions(&self.surface.normal);
+            let grid = Grid::build(&ext.pos, rl);
+            let nb = surface_weights_first(&grid, rl, ext.pos.len());
+            let lf2 = self.lengths.lambda_f * self.lengths.lambda_f;
+            let wp = wrinkle::WrinkleParams {
+                alpha_h: self.params.alpha_h,
+                alpha_laplacian: self.params.alpha_laplacian * lf2,
+                tolerance: self.params.wrinkle_tolerance * self.lengths.lambda_f,
+                max_iterations: self.params.wrinkle_max_iterations,
+                seed: self.params.wrinkle_seed,
+                max_height: self.wave_params.max_amplitude,
+            };
+            let salt = self.time.to_bits();
+            st.wrinkles = Some(wrinkle::step(
+                &mut self.wrinkles,
+                &ext.pos,
+                &normals,
+                &ext.src,
+                &nb,
+                &deform,
+                &self.surface.serial,
+                salt,
+                &wp,
+            ));
+            self.time += 1.0;
+            st.wave_s = t2.elapsed().as_secs_f64();
+            st.surface_points = self.surface.len();
+            self.out = Outputs {
+                normals: self.surface.normal.clone(),
+                curvature: curv,
+            };
+            return Ok(st);
+        }
         let rl = self.params.laplacian_radius * self.lengths.lambda_f;
         let ext = Extended::build(&self.surface.pos, bounds, rl);
         let normals = ext.directions(&self.surface.normal);
@@ -235,6 +313,9 @@ impl Upres {
 
     /// The displayed wave height per point.
     pub fn wave(&self) -> &[Real] {
+        if self.params.model == Model::Wrinkles {
+            return &self.wrinkles.h; // wrinkles
+        }
         &self.waves.d
     }
 
@@ -257,6 +338,14 @@ impl Upres {
         }
         c.floats
             .insert("curvature".into(), self.out.curvature.clone());
+        // wrinkles
+        if !self.wrinkles.is_empty() {
+            c.floats.insert("wrinkle.h".into(), self.wrinkles.h.clone());
+            c.floats.insert(
+                "wrinkle.slope_area".into(),
+                self.wrinkles.slope_area.clone(),
+            );
+        }
         c.ints.insert("serial".into(), self.surface.serial.clone());
         c.ints
             .insert("next_serial".into(), vec![self.surface.next_serial]);
@@ -311,6 +400,18 @@ impl Upres {
             return Err("inconsistent array lengths".into());
         }
         self.waves = w;
+        // wrinkles
+        self.wrinkles = match (
+            c.floats.get("wrinkle.h"),
+            c.floats.get("wrinkle.slope_area"),
+        ) {
+            (Some(h), Some(s)) if h.len() == n && s.len() == n => WrinkleState {
+                h: h.clone(),
+                slope_area: s.clone(),
+            },
+            (None, None) => WrinkleState::default(),
+            _ => return Err("inconsistent wrinkle arrays".into()),
+        };
         self.out = Outputs {
             normals: self.surface.normal.clone(),
             curvature: c.f64s("curvature")?.to_vec(),
