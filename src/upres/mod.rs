@@ -1,8 +1,11 @@
 //! `iterfx upres`: surface turbulence for particle liquids, thesis chapter 2 (issue 3).
 //!
-//! Landed so far: [`correspondence`] (coarse-particle displacements between frames, the
-//! input of the advection of §2.3.1, Eq. 2.4). The surface, maintenance and wave
-//! stages are not implemented yet.
+//! One file per stage of Figure 2.2: [`init`] (§2.3.2), [`advect`] (Eq. 2.4), [`band`]
+//! (Eqs. 2.5–2.9), [`normals`] (Algorithm 2.1), [`regularise`] (Eqs. 2.10–2.12),
+//! [`maintain`] (insertion/deletion), [`ghost`] (§2.3.5), [`curvature`] (Eq. 2.13,
+//! Appendix 2.7), [`laplacian`] (Eq. 2.15 and variants), [`wave`] (Algorithm 2.2) and
+//! [`wrinkle`] (§2.C); [`surface`] runs the maintenance loop and [`sim`] a whole frame on
+//! owned, checkpointable state. No file here touches paths: `cli::upres` does the IO.
 
 pub mod advect;
 pub mod band;

@@ -18,7 +18,7 @@ use super::ghost::{Extended, Mirror};
 use super::kernel::surface_weights_first;
 use super::laplacian::laplacian;
 use super::params::{Lengths, Params};
-use super::surface::{remap, Surface, SurfaceParams};
+use super::surface::{Surface, SurfaceParams};
 use super::wave::{self, WaveParams, WaveState};
 // wrinkles (§2.C, issue 5)
 use super::wrinkle::{self, Deformation, Model, WrinkleState, WrinkleStats};
@@ -423,11 +423,6 @@ impl Upres {
         });
         Ok(())
     }
-}
-
-/// `remap` re-exported for per-point arrays held by callers.
-pub fn follow<T: Copy>(v: &[T], ancestry: &[u32]) -> Vec<T> {
-    remap(v, ancestry)
 }
 
 #[cfg(test)]
