@@ -16,6 +16,7 @@ pub mod dictionary;
 pub mod homotopy;
 pub mod lattice;
 pub mod measure;
+pub mod model;
 pub mod project;
 pub mod template;
 pub mod transport;

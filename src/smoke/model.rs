@@ -1,0 +1,101 @@
+//! The reduced velocity model as the smoke simulation sees it: one trait over the 2D
+//! lattice of §3.4–3.5 and the 3D lattice of collocated x-, y-, z-aligned triplets
+//! (§3.4.6), so the time loop, the scenes, the coverage strategies and the outputs are
+//! written once for both dimensions.
+//!
+//! Conventions shared by every implementation:
+//! * Positions and velocities are [`V3`] in scene units (the k = 1 support is one unit);
+//!   a 2D model ignores z on input and returns z = 0.
+//! * Bases have a fixed flat index `0..len()`: the candidate set never changes during a
+//!   run. Coverage strategies (§3.6) switch bases on and off with [`Model::set_active`];
+//!   an inactive basis has coefficient 0 and never receives any (projection, transport
+//!   and cascade skip it and renormalise over active bases only).
+//! * A basis may carry a [`Warp`] (§3.6.1 deformation near curved boundaries): its
+//!   velocity at x is then J_M(u) · b(u) with u = M⁻¹(x). Interaction coefficients stay
+//!   those of the undeformed basis, as in the thesis.
+//! * Every operation gives the same bits at any thread count.
+
+use std::fmt::Debug;
+use std::sync::Arc;
+
+use crate::geom::vec3::V3;
+use crate::math::Real;
+use crate::smoke::project::{GsParams, GsReport};
+use crate::smoke::transport::MoveReport;
+
+/// A sample of a force field at a point (e.g. buoyancy at one smoke particle): position,
+/// force density and quadrature weight (particle volume).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForceSample {
+    pub x: V3,
+    pub f: V3,
+    pub w: Real,
+}
+
+/// A deformation M of one basis support (§3.6.1), from the undeformed axis-aligned
+/// support to the deformed one.
+pub trait Warp: Send + Sync + Debug {
+    /// Axis-aligned bounds (lo, hi) of the deformed support.
+    fn bounds(&self) -> (V3, V3);
+    /// u = M⁻¹(x) (a point of the undeformed support) and the Jacobian J_M(u) (row-major,
+    /// J[r][c] = ∂M_r/∂u_c), or `None` when x is outside the deformed support.
+    fn pull(&self, x: V3) -> Option<(V3, [[Real; 3]; 3])>;
+}
+
+/// A failure of a model operation (wrong lengths, non-finite values). Messages name the
+/// basis or layer involved.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ModelError(pub String);
+
+/// What one transport step did (Eqs. 3.21–3.24).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TransportReport {
+    /// Translation part (Eq. 3.21, 3.23).
+    pub moved: MoveReport,
+    /// Σ |coefficient| redistributed by rotation (Eq. 3.24; 0 in 2D).
+    pub rotated: Real,
+}
+
+/// The reduced velocity field u(x) = Σ_i c_i b_i(x) and its dynamics.
+pub trait Model: Send + Sync {
+    /// 2 or 3.
+    fn dim(&self) -> usize;
+    /// Number of candidate bases (active or not).
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Number of frequency layers, coarsest first.
+    fn layers(&self) -> usize;
+    /// Frequency of layer `l` (2D: k_z = 0). For a 3D layer this is the triplet's
+    /// frequency (isotropic layers: all three equal).
+    fn layer_k(&self, l: usize) -> [u32; 3];
+    /// Layer of basis i.
+    fn layer_of(&self, i: usize) -> usize;
+    /// Centre of basis i.
+    fn centre(&self, i: usize) -> V3;
+    /// Half extents of the (undeformed) support of basis i (2D: z = +∞ is not used; 0).
+    fn support_half(&self, i: usize) -> V3;
+    /// Which bases take part in the dynamics.
+    fn active(&self) -> &[bool];
+    /// Replace the active set (length `len()`); callers zero the coefficients of bases
+    /// they switch off.
+    fn set_active(&mut self, active: Vec<bool>) -> Result<(), ModelError>;
+    /// Attach (or with `None` remove) the deformation of basis i.
+    fn set_warp(&mut self, i: usize, warp: Option<Arc<dyn Warp>>);
+    /// u(x) = Σ_i c_i b_i(x) over active bases (Eq. 3.3), warps applied.
+    fn velocity(&self, c: &[Real], x: V3) -> V3;
+    /// ⟨b_i, f⟩ ≈ Σ_p w_p b_i(x_p) · f_p for every basis (0 for inactive ones), undeformed
+    /// bases (the thesis projects without deformation, §3.6.2).
+    fn rhs(&self, samples: &[ForceSample]) -> Vec<Real>;
+    /// Solve BᵀB c = rhs on the active bases by multicolour Gauss–Seidel (§3.5.1),
+    /// warm-started from `c`.
+    fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport;
+    /// Rigid transport by Δt (Eqs. 3.21, 3.23) and, in 3D, rotation (Eq. 3.24), both with
+    /// L¹-normalised redistribution over active bases.
+    fn transport(&self, c: &[Real], dt: Real) -> Result<(Vec<Real>, TransportReport), ModelError>;
+    /// One step of the energy cascade (Eqs. 3.25–3.27) over active bases; the finest layer
+    /// dissipates.
+    fn cascade(&self, c: &[Real]) -> Result<Vec<Real>, ModelError>;
+}
