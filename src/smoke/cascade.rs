@@ -67,6 +67,27 @@ impl Cascade {
         inter: &Interactions,
         params: CascadeParams,
     ) -> Result<Cascade, CascadeError> {
+        Cascade::with_active(lattice, inter, params, None)
+    }
+
+    /// The cascade over the active bases only (`active[i]`; all when `None`): inactive
+    /// bases neither give nor receive, and the weights v_ij of Eq. 3.27 are normalised
+    /// over the active bases of the target layer.
+    pub fn with_active(
+        lattice: &Lattice,
+        inter: &Interactions,
+        params: CascadeParams,
+        active: Option<&[bool]>,
+    ) -> Result<Cascade, CascadeError> {
+        if let Some(a) = active {
+            if a.len() != lattice.len() {
+                return Err(CascadeError::Length {
+                    want: lattice.len(),
+                    got: a.len(),
+                });
+            }
+        }
+        let on = |i: usize| active.is_none_or(|a| a[i]);
         if !(params.lambda.is_finite() && params.lambda >= 0.0) {
             return Err(CascadeError::BadParam {
                 name: "lambda",
@@ -117,14 +138,20 @@ impl Cascade {
             .map(|i| {
                 let li = basis_layer[i];
                 let mut out = Vec::new();
+                if !on(i) {
+                    return out;
+                }
                 for &t in &targets[li] {
                     let denom: Real = inter.rows[i]
                         .iter()
-                        .filter(|e| basis_layer[e.j] == t)
+                        .filter(|e| basis_layer[e.j] == t && on(e.j))
                         .map(|e| e.c.gram.abs())
                         .sum();
                     if denom > 0.0 {
-                        for e in inter.rows[i].iter().filter(|e| basis_layer[e.j] == t) {
+                        for e in inter.rows[i]
+                            .iter()
+                            .filter(|e| basis_layer[e.j] == t && on(e.j))
+                        {
                             out.push((e.j, tau[li] * q * e.c.gram / denom));
                         }
                     }

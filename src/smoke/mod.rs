@@ -17,6 +17,7 @@ pub mod homotopy;
 pub mod lattice;
 pub mod measure;
 pub mod model;
+pub mod model2;
 pub mod project;
 pub mod template;
 pub mod transport;

@@ -124,9 +124,22 @@ pub fn gram_apply(inter: &Interactions, c: &[Real]) -> Vec<Real> {
         .collect()
 }
 
-fn rel_residual(inter: &Interactions, rhs: &[Real], c: &[Real], norm: Real) -> Real {
+fn rel_residual(
+    inter: &Interactions,
+    rhs: &[Real],
+    c: &[Real],
+    norm: Real,
+    active: Option<&[bool]>,
+) -> Real {
     let g = gram_apply(inter, c);
-    let r2: Real = rhs.iter().zip(&g).map(|(f, v)| (f - v) * (f - v)).sum();
+    let on = |i: usize| active.is_none_or(|a| a[i]);
+    let r2: Real = rhs
+        .iter()
+        .zip(&g)
+        .enumerate()
+        .filter(|&(i, _)| on(i))
+        .map(|(_, (f, v))| (f - v) * (f - v))
+        .sum();
     r2.sqrt() / norm
 }
 
@@ -149,16 +162,43 @@ pub fn gauss_seidel(
     c: &mut [Real],
     params: GsParams,
 ) -> GsReport {
+    gauss_seidel_active(lattice, inter, rhs, c, params, None)
+}
+
+/// [`gauss_seidel`] on the active bases only (`active[i]`; all when `None`): inactive
+/// coefficients are set to 0 and their rows are neither updated nor counted in the
+/// residual, so the system solved is the active block of BᵀB.
+pub fn gauss_seidel_active(
+    lattice: &Lattice,
+    inter: &Interactions,
+    rhs: &[Real],
+    c: &mut [Real],
+    params: GsParams,
+    active: Option<&[bool]>,
+) -> GsReport {
     let n = lattice.len();
     let bad = GsReport {
         residuals: Vec::new(),
         sweeps: 0,
         stop: Stop::NotFinite,
     };
-    if rhs.len() != n || c.len() != n || inter.rows.len() != n {
+    if rhs.len() != n || c.len() != n || inter.rows.len() != n || active.is_some_and(|a| a.len() != n)
+    {
         return bad;
     }
-    let norm = rhs.iter().map(|v| v * v).sum::<Real>().sqrt();
+    let on = |i: usize| active.is_none_or(|a| a[i]);
+    for (i, v) in c.iter_mut().enumerate() {
+        if !on(i) {
+            *v = 0.0;
+        }
+    }
+    let norm = rhs
+        .iter()
+        .enumerate()
+        .filter(|&(i, _)| on(i))
+        .map(|(_, v)| v * v)
+        .sum::<Real>()
+        .sqrt();
     if !norm.is_finite() {
         return bad;
     }
@@ -170,8 +210,13 @@ pub fn gauss_seidel(
             stop: Stop::ZeroRhs,
         };
     }
-    let groups = lattice.colour_groups();
-    let mut residuals = vec![rel_residual(inter, rhs, c, norm)];
+    let groups: Vec<Vec<usize>> = lattice
+        .colour_groups()
+        .into_iter()
+        .map(|g| g.into_iter().filter(|&i| on(i)).collect::<Vec<_>>())
+        .filter(|g| !g.is_empty())
+        .collect();
+    let mut residuals = vec![rel_residual(inter, rhs, c, norm, active)];
     let mut stop = Stop::MaxSweeps;
     let mut sweeps = 0;
     if residuals[0] <= params.tol {
@@ -195,7 +240,7 @@ pub fn gauss_seidel(
             }
         }
         sweeps += 1;
-        let r = rel_residual(inter, rhs, c, norm);
+        let r = rel_residual(inter, rhs, c, norm, active);
         residuals.push(r);
         if !r.is_finite() {
             stop = Stop::NotFinite;

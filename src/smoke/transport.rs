@@ -343,10 +343,25 @@ impl Transporter {
         coeffs: &[Real],
         disp: &[[Real; 2]],
     ) -> Result<(Vec<Real>, MoveReport), TransportError> {
+        self.move_coefficients_active(lattice, coeffs, disp, None)
+    }
+
+    /// [`Transporter::move_coefficients`] onto active bases only (`active[i]`; all when
+    /// `None`): a moved coefficient is redistributed over the active nodes among its
+    /// targets (L¹-normalised for the linear weights), exactly as over the nodes that
+    /// exist at a domain wall.
+    pub fn move_coefficients_active(
+        &self,
+        lattice: &Lattice,
+        coeffs: &[Real],
+        disp: &[[Real; 2]],
+        active: Option<&[bool]>,
+    ) -> Result<(Vec<Real>, MoveReport), TransportError> {
         let n = lattice.len();
         for (what, got) in [
             ("coefficients", coeffs.len()),
             ("displacements", disp.len()),
+            ("active flags", active.map_or(n, |a| a.len())),
         ] {
             if got != n {
                 return Err(TransportError::Length { what, want: n, got });
@@ -379,8 +394,12 @@ impl Transporter {
                     || split(u[0]).0 != idx[0]
                     || split(u[1]).0 != idx[1];
                 let table = self.tables.get(layer.template);
-                let (w, fb) =
-                    shift_weights(self.method, table, phi, u, |q| layer.flat(q).is_some());
+                let avail = |q| {
+                    layer
+                        .flat(q)
+                        .is_some_and(|f| active.is_none_or(|a| a[f]))
+                };
+                let (w, fb) = shift_weights(self.method, table, phi, u, avail);
                 let w = w
                     .into_iter()
                     .filter_map(|(q, w)| layer.flat(q).map(|f| (f, w)))
