@@ -237,7 +237,7 @@ mod tests {
 
     fn coeffs(n: usize) -> Vec<Real> {
         (0..n)
-            .map(|i| ((i * 7919 % 23) as Real / 11.0 - 1.0))
+            .map(|i| (i * 7919 % 23) as Real / 11.0 - 1.0)
             .collect()
     }
 
