@@ -2,6 +2,7 @@
 //! triangle meshes) with signed distances and closest points, and the domain walls.
 
 pub mod mesh;
+pub mod sdf;
 pub mod shape;
 pub mod vec3;
 

@@ -12,6 +12,7 @@
 pub mod basis;
 pub mod cascade;
 pub mod constraints;
+pub mod coupling;
 pub mod dictionary;
 pub mod homotopy;
 pub mod lattice;
@@ -21,3 +22,4 @@ pub mod model2;
 pub mod project;
 pub mod template;
 pub mod transport;
+pub mod warp;
