@@ -1,0 +1,108 @@
+//! Timings of the 3D reduced model pieces on the target scene (domain 1×2×1, k = 4 and 8,
+//! φ = 1/4): stencil build, velocity per point, rhs, Gauss–Seidel sweeps, transport and
+//! cascade. Run with `cargo run --release --example smoke3_perf` (RAYON_NUM_THREADS=1 for
+//! CPU time).
+
+use iterfx::geom::vec3::V3;
+use iterfx::math::Real;
+use iterfx::smoke::cascade::CascadeParams;
+use iterfx::smoke::lattice3::Lattice3Spec;
+use iterfx::smoke::model::{ForceSample, Model};
+use iterfx::smoke::model3::Model3;
+use iterfx::smoke::project::GsParams;
+use std::time::Instant;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let coarsest: u32 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(2);
+    let points: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(600_000);
+    let spec = Lattice3Spec {
+        hi: [1.0, 2.0, 1.0],
+        coarsest,
+        levels: 2,
+        ..Lattice3Spec::default()
+    };
+    let t = Instant::now();
+    let m = Model3::new(spec, CascadeParams::default()).expect("model");
+    let build = t.elapsed().as_secs_f64();
+    let (g, tr) = m.stencils().entries();
+    println!(
+        "bases {} (layers {:?}), build {build:.3} s, positions {}, stencil entries gram {g} tr {tr} (~{:.1} MB)",
+        m.len(),
+        (0..m.layers()).map(|l| m.layer_k(l)[0]).collect::<Vec<_>>(),
+        m.stencils().computed,
+        (g * 48 + tr * 88) as Real / 1e6
+    );
+    let c: Vec<Real> = (0..m.len())
+        .map(|i| (i * 7919 % 23) as Real / 11.0 - 1.0)
+        .collect();
+    let pts: Vec<V3> = (0..points)
+        .map(|p| {
+            let f = |a: Real| (p as Real * a).sin().abs();
+            V3::new(f(0.618), 2.0 * f(0.377), f(0.913))
+        })
+        .collect();
+    let t = Instant::now();
+    let mut acc = 0.0;
+    for &x in &pts {
+        acc += m.velocity(&c, x).0[0];
+    }
+    let vt = t.elapsed().as_secs_f64();
+    println!(
+        "velocity: {points} points {vt:.3} s = {:.3} µs/point (checksum {acc:.3e})",
+        vt / points as Real * 1e6
+    );
+    let samples: Vec<ForceSample> = pts
+        .iter()
+        .take(300_000)
+        .map(|&x| ForceSample {
+            x,
+            f: V3::new(0.0, 1.0, 0.0),
+            w: 1e-5,
+        })
+        .collect();
+    let t = Instant::now();
+    let rhs = m.rhs(&samples);
+    println!(
+        "rhs: {} samples {:.3} s",
+        samples.len(),
+        t.elapsed().as_secs_f64()
+    );
+    let mut cc = vec![0.0; m.len()];
+    let t = Instant::now();
+    let rep = m.project(
+        &rhs,
+        &mut cc,
+        GsParams {
+            max_sweeps: 10,
+            tol: 0.0,
+            parallel: true,
+        },
+    );
+    let pt = t.elapsed().as_secs_f64();
+    println!(
+        "project: {} sweeps {pt:.3} s ({:.3} s/sweep incl. residual), residuals {:?}",
+        rep.sweeps,
+        pt / rep.sweeps.max(1) as Real,
+        rep.residuals
+            .iter()
+            .map(|v| format!("{v:.2e}"))
+            .collect::<Vec<_>>()
+    );
+    let t = Instant::now();
+    let (moved, trep) = m.transport(&cc, 0.02).expect("transport");
+    println!(
+        "transport: {:.3} s, moved {}, lost {:.3e}, rotated {:.3e}",
+        t.elapsed().as_secs_f64(),
+        trep.moved.moved,
+        trep.moved.lost,
+        trep.rotated
+    );
+    let t = Instant::now();
+    let cas = m.cascade(&moved).expect("cascade");
+    println!(
+        "cascade: {:.3} s, totals {:?}",
+        t.elapsed().as_secs_f64(),
+        m.layer_totals(&cas)
+    );
+}

@@ -1,0 +1,1477 @@
+//! The 3D reduced velocity model (thesis §3.4.6, §3.5): [`Model3`] implements
+//! [`Model`] on a [`Lattice3`] of collocated x-, y-, z-aligned triplets with interaction
+//! stencils ([`Stencils`]) instead of per-pair storage.
+//!
+//! * velocity (Eq. 3.3): factored per-layer evaluation ([`Lattice3::for_each_at`]); bases
+//!   with a [`Warp`] are skipped there and evaluated as J_M(u) b(u), u = M⁻¹(x), from a
+//!   uniform bucket grid of warped bases.
+//! * rhs: Σ_p w_p b_i(x_p) · f_p, sequential over samples (deterministic).
+//! * project (§3.5.1): multicolour Gauss–Seidel on the active bases. Colour groups
+//!   ([`Lattice3::colour_of`]): per layer and alignment, in-plane index parity × axial
+//!   index mod 4 (48 groups per layer at φ = 1/4, 6 at φ = 1/2); same-colour Gram entries
+//!   are structural zeros, so the parallel update equals the sequential one bit for bit.
+//! * transport: Eq. 3.21 displacement Δt Σ_j c_j t_ij, 8-corner trilinear weights (corrected
+//!   Eq. 3.23) and Eq. 3.24 rotation ω_i = Δt Σ_j c_j r_ij: the axis e_a is rotated by ω
+//!   (Rodrigues) and the coefficient goes to the three collocated bases of every corner in
+//!   proportion to the rotated axis' components; the products are L¹-normalised (signed)
+//!   over the active targets that exist.
+//! * cascade (Eqs. 3.25–3.27, isotropic, q = 1): layer l gives τ(k_l) c_i to layer l + 1
+//!   with v_ij = (BᵀB)_ij / Σ_l |(BᵀB)_il| over active targets; the finest layer dissipates.
+//!
+//! Every parallel loop writes per-index results that are reduced in index order, so all
+//! results are identical at any thread count.
+
+use super::basis::Axis;
+use super::cascade::CascadeParams;
+use super::interact3::Stencils;
+use super::lattice3::{Lattice3, Lattice3Spec};
+use super::model::{ForceSample, Model, ModelError, TransportReport, Warp};
+use super::project::{GsParams, GsReport, Stop};
+use super::transport::MoveReport;
+use crate::geom::vec3::V3;
+use crate::math::Real;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+const SNAP: Real = 1e-9;
+/// Cells per axis of the warped-basis bucket grid.
+const WARP_GRID: usize = 16;
+
+/// Warped bases and a uniform bucket grid over the domain box.
+#[derive(Clone, Debug, Default)]
+struct Warps {
+    map: BTreeMap<usize, Arc<dyn Warp>>,
+    flag: Vec<bool>,
+    lo: [Real; 3],
+    cell: [Real; 3],
+    buckets: Vec<Vec<usize>>,
+}
+
+impl Warps {
+    fn new(n: usize, lo: [Real; 3], hi: [Real; 3]) -> Warps {
+        Warps {
+            map: BTreeMap::new(),
+            flag: vec![false; n],
+            lo,
+            cell: [0, 1, 2].map(|a| (hi[a] - lo[a]) / WARP_GRID as Real),
+            buckets: vec![Vec::new(); WARP_GRID * WARP_GRID * WARP_GRID],
+        }
+    }
+    fn cell_of(&self, x: Real, a: usize) -> usize {
+        let v = ((x - self.lo[a]) / self.cell[a]).floor();
+        if v.is_nan() || v < 0.0 {
+            0
+        } else {
+            (v as usize).min(WARP_GRID - 1)
+        }
+    }
+    fn cells(&self, w: &dyn Warp) -> Vec<usize> {
+        let (lo, hi) = w.bounds();
+        let mut r = [(0usize, WARP_GRID - 1); 3];
+        for (a, ra) in r.iter_mut().enumerate() {
+            if lo[a].is_finite() && hi[a].is_finite() && lo[a] <= hi[a] {
+                *ra = (self.cell_of(lo[a], a), self.cell_of(hi[a], a));
+            }
+        }
+        let mut out = Vec::new();
+        for z in r[2].0..=r[2].1 {
+            for y in r[1].0..=r[1].1 {
+                for x in r[0].0..=r[0].1 {
+                    out.push((z * WARP_GRID + y) * WARP_GRID + x);
+                }
+            }
+        }
+        out
+    }
+    fn set(&mut self, i: usize, w: Option<Arc<dyn Warp>>) {
+        if i >= self.flag.len() {
+            return;
+        }
+        if let Some(old) = self.map.remove(&i) {
+            for c in self.cells(old.as_ref()) {
+                self.buckets[c].retain(|&j| j != i);
+            }
+        }
+        self.flag[i] = w.is_some();
+        if let Some(w) = w {
+            for c in self.cells(w.as_ref()) {
+                let b = &mut self.buckets[c];
+                if let Err(p) = b.binary_search(&i) {
+                    b.insert(p, i);
+                }
+            }
+            self.map.insert(i, w);
+        }
+    }
+    fn bucket(&self, x: [Real; 3]) -> &[usize] {
+        let c = [0, 1, 2].map(|a| self.cell_of(x[a], a));
+        &self.buckets[(c[2] * WARP_GRID + c[1]) * WARP_GRID + c[0]]
+    }
+}
+
+/// The 3D model-reduced velocity field and its dynamics.
+#[derive(Clone, Debug)]
+pub struct Model3 {
+    lat: Lattice3,
+    st: Stencils,
+    params: CascadeParams,
+    tau: Vec<Real>,
+    active: Vec<bool>,
+    groups: Vec<Vec<usize>>,
+    warps: Warps,
+}
+
+/// Where one basis' coefficient goes: targets and weights, moved, off-axis weight.
+type Target = (Vec<(usize, Real)>, bool, Real);
+
+/// Snap a lattice coordinate onto a node when within [`SNAP`]: (floor, fraction).
+fn split(u: Real) -> (i64, Real) {
+    let r = u.round();
+    if (u - r).abs() < SNAP {
+        return (r as i64, 0.0);
+    }
+    let f = u.floor();
+    (f as i64, u - f)
+}
+
+/// The unit axis e_a rotated by the rotation vector ω (angle ‖ω‖, Rodrigues); exactly
+/// e_a when ω = 0.
+pub fn rotate_axis(a: usize, w: [Real; 3]) -> [Real; 3] {
+    let mut e = [0.0; 3];
+    e[a] = 1.0;
+    let th = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+    if th == 0.0 || !th.is_finite() {
+        return e;
+    }
+    let k = w.map(|v| v / th);
+    let (s, c) = th.sin_cos();
+    let kxe = [
+        k[1] * e[2] - k[2] * e[1],
+        k[2] * e[0] - k[0] * e[2],
+        k[0] * e[1] - k[1] * e[0],
+    ];
+    let kde = k[a];
+    [0, 1, 2].map(|i| e[i] * c + kxe[i] * s + k[i] * kde * (1.0 - c))
+}
+
+/// τ(k) = λ‖k‖^ε per layer (‖k‖ = √3 k), refusing τ ≥ 1 with the layer named.
+fn rates(lat: &Lattice3, cascade: CascadeParams) -> Result<Vec<Real>, ModelError> {
+    if !(cascade.lambda.is_finite() && cascade.lambda >= 0.0) {
+        return Err(ModelError(format!(
+            "cascade lambda must be finite and ≥ 0, got {}",
+            cascade.lambda
+        )));
+    }
+    if !cascade.epsilon.is_finite() {
+        return Err(ModelError(format!(
+            "cascade epsilon must be finite, got {}",
+            cascade.epsilon
+        )));
+    }
+    let mut tau = Vec::new();
+    for l in lat.layers() {
+        let norm = (3.0 as Real).sqrt() * l.k as Real;
+        let t = cascade.lambda * norm.powf(cascade.epsilon);
+        if t.is_nan() || t >= 1.0 {
+            return Err(ModelError(format!(
+                "τ(k) = λ‖k‖^ε = {t} ≥ 1 on layer k = [{k}, {k}, {k}]: lower λ (or ε) so every layer transfers less than all its energy per step",
+                k = l.k
+            )));
+        }
+        tau.push(t);
+    }
+    Ok(tau)
+}
+
+impl Model3 {
+    /// Build the lattice and its stencils; refuses τ(k) = λ‖k‖^ε ≥ 1 (‖k‖ = √3 k),
+    /// naming the layer.
+    pub fn new(spec: Lattice3Spec, cascade: CascadeParams) -> Result<Model3, ModelError> {
+        let lat = Lattice3::new(spec).map_err(|e| ModelError(e.to_string()))?;
+        let tau = rates(&lat, cascade)?;
+        let st = Stencils::build(&lat).map_err(|e| ModelError(e.to_string()))?;
+        let n = lat.len();
+        let groups = lat.colour_groups(|_| true);
+        let warps = Warps::new(n, lat.spec().lo, lat.spec().hi);
+        Ok(Model3 {
+            lat,
+            st,
+            params: cascade,
+            tau,
+            active: vec![true; n],
+            groups,
+            warps,
+        })
+    }
+
+    /// The same model with other cascade parameters (stencils reused).
+    pub fn with_cascade(&self, cascade: CascadeParams) -> Result<Model3, ModelError> {
+        let tau = rates(&self.lat, cascade)?;
+        Ok(Model3 {
+            params: cascade,
+            tau,
+            ..self.clone()
+        })
+    }
+
+    pub fn lattice(&self) -> &Lattice3 {
+        &self.lat
+    }
+    pub fn stencils(&self) -> &Stencils {
+        &self.st
+    }
+    pub fn cascade_params(&self) -> CascadeParams {
+        self.params
+    }
+    /// τ per layer.
+    pub fn tau(&self) -> &[Real] {
+        &self.tau
+    }
+    /// Colour groups of the active bases, in sweep order.
+    pub fn groups(&self) -> &[Vec<usize>] {
+        &self.groups
+    }
+
+    /// (BᵀB c)_i over the stored entries.
+    pub fn gram_dot(&self, i: usize, c: &[Real]) -> Real {
+        let (li, idx, ai) = self.lat.locate(i);
+        let mut s = 0.0;
+        self.st
+            .gram_row(&self.lat, li, idx, ai, 0..self.st.layers, |j, g| {
+                s += g * c[j]
+            });
+        s
+    }
+    /// G_ij from the stencils (0 when not overlapping or structurally zero).
+    pub fn gram(&self, i: usize, j: usize) -> Real {
+        let (li, idx, ai) = self.lat.locate(i);
+        let mut out = 0.0;
+        self.st
+            .gram_row(&self.lat, li, idx, ai, 0..self.st.layers, |k, g| {
+                if k == j {
+                    out = g
+                }
+            });
+        out
+    }
+    /// (t_ij, r_ij) from the stencils.
+    pub fn t_r(&self, i: usize, j: usize) -> ([Real; 3], [Real; 3]) {
+        let (li, idx, _) = self.lat.locate(i);
+        let mut out = ([0.0; 3], [0.0; 3]);
+        self.st.tr_row(&self.lat, li, idx, |k, t, r| {
+            if k == j {
+                out = (*t, *r)
+            }
+        });
+        out
+    }
+    /// BᵀB c on the active bases (0 elsewhere).
+    pub fn gram_apply(&self, c: &[Real]) -> Vec<Real> {
+        (0..self.lat.len())
+            .into_par_iter()
+            .map(|i| {
+                if self.active[i] {
+                    self.gram_dot(i, c)
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+
+    /// Eq. 3.21 and 3.24: (Δt Σ_j c_j t_ij, Δt Σ_j c_j r_ij) for basis i (active j only).
+    pub fn motion(&self, i: usize, c: &[Real], dt: Real) -> ([Real; 3], [Real; 3]) {
+        let (li, idx, _) = self.lat.locate(i);
+        let mut d = [0.0; 3];
+        let mut w = [0.0; 3];
+        self.st.tr_row(&self.lat, li, idx, |j, t, r| {
+            let cj = c[j];
+            if cj != 0.0 && self.active[j] {
+                for a in 0..3 {
+                    d[a] += cj * t[a];
+                    w[a] += cj * r[a];
+                }
+            }
+        });
+        (d.map(|v| v * dt), w.map(|v| v * dt))
+    }
+
+    /// Targets of basis i moved by `d` and rotated by `w`: trilinear corner weights
+    /// (corrected Eq. 3.23) × rotated-axis components, L¹-normalised over the active
+    /// targets that exist.
+    pub fn targets(&self, i: usize, d: [Real; 3], w: [Real; 3]) -> Target {
+        let (li, idx, ai) = self.lat.locate(i);
+        let layer = &self.lat.layers()[li];
+        let mut base = [0i64; 3];
+        let mut frac = [0.0; 3];
+        for a in 0..3 {
+            let (b, f) = split(idx[a] as Real + d[a] / layer.spacing);
+            base[a] = b;
+            frac[a] = f;
+        }
+        let moved = base != idx || frac != [0.0; 3];
+        let rho = rotate_axis(ai, w);
+        let mut out = Vec::with_capacity(24);
+        for ez in 0..2 {
+            for ey in 0..2 {
+                for ex in 0..2 {
+                    let e = [ex, ey, ez];
+                    let mut wq = 1.0;
+                    for a in 0..3 {
+                        wq *= if e[a] == 0 { 1.0 - frac[a] } else { frac[a] };
+                    }
+                    if wq == 0.0 {
+                        continue;
+                    }
+                    let node = [0, 1, 2].map(|a| base[a] + e[a] as i64);
+                    let Some(nf) = layer.node_flat(node) else {
+                        continue;
+                    };
+                    for (b, &rb) in rho.iter().enumerate() {
+                        if rb != 0.0 && self.active[nf + b] {
+                            out.push((nf + b, wq * rb));
+                        }
+                    }
+                }
+            }
+        }
+        let s: Real = out.iter().map(|(_, w)| w.abs()).sum();
+        let mut off = 0.0;
+        if s > 0.0 {
+            for (j, w) in out.iter_mut() {
+                *w /= s;
+                if *j % 3 != ai {
+                    off += w.abs();
+                }
+            }
+        }
+        (out, moved, off)
+    }
+
+    /// Redistribute coefficients for given per-basis displacements and rotation vectors
+    /// (targets in parallel, scattered in basis order).
+    pub fn redistribute(
+        &self,
+        c: &[Real],
+        disp: &[[Real; 3]],
+        rot: &[[Real; 3]],
+    ) -> Result<(Vec<Real>, TransportReport), ModelError> {
+        let n = self.lat.len();
+        if c.len() != n || disp.len() != n || rot.len() != n {
+            return Err(ModelError(format!(
+                "expected {n} coefficients, displacements and rotations, got {}, {}, {}",
+                c.len(),
+                disp.len(),
+                rot.len()
+            )));
+        }
+        for i in 0..n {
+            if !(disp[i].iter().chain(&rot[i]).all(|v| v.is_finite()) && c[i].is_finite()) {
+                return Err(ModelError(format!(
+                    "basis {i}: non-finite coefficient, displacement {:?} or rotation {:?}",
+                    disp[i], rot[i]
+                )));
+            }
+        }
+        let targets: Vec<Option<Target>> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                if c[i] == 0.0 || !self.active[i] {
+                    return None;
+                }
+                Some(self.targets(i, disp[i], rot[i]))
+            })
+            .collect();
+        let mut out = vec![0.0; n];
+        let mut rep = TransportReport {
+            moved: MoveReport::default(),
+            rotated: 0.0,
+        };
+        for (i, t) in targets.into_iter().enumerate() {
+            let Some((w, moved, off)) = t else { continue };
+            rep.moved.moved += moved as usize;
+            if w.is_empty() {
+                rep.moved.lost += c[i].abs();
+            }
+            rep.rotated += c[i].abs() * off;
+            for (j, w) in w {
+                out[j] += c[i] * w;
+            }
+        }
+        Ok((out, rep))
+    }
+
+    fn rel_residual(&self, rhs: &[Real], c: &[Real], norm: Real) -> Real {
+        let r2: Vec<Real> = (0..self.lat.len())
+            .into_par_iter()
+            .map(|i| {
+                if self.active[i] {
+                    let r = rhs[i] - self.gram_dot(i, c);
+                    r * r
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        r2.iter().sum::<Real>().sqrt() / norm
+    }
+
+    #[inline]
+    fn update(&self, rhs: &[Real], c: &[Real], i: usize) -> Real {
+        let (li, _, ai) = self.lat.locate(i);
+        c[i] + (rhs[i] - self.gram_dot(i, c)) / self.st.diag[li][ai]
+    }
+
+    /// Eq. 3.25 on layer totals with constant forcing: ζ ← ζ(1 − τ) + τ_{l−1} ζ_{l−1} + f.
+    pub fn step_layers(&self, zeta: &mut [Real], forcing: &[Real]) {
+        let old = zeta.to_vec();
+        for l in 0..zeta.len().min(self.tau.len()) {
+            let mut v = old[l] * (1.0 - self.tau[l]) + forcing.get(l).copied().unwrap_or(0.0);
+            if l > 0 {
+                v += self.tau[l - 1] * old[l - 1];
+            }
+            zeta[l] = v;
+        }
+    }
+
+    /// Σ c_i per layer.
+    pub fn layer_totals(&self, c: &[Real]) -> Vec<Real> {
+        self.lat
+            .layers()
+            .iter()
+            .map(|l| {
+                c.get(l.first..l.first + l.len())
+                    .map_or(0.0, |s| s.iter().sum())
+            })
+            .collect()
+    }
+}
+
+impl Model for Model3 {
+    fn dim(&self) -> usize {
+        3
+    }
+    fn len(&self) -> usize {
+        self.lat.len()
+    }
+    fn layers(&self) -> usize {
+        self.lat.layers().len()
+    }
+    fn layer_k(&self, l: usize) -> [u32; 3] {
+        self.lat.layers().get(l).map_or([0; 3], |l| [l.k; 3])
+    }
+    fn layer_of(&self, i: usize) -> usize {
+        self.lat.layer_of(i).min(self.lat.layers().len() - 1)
+    }
+    fn centre(&self, i: usize) -> V3 {
+        if i >= self.lat.len() {
+            return V3::ZERO;
+        }
+        V3(self.lat.centre(i))
+    }
+    fn support_half(&self, i: usize) -> V3 {
+        let h = self.lat.layers()[self.layer_of(i)].half;
+        V3([h; 3])
+    }
+    fn active(&self) -> &[bool] {
+        &self.active
+    }
+    fn set_active(&mut self, active: Vec<bool>) -> Result<(), ModelError> {
+        if active.len() != self.lat.len() {
+            return Err(ModelError(format!(
+                "active set has {} entries, the model has {} bases",
+                active.len(),
+                self.lat.len()
+            )));
+        }
+        self.active = active;
+        let a = &self.active;
+        self.groups = self.lat.colour_groups(|i| a[i]);
+        Ok(())
+    }
+    fn set_warp(&mut self, i: usize, warp: Option<Arc<dyn Warp>>) {
+        self.warps.set(i, warp);
+    }
+
+    fn velocity(&self, c: &[Real], x: V3) -> V3 {
+        let x = x.0;
+        if !x.iter().all(|v| v.is_finite()) {
+            return V3::ZERO;
+        }
+        let warped = !self.warps.map.is_empty();
+        let mut u = [0.0; 3];
+        self.lat.for_each_at(x, |i, b| {
+            if !self.active[i] || (warped && self.warps.flag[i]) {
+                return;
+            }
+            let ci = c.get(i).copied().unwrap_or(0.0);
+            u[0] += ci * b[0];
+            u[1] += ci * b[1];
+            u[2] += ci * b[2];
+        });
+        if warped {
+            for &i in self.warps.bucket(x) {
+                let ci = c.get(i).copied().unwrap_or(0.0);
+                if ci == 0.0 || !self.active[i] {
+                    continue;
+                }
+                let Some((p, j)) = self.warps.map.get(&i).and_then(|w| w.pull(V3(x))) else {
+                    continue;
+                };
+                let b = self.lat.basis_velocity(i, p.0);
+                for r in 0..3 {
+                    u[r] += ci * (j[r][0] * b[0] + j[r][1] * b[1] + j[r][2] * b[2]);
+                }
+            }
+        }
+        V3(u)
+    }
+
+    fn rhs(&self, samples: &[ForceSample]) -> Vec<Real> {
+        let mut rhs = vec![0.0; self.lat.len()];
+        for s in samples {
+            if !(s.x.is_finite() && s.f.is_finite() && s.w.is_finite()) {
+                continue;
+            }
+            let f = s.f.0;
+            self.lat.for_each_at(s.x.0, |i, b| {
+                if self.active[i] {
+                    rhs[i] += s.w * (b[0] * f[0] + b[1] * f[1] + b[2] * f[2]);
+                }
+            });
+        }
+        rhs
+    }
+
+    fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
+        let n = self.lat.len();
+        let bad = GsReport {
+            residuals: Vec::new(),
+            sweeps: 0,
+            stop: Stop::NotFinite,
+        };
+        if rhs.len() != n || c.len() != n {
+            return bad;
+        }
+        let rhs: Vec<Real> = rhs
+            .iter()
+            .zip(&self.active)
+            .map(|(v, &a)| if a { *v } else { 0.0 })
+            .collect();
+        for (v, &a) in c.iter_mut().zip(&self.active) {
+            if !a || !v.is_finite() {
+                *v = 0.0;
+            }
+        }
+        let norm = rhs.iter().map(|v| v * v).sum::<Real>().sqrt();
+        if !norm.is_finite() {
+            return bad;
+        }
+        if norm == 0.0 {
+            c.iter_mut().for_each(|v| *v = 0.0);
+            return GsReport {
+                residuals: vec![0.0],
+                sweeps: 0,
+                stop: Stop::ZeroRhs,
+            };
+        }
+        let mut residuals = vec![self.rel_residual(&rhs, c, norm)];
+        let mut stop = Stop::MaxSweeps;
+        let mut sweeps = 0;
+        if residuals[0] <= gs.tol {
+            stop = Stop::Converged;
+        }
+        while stop == Stop::MaxSweeps && sweeps < gs.max_sweeps {
+            for g in &self.groups {
+                if gs.parallel {
+                    let snap: &[Real] = c;
+                    let new: Vec<Real> =
+                        g.par_iter().map(|&i| self.update(&rhs, snap, i)).collect();
+                    for (&i, v) in g.iter().zip(new) {
+                        c[i] = v;
+                    }
+                } else {
+                    for &i in g {
+                        c[i] = self.update(&rhs, c, i);
+                    }
+                }
+            }
+            sweeps += 1;
+            let r = self.rel_residual(&rhs, c, norm);
+            residuals.push(r);
+            if !r.is_finite() {
+                stop = Stop::NotFinite;
+            } else if r <= gs.tol {
+                stop = Stop::Converged;
+            }
+        }
+        GsReport {
+            residuals,
+            sweeps,
+            stop,
+        }
+    }
+
+    fn transport(&self, c: &[Real], dt: Real) -> Result<(Vec<Real>, TransportReport), ModelError> {
+        let n = self.lat.len();
+        if c.len() != n {
+            return Err(ModelError(format!(
+                "expected {n} coefficients, got {}",
+                c.len()
+            )));
+        }
+        if !dt.is_finite() {
+            return Err(ModelError(format!("time step must be finite, got {dt}")));
+        }
+        if let Some(i) = c.iter().position(|v| !v.is_finite()) {
+            return Err(ModelError(format!(
+                "coefficient of basis {i} is not finite"
+            )));
+        }
+        let (disp, rot): (Vec<[Real; 3]>, Vec<[Real; 3]>) = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                if c[i] == 0.0 || !self.active[i] {
+                    ([0.0; 3], [0.0; 3])
+                } else {
+                    self.motion(i, c, dt)
+                }
+            })
+            .unzip();
+        self.redistribute(c, &disp, &rot)
+    }
+
+    fn cascade(&self, c: &[Real]) -> Result<Vec<Real>, ModelError> {
+        let n = self.lat.len();
+        if c.len() != n {
+            return Err(ModelError(format!(
+                "expected {n} coefficients, got {}",
+                c.len()
+            )));
+        }
+        if let Some(i) = c.iter().position(|v| !v.is_finite()) {
+            return Err(ModelError(format!(
+                "coefficient of basis {i} is not finite"
+            )));
+        }
+        let nl = self.lat.layers().len();
+        // Σ_l |(BᵀB)_il| over the active bases l of the next layer (Eq. 3.27).
+        let denom: Vec<Real> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let (li, idx, ai) = self.lat.locate(i);
+                if li + 1 >= nl || !self.active[i] || c[i] == 0.0 {
+                    return 0.0;
+                }
+                let mut s = 0.0;
+                self.st
+                    .gram_row(&self.lat, li, idx, ai, li + 1..li + 2, |j, g| {
+                        if self.active[j] {
+                            s += g.abs();
+                        }
+                    });
+                s
+            })
+            .collect();
+        Ok((0..n)
+            .into_par_iter()
+            .map(|j| {
+                if !self.active[j] {
+                    return 0.0;
+                }
+                let (lj, idx, aj) = self.lat.locate(j);
+                let mut v = c[j] * (1.0 - self.tau[lj]);
+                if lj > 0 {
+                    let t = self.tau[lj - 1];
+                    self.st
+                        .gram_row(&self.lat, lj, idx, aj, lj - 1..lj, |i, g| {
+                            if denom[i] > 0.0 {
+                                v += c[i] * t * g / denom[i];
+                            }
+                        });
+                }
+                v
+            })
+            .collect())
+    }
+}
+
+/// The alignment axis of basis `i` (0 = x, 1 = y, 2 = z).
+pub fn axis_of(m: &Model3, i: usize) -> Axis {
+    Axis::ALL[m.lattice().locate(i).2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::smoke::basis::Tiling;
+    use crate::smoke::interact3::{pair_values, same_colour, ALPHA_R, ALPHA_T};
+    use crate::smoke::template::gauss_legendre;
+
+    /// Two layers k = 1, 2 on [0, 1.5]³, φ = 1/4 (81 + 1536 bases), built once.
+    fn fixture() -> &'static Model3 {
+        static F: std::sync::OnceLock<Model3> = std::sync::OnceLock::new();
+        F.get_or_init(|| {
+            Model3::new(
+                Lattice3Spec {
+                    hi: [1.5; 3],
+                    ..Lattice3Spec::default()
+                },
+                CascadeParams::default(),
+            )
+            .expect("fixture")
+        })
+    }
+
+    fn coeffs(n: usize) -> Vec<Real> {
+        (0..n)
+            .map(|i| (i * 7919 % 23) as Real / 11.0 - 1.0)
+            .collect()
+    }
+
+    fn pool<T: Send>(t: usize, f: impl FnOnce() -> T + Send) -> T {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .unwrap()
+            .install(f)
+    }
+
+    /// ∫ f over the box [lo, hi] by Gauss–Legendre (12 points) on `pieces`³ sub-boxes.
+    fn brute(lo: [Real; 3], hi: [Real; 3], pieces: usize, f: impl Fn([Real; 3]) -> Real) -> Real {
+        let g = gauss_legendre(12);
+        let ax: Vec<Vec<(Real, Real)>> = (0..3)
+            .map(|a| {
+                let h = (hi[a] - lo[a]) / pieces as Real;
+                (0..pieces)
+                    .flat_map(|p| {
+                        let s = lo[a] + p as Real * h;
+                        g.iter()
+                            .map(move |&(x, w)| (s + 0.5 * h * (x + 1.0), 0.5 * h * w))
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut s = 0.0;
+        for &(z, wz) in &ax[2] {
+            for &(y, wy) in &ax[1] {
+                for &(x, wx) in &ax[0] {
+                    s += wx * wy * wz * f([x, y, z]);
+                }
+            }
+        }
+        s
+    }
+
+    /// ⟨b_i, b_j⟩ by brute quadrature of the analytic bases over the support intersection.
+    fn brute_gram(m: &Model3, i: usize, j: usize) -> Real {
+        let lat = m.lattice();
+        let (ci, cj) = (lat.centre(i), lat.centre(j));
+        let (hi_, hj) = (
+            lat.layers()[lat.layer_of(i)].half,
+            lat.layers()[lat.layer_of(j)].half,
+        );
+        let lo = [0, 1, 2].map(|a| (ci[a] - hi_).max(cj[a] - hj));
+        let hi = [0, 1, 2].map(|a| (ci[a] + hi_).min(cj[a] + hj));
+        if (0..3).any(|a| hi[a] <= lo[a]) {
+            return 0.0;
+        }
+        brute(lo, hi, 8, |x| {
+            let (u, v) = (lat.basis_velocity(i, x), lat.basis_velocity(j, x));
+            u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+        })
+    }
+
+    #[test]
+    fn smoke3_fast_velocity_matches_naive_and_tabulated() {
+        let m = fixture();
+        let lat = m.lattice();
+        let c = coeffs(m.len());
+        let (mut err, mut terr, mut vmax) = (0.0f64, 0.0f64, 0.0f64);
+        for p in 0..200 {
+            let f = |a: Real| 1.5 * (p as Real * a).sin().abs();
+            let x = [f(0.618), f(0.377), f(0.913)];
+            let fast = m.velocity(&c, V3(x)).0;
+            let mut slow = [0.0; 3];
+            let mut tab = [0.0; 3];
+            for (i, ci) in c.iter().enumerate() {
+                let b = lat.basis_velocity(i, x);
+                let t = lat.basis_velocity_tabulated(i, x);
+                for a in 0..3 {
+                    slow[a] += ci * b[a];
+                    tab[a] += ci * t[a];
+                }
+            }
+            for a in 0..3 {
+                vmax = vmax.max(slow[a].abs());
+                err = err.max((fast[a] - slow[a]).abs());
+                terr = terr.max((fast[a] - tab[a]).abs());
+            }
+        }
+        eprintln!("fast vs naive analytic: {err:.2e}; vs tabulated (32 cells): {terr:.2e}; max |u| {vmax:.2}");
+        assert!(vmax > 1.0);
+        assert!(err < 1e-12 * vmax.max(1.0), "{err:e}");
+        assert!(terr < 5e-6 * vmax, "{terr:e}");
+        // Outside the domain and non-finite points give zero.
+        assert_eq!(m.velocity(&c, V3::new(-0.5, 0.2, 0.2)), V3::ZERO);
+        assert_eq!(m.velocity(&c, V3::new(Real::NAN, 0.2, 0.2)), V3::ZERO);
+    }
+
+    #[test]
+    fn smoke3_velocity_is_divergence_free() {
+        let m = fixture();
+        let c = coeffs(m.len());
+        let h = 1e-5;
+        let (mut div, mut scale) = (0.0f64, 0.0f64);
+        for p in 0..300 {
+            let f = |a: Real| 0.05 + 1.4 * (p as Real * a).sin().abs();
+            let x = [f(0.618), f(0.377), f(0.913)];
+            let mut d = 0.0;
+            for a in 0..3 {
+                let (mut xp, mut xm) = (x, x);
+                xp[a] += h;
+                xm[a] -= h;
+                let g = (m.velocity(&c, V3(xp)).0[a] - m.velocity(&c, V3(xm)).0[a]) / (2.0 * h);
+                scale = scale.max(g.abs());
+                d += g;
+            }
+            div = div.max(d.abs());
+        }
+        eprintln!("central-difference max |div u| {div:.2e} vs max |∂u_a/∂x_a| {scale:.2e}");
+        assert!(scale > 10.0);
+        assert!(div < 1e-6 * scale, "{div:e}");
+    }
+
+    #[test]
+    fn smoke3_gram_unit_diagonal_symmetric_and_matches_brute_quadrature() {
+        let m = fixture();
+        let lat = m.lattice();
+        for d in &m.stencils().diag {
+            for v in d {
+                assert!((v - 1.0).abs() < 1e-12, "diag {v}");
+            }
+        }
+        // Symmetry over every overlapping pair of a handful of rows (both layers).
+        let mut worst = 0.0f64;
+        let mut count = 0;
+        for i in [0usize, 40, 80, 81, 700, 1616] {
+            let (li, idx, ai) = lat.locate(i);
+            m.stencils().gram_row(lat, li, idx, ai, 0..2, |j, g| {
+                worst = worst.max((g - m.gram(j, i)).abs());
+                count += 1;
+            });
+        }
+        eprintln!("Gram symmetry over {count} entries: max |G_ij − G_ji| {worst:.2e}");
+        assert!(worst < 1e-13);
+        // Independent brute quadrature of the analytic bases: same layer, same and cross
+        // alignment, and coarse–fine.
+        let l1 = &lat.layers()[1];
+        let f = |idx: [i64; 3], a: usize| l1.node_flat(idx).unwrap() + a;
+        let i = f([4, 4, 4], 2);
+        let coarse = lat.layers()[0].node_flat([2, 2, 2]).unwrap() + 2;
+        for (a, b) in [
+            (i, i),
+            (i, f([5, 4, 4], 2)),
+            (i, f([5, 5, 5], 0)),
+            (i, f([4, 5, 6], 1)),
+            (coarse, i),
+            (coarse + 1, f([5, 3, 4], 0)),
+        ] {
+            let (s, q) = (m.gram(a, b), brute_gram(m, a, b));
+            eprintln!("G({a},{b}) stencil {s:+.12} brute {q:+.12}");
+            assert!((s - q).abs() < 1e-9, "{s} vs {q}");
+        }
+    }
+
+    #[test]
+    fn smoke3_colour_groups_are_exactly_orthogonal_and_necessary() {
+        let m = fixture();
+        let lat = m.lattice();
+        let ex = lat.expansion();
+        let phi = 0.25;
+        // Every same-colour same-layer offset within reach, all alignments.
+        let mut worst = 0.0f64;
+        let mut n = 0;
+        for a in 0..3 {
+            for dz in -3..=3i64 {
+                for dy in -3..=3i64 {
+                    for dx in -3..=3i64 {
+                        let d = [dx, dy, dz];
+                        if same_colour(Tiling::Quarter, a, d) {
+                            let v = pair_values(ex, 1.0, 1.0, d.map(|v| v as Real * phi));
+                            worst = worst.max(v.gram[a][a].abs());
+                            n += 1;
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!("{n} same-colour offsets: max |G| {worst:.2e}");
+        assert!(n > 0 && worst < 1e-9);
+        // Within the fixture: every pair inside one colour group, by the stencils and (for
+        // a few) by brute quadrature of the analytic bases.
+        let l1 = &lat.layers()[1];
+        let mut checked = 0;
+        for g in m
+            .groups()
+            .iter()
+            .filter(|g| lat.layer_of(g[0]) == 1)
+            .take(6)
+        {
+            for (p, &i) in g.iter().enumerate().take(12) {
+                for &j in &g[p + 1..] {
+                    assert_eq!(m.gram(i, j), 0.0);
+                    let (ci, cj) = (lat.centre(i), lat.centre(j));
+                    let close = (0..3).all(|a| (ci[a] - cj[a]).abs() < 2.0 * l1.half);
+                    if close && checked < 4 {
+                        let q = brute_gram(m, i, j);
+                        eprintln!("same colour ({i},{j}) brute {q:.2e}");
+                        assert!(q.abs() < 1e-9);
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 0);
+        // Fewer colours would not do: the 16 same-alignment offsets of one colour block are
+        // pairwise non-orthogonal (in-plane parity × axial offset 0..3)...
+        let mut smallest = Real::INFINITY;
+        for d in [
+            [1, 0, 0],
+            [0, 1, 0],
+            [1, 1, 0],
+            [0, 0, 1],
+            [0, 0, 2],
+            [0, 0, 3],
+            [1, 0, 2],
+            [1, 1, 3],
+        ] {
+            let v = pair_values(ex, 1.0, 1.0, d.map(|v: i64| v as Real * phi)).gram[2][2];
+            smallest = smallest.min(v.abs());
+        }
+        eprintln!("smallest |G| between z-aligned bases of different colours: {smallest:.2e}");
+        assert!(smallest > 1e-4);
+        // ... and other alignments are not orthogonal in general, though they are when they
+        // share the coordinate of either of their axes (symmetry of the templates).
+        let g = pair_values(ex, 1.0, 1.0, [0.25, 0.25, 0.25]).gram;
+        let z = pair_values(ex, 1.0, 1.0, [0.0, 0.25, 0.5]).gram;
+        eprintln!(
+            "z–x Gram at (1,1,1)φ: {:.3e}; at (0,1,2)φ: {:.1e}",
+            g[2][0], z[2][0]
+        );
+        assert!(g[2][0].abs() > 1e-4 && z[2][0].abs() < 1e-14);
+    }
+
+    #[test]
+    fn smoke3_table_3_2_rescaling() {
+        // Layers k = 2, 4 (m = 2 for both the same-layer and the cross-layer pairs).
+        let m = Model3::new(
+            Lattice3Spec {
+                hi: [1.0; 3],
+                coarsest: 1,
+                ..Lattice3Spec::default()
+            },
+            CascadeParams::default(),
+        )
+        .unwrap();
+        let lat = m.lattice();
+        let ex = lat.expansion();
+        let (l0, l1) = (&lat.layers()[0], &lat.layers()[1]);
+        let i = l0.node_flat([3, 3, 3]).unwrap() + 2;
+        let pairs = [
+            (i, l0.node_flat([4, 3, 2]).unwrap()),
+            (i, l0.node_flat([3, 4, 3]).unwrap() + 2),
+            (i, l1.node_flat([6, 7, 5]).unwrap() + 1),
+            (l1.node_flat([6, 7, 5]).unwrap() + 1, i),
+        ];
+        for (i, j) in pairs {
+            let (ki, kj) = (
+                lat.layers()[lat.layer_of(i)].k as Real,
+                lat.layers()[lat.layer_of(j)].k as Real,
+            );
+            let (ci, cj) = (lat.centre(i), lat.centre(j));
+            let delta = [0, 1, 2].map(|a| cj[a] - ci[a]);
+            let (ai, aj) = (lat.locate(i).2, lat.locate(j).2);
+            // Computed directly at the pair's own scale ...
+            let direct = pair_values(ex, ki, kj, delta);
+            // ... equals the normalised value × m^α (Table 3.2, 3D).
+            let mm = ki.min(kj);
+            let norm = pair_values(ex, ki / mm, kj / mm, delta.map(|v| v * mm));
+            let (g, (t, r)) = (m.gram(i, j), m.t_r(i, j));
+            eprintln!(
+                "k {ki}/{kj}: G {:+.3e} t {:.4?} r {:.4?}",
+                direct.gram[ai][aj], direct.t[aj], direct.r[aj]
+            );
+            let close = |a: Real, b: Real| (a - b).abs() <= 1e-11 * (1.0 + a.abs().max(b.abs()));
+            assert!(close(direct.gram[ai][aj], g) && close(norm.gram[ai][aj], g));
+            for c in 0..3 {
+                assert!(
+                    close(direct.t[aj][c], t[c]) && close(norm.t[aj][c] * mm.powf(ALPHA_T), t[c])
+                );
+                assert!(
+                    close(direct.r[aj][c], r[c]) && close(norm.r[aj][c] * mm.powf(ALPHA_R), r[c])
+                );
+            }
+            assert!(t.iter().chain(&r).any(|v| v.abs() > 1e-6));
+        }
+        // t against brute quadrature of the analytic basis: ∫_{S_i} b_j / |S_i|.
+        let (i, j) = pairs[2];
+        let (ci, h) = (lat.centre(i), l0.half);
+        let t = m.t_r(i, j).0;
+        for (c, tc) in t.iter().enumerate() {
+            let q = brute(ci.map(|v| v - h), ci.map(|v| v + h), 8, |x| {
+                lat.basis_velocity(j, x)[c]
+            }) / (2.0 * h).powi(3);
+            assert!((q - tc).abs() < 1e-8 * (1.0 + tc.abs()), "{q} vs {tc}");
+        }
+    }
+
+    #[test]
+    fn smoke3_gauss_seidel_recovers_combination_and_is_deterministic() {
+        let m = fixture();
+        let want = coeffs(m.len());
+        let rhs = m.gram_apply(&want);
+        let params = GsParams {
+            max_sweeps: 400,
+            tol: 1e-12,
+            parallel: true,
+        };
+        let mut c_par = vec![0.0; m.len()];
+        let rep = m.project(&rhs, &mut c_par, params);
+        let mut c_seq = vec![0.0; m.len()];
+        let rep_seq = m.project(
+            &rhs,
+            &mut c_seq,
+            GsParams {
+                parallel: false,
+                ..params
+            },
+        );
+        let err = want
+            .iter()
+            .zip(&c_par)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, Real::max);
+        eprintln!(
+            "GS: residuals {:?} … {:.2e} after {} sweeps ({:?}); max coeff error {err:.2e}",
+            rep.residuals[..11]
+                .iter()
+                .map(|v| format!("{v:.2e}"))
+                .collect::<Vec<_>>(),
+            rep.residuals.last().unwrap(),
+            rep.sweeps,
+            rep.stop
+        );
+        assert!(
+            c_par == c_seq,
+            "parallel colour groups must equal the sequential sweep"
+        );
+        assert_eq!(rep.residuals, rep_seq.residuals);
+        assert!(rep
+            .residuals
+            .windows(2)
+            .all(|w| w[1] <= w[0] * (1.0 + 1e-9)));
+        // At φ = 1/4 the 3D lattice is nearly dependent even within one layer: the four
+        // quarter-shifted cos² profiles of an axial stack span only {1, cos 2πz, sin 2πz},
+        // so the alternating stack Σ (−1)^j b_z,j vanishes wherever four windows overlap
+        // (checked below) and only the domain ends pin it down. Plain Gauss–Seidel is
+        // therefore slow there; at φ = 1/2 (no such dependence) it converges to round-off.
+        assert!(rep.residuals[10] < 0.05);
+        {
+            let lat = m.lattice();
+            let l1 = &lat.layers()[1];
+            let mut alt = vec![0.0; m.len()];
+            for iz in l1.lo[2]..l1.lo[2] + l1.n[2] as i64 {
+                let f = l1.node_flat([5, 5, iz]).unwrap() + 2;
+                alt[f] = if iz % 2 == 0 { 1.0 } else { -1.0 };
+            }
+            let c5 = l1.centre([5, 5, 5]);
+            let inner = m
+                .velocity(&alt, V3::new(c5[0] + 0.05, c5[1] - 0.03, 0.75))
+                .0;
+            let end = m.velocity(&alt, V3::new(c5[0] + 0.05, c5[1] - 0.03, 0.2)).0;
+            eprintln!("alternating z-stack: |u| inside {inner:.1?}, near the end {end:.2?}");
+            assert!(inner.iter().all(|v| v.abs() < 1e-12));
+            assert!(end.iter().any(|v| v.abs() > 0.1));
+        }
+        let one = Model3::new(
+            Lattice3Spec {
+                hi: [1.5; 3],
+                coarsest: 1,
+                levels: 1,
+                tiling: Tiling::Half,
+                ..Lattice3Spec::default()
+            },
+            CascadeParams::default(),
+        )
+        .unwrap();
+        let want1 = coeffs(one.len());
+        let rhs1 = one.gram_apply(&want1);
+        let mut c1 = vec![0.0; one.len()];
+        let rep1 = one.project(&rhs1, &mut c1, params);
+        let err1 = want1
+            .iter()
+            .zip(&c1)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, Real::max);
+        eprintln!(
+            "one layer φ = 1/2 ({} bases): residuals {:?}, {} sweeps ({:?}), max coeff error {err1:.2e}",
+            one.len(),
+            rep1.residuals.iter().take(8).map(|v| format!("{v:.2e}")).collect::<Vec<_>>(),
+            rep1.sweeps,
+            rep1.stop
+        );
+        assert!(rep1
+            .residuals
+            .windows(2)
+            .all(|w| w[1] <= w[0] * (1.0 + 1e-9)));
+        assert!(*rep1.residuals.last().unwrap() < 1e-8 && err1 < 1e-7);
+        let run = |t: usize| {
+            pool(t, || {
+                let mut c = vec![0.0; m.len()];
+                let r = m.project(&rhs, &mut c, GsParams::default());
+                (c, r.residuals)
+            })
+        };
+        assert!(run(1) == run(2));
+        // Malformed input.
+        let mut short = vec![0.0; 3];
+        assert_eq!(m.project(&rhs, &mut short, params).stop, Stop::NotFinite);
+        let mut z = vec![1.0; m.len()];
+        assert_eq!(
+            m.project(&vec![0.0; m.len()], &mut z, params).stop,
+            Stop::ZeroRhs
+        );
+        assert!(z.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn smoke3_transport_round_trip_restores_coefficient() {
+        let m = fixture();
+        let lat = m.lattice();
+        let n = m.len();
+        let l1 = &lat.layers()[1];
+        for (node, d) in [
+            ([5i64, 5, 5], [0.3, -0.45, 0.7]),
+            // Next to the wall: some corners do not exist.
+            ([2, 5, 9], [0.4, 0.2, 0.6]),
+        ] {
+            let i = l1.node_flat(node).unwrap() + 1;
+            let mut c = vec![0.0; n];
+            c[i] = 1.3;
+            let mut disp = vec![[0.0; 3]; n];
+            disp[i] = d.map(|v| v * l1.spacing);
+            let rot = vec![[0.0; 3]; n];
+            let (out, rep) = m.redistribute(&c, &disp, &rot).unwrap();
+            let corners: Vec<usize> = (0..n).filter(|&j| out[j] != 0.0).collect();
+            let total: Real = out.iter().sum();
+            eprintln!("moved to {} corners, Σ = {total}", corners.len());
+            assert!(corners.len() <= 8 && corners.len() >= 2);
+            assert!(corners
+                .iter()
+                .all(|&j| lat.locate(j).2 == 1 && out[j] > 0.0));
+            assert!((total - 1.3).abs() < 1e-15);
+            assert_eq!(rep.moved.moved, 1);
+            // Every corner back to the start restores the coefficient exactly.
+            let ci = lat.centre(i);
+            let mut back = vec![[0.0; 3]; n];
+            for &j in &corners {
+                let cj = lat.centre(j);
+                back[j] = [0, 1, 2].map(|a| ci[a] - cj[a]);
+            }
+            let (ret, _) = m.redistribute(&out, &back, &rot).unwrap();
+            assert!((ret[i] - 1.3).abs() < 1e-15, "{}", ret[i]);
+            assert!(ret.iter().enumerate().all(|(j, v)| j == i || *v == 0.0));
+        }
+    }
+
+    #[test]
+    fn smoke3_rotation_identity_l1_and_sign() {
+        let m = fixture();
+        let lat = m.lattice();
+        let n = m.len();
+        for a in 0..3 {
+            let mut e = [0.0; 3];
+            e[a] = 1.0;
+            assert_eq!(rotate_axis(a, [0.0; 3]), e);
+        }
+        // dt = 0 is the identity, bit for bit.
+        let c = coeffs(n);
+        let (same, rep) = m.transport(&c, 0.0).unwrap();
+        assert!(same == c && rep.rotated == 0.0 && rep.moved.moved == 0);
+        // Pure rotation of a lone basis: L¹ conserved, only its collocated triplet receives.
+        let l1 = &lat.layers()[1];
+        let i = l1.node_flat([4, 4, 4]).unwrap() + 2;
+        let mut c1 = vec![0.0; n];
+        c1[i] = -0.7;
+        let mut rot = vec![[0.0; 3]; n];
+        rot[i] = [0.2, -0.1, 0.3];
+        let (out, rep) = m.redistribute(&c1, &vec![[0.0; 3]; n], &rot).unwrap();
+        let l1sum: Real = out.iter().map(|v| v.abs()).sum();
+        assert!((l1sum - 0.7).abs() < 1e-15);
+        assert!(out
+            .iter()
+            .enumerate()
+            .all(|(j, v)| *v == 0.0 || (i - 2..=i).contains(&j)));
+        assert!(rep.rotated > 0.0 && rep.rotated < 0.7);
+        // A rigid rotation about +y, projected onto the basis: the z-aligned basis at the
+        // centre feels ω ∥ +y (Eq. 3.24 gives ≈ 2/3 of the rigid rate) and gives coefficient
+        // to its x-aligned sibling with the same sign (ω × e_z = ω_y e_x).
+        let x0 = [0.75; 3];
+        let w0 = [0.0, 1.0, 0.0];
+        let mut samples = Vec::new();
+        let s = 48;
+        let h = 1.5 / s as Real;
+        for iz in 0..s {
+            for iy in 0..s {
+                for ix in 0..s {
+                    let x = [ix, iy, iz].map(|v| (v as Real + 0.5) * h);
+                    let d = [0, 1, 2].map(|a| x[a] - x0[a]);
+                    let f = [
+                        w0[1] * d[2] - w0[2] * d[1],
+                        w0[2] * d[0] - w0[0] * d[2],
+                        w0[0] * d[1] - w0[1] * d[0],
+                    ];
+                    samples.push(ForceSample {
+                        x: V3(x),
+                        f: V3(f),
+                        w: h * h * h,
+                    });
+                }
+            }
+        }
+        let rhs = m.rhs(&samples);
+        let mut cr = vec![0.0; n];
+        m.project(
+            &rhs,
+            &mut cr,
+            GsParams {
+                max_sweeps: 40,
+                ..GsParams::default()
+            },
+        );
+        let uc = m.velocity(&cr, V3::new(0.75, 0.75, 0.9)).0;
+        eprintln!("projected rigid rotation at (0.75, 0.75, 0.9): {uc:.3?} (exact [0.15, 0, 0])");
+        let iz = lat.layers()[0].node_flat([3, 3, 3]).unwrap() + 2;
+        assert_eq!(lat.centre(iz), x0);
+        let (_, w) = m.motion(iz, &cr, 1.0);
+        eprintln!("ω at the centre z-aligned basis: {w:.4?}");
+        assert!(w[1] > 0.3 && w[1] > 10.0 * w[0].abs() && w[1] > 10.0 * w[2].abs());
+        let (t, _, _) = m.targets(iz, [0.0; 3], w.map(|v| v * 0.1));
+        eprintln!("targets {t:?}");
+        let to_x = t.iter().find(|(j, _)| *j == iz - 2).map(|p| p.1).unwrap();
+        let to_z = t.iter().find(|(j, _)| *j == iz).map(|p| p.1).unwrap();
+        eprintln!("rotation weights: x {to_x:+.4}, z {to_z:+.4}");
+        assert!(to_x > 0.0 && to_z > to_x);
+    }
+
+    #[test]
+    fn smoke3_cascade_steady_state_and_lambda_rate() {
+        let m1 = fixture();
+        let p1 = CascadeParams::default();
+        let m2 = m1
+            .with_cascade(CascadeParams {
+                lambda: 2.0 * p1.lambda,
+                ..p1
+            })
+            .unwrap();
+        let norm = |z: &[Real]| z.iter().map(|v| v / z[0]).collect::<Vec<_>>();
+        // Design ‖k‖^−ε relative to the coarsest layer.
+        let design: Vec<Real> = (0..2)
+            .map(|l| (2.0 as Real).powi(l).powf(-p1.epsilon))
+            .collect();
+        // Layer totals (Eq. 3.25): steady state F/τ, ∝ ‖k‖^−ε, λ only sets the rate.
+        let layer_run = |m: &Model3| {
+            let mut z = vec![0.0; 2];
+            let mut reached = 0;
+            for s in 0..5000 {
+                m.step_layers(&mut z, &[1.0, 0.0]);
+                let ok = z
+                    .iter()
+                    .zip(m.tau())
+                    .all(|(v, t)| (v - 1.0 / t).abs() <= 1e-6 / t);
+                if ok && reached == 0 {
+                    reached = s + 1;
+                }
+            }
+            (z, reached)
+        };
+        let ((z1, n1), (z2, n2)) = (layer_run(m1), layer_run(&m2));
+        eprintln!(
+            "layer model: design {design:.6?}, λ {:.6?}, 2λ {:.6?}, steps {n1} vs {n2}",
+            norm(&z1),
+            norm(&z2)
+        );
+        for l in 0..2 {
+            assert!(
+                (norm(&z1)[l] - design[l]).abs() < 1e-9 && (norm(&z2)[l] - design[l]).abs() < 1e-9
+            );
+        }
+        let ratio = n1 as Real / n2 as Real;
+        assert!((1.7..2.3).contains(&ratio), "{ratio}");
+        // Per-basis transfer (Eq. 3.27) with a constant force on the coarsest layer.
+        let l0 = m1.lattice().layers()[0].clone();
+        let basis_run = |m: &Model3, steps: usize| {
+            let mut u = vec![0.0; m.len()];
+            for _ in 0..steps {
+                u = m.cascade(&u).unwrap();
+                for v in &mut u[l0.first..l0.first + l0.len()] {
+                    *v += 1.0;
+                }
+            }
+            m.layer_totals(&u)
+        };
+        let (b1, b2) = (basis_run(m1, 1000), basis_run(&m2, 500));
+        eprintln!(
+            "basis level: totals/coarsest λ {:.6?}, 2λ {:.6?}, design {design:.6?}",
+            norm(&b1),
+            norm(&b2)
+        );
+        let (n1, n2) = (norm(&b1), norm(&b2));
+        for l in 0..2 {
+            assert!(
+                (n1[l] - n2[l]).abs() < 1e-8,
+                "λ must not change the steady state"
+            );
+        }
+        // The fine layer's total is the design ratio times the transfer efficiency of the
+        // signed weights, η = Σ_ij c_i v_ij / Σ_i c_i (< 1: Eq. 3.27 is signed).
+        let u0 = {
+            let mut u = vec![0.0; m1.len()];
+            for v in &mut u[l0.first..l0.first + l0.len()] {
+                *v = 1.0;
+            }
+            u
+        };
+        let moved = m1
+            .with_cascade(CascadeParams { lambda: 1e-3, ..p1 })
+            .unwrap()
+            .cascade(&u0)
+            .unwrap();
+        let eta = m1.layer_totals(&moved)[1]
+            / (1e-3 * (3.0 as Real).sqrt().powf(p1.epsilon) * l0.len() as Real);
+        eprintln!(
+            "transfer efficiency η = {eta:.6}; design × η = {:.6}",
+            design[1] * eta
+        );
+        assert!((n1[1] - design[1] * eta).abs() < 1e-6);
+        // The coarse layer's steady state is F/τ per basis exactly (no incoming transfer).
+        assert!((b1[0] / l0.len() as Real - 1.0 / m1.tau()[0]).abs() < 1e-9);
+        // Thread-count independence.
+        let c = coeffs(m1.len());
+        assert!(pool(1, || m1.cascade(&c).unwrap()) == pool(2, || m1.cascade(&c).unwrap()));
+        // τ ≥ 1 is refused, naming the layer.
+        let err = m1
+            .with_cascade(CascadeParams {
+                lambda: 0.4,
+                epsilon: 5.0 / 6.0,
+            })
+            .unwrap_err();
+        eprintln!("{err}");
+        assert!(err.0.contains("[2, 2, 2]"));
+        assert!(m1
+            .with_cascade(CascadeParams {
+                lambda: Real::NAN,
+                epsilon: 1.0
+            })
+            .is_err());
+        assert!(m1.cascade(&[1.0]).is_err());
+    }
+
+    #[test]
+    fn smoke3_active_set_threads_and_errors() {
+        let mut m = fixture().clone();
+        let n = m.len();
+        let active: Vec<bool> = (0..n).map(|i| i % 5 != 0).collect();
+        m.set_active(active.clone()).unwrap();
+        assert!(m.set_active(vec![true; 3]).is_err());
+        let c: Vec<Real> = coeffs(n)
+            .iter()
+            .zip(&active)
+            .map(|(v, &a)| if a { *v } else { 0.0 })
+            .collect();
+        let rhs = m.gram_apply(&c);
+        let mut got = vec![1.0; n];
+        m.project(&rhs, &mut got, GsParams::default());
+        let (moved, _) = m.transport(&c, 0.05).unwrap();
+        let cas = m.cascade(&c).unwrap();
+        let samples = [ForceSample {
+            x: V3::new(0.7, 0.8, 0.75),
+            f: V3::new(0.0, 1.0, 0.0),
+            w: 0.01,
+        }];
+        let r = m.rhs(&samples);
+        for i in (0..n).filter(|&i| !active[i]) {
+            assert_eq!((got[i], moved[i], cas[i], r[i]), (0.0, 0.0, 0.0, 0.0));
+        }
+        assert!(r.iter().any(|v| *v != 0.0));
+        // Same bits on 1 and 2 threads.
+        let t = |k: usize| pool(k, || m.transport(&c, 0.05).unwrap());
+        assert!(t(1) == t(2));
+        assert!(m.transport(&c[..3], 0.1).is_err());
+        assert!(m.transport(&c, Real::NAN).is_err());
+        let mut bad = c.clone();
+        bad[7] = Real::INFINITY;
+        assert!(m.transport(&bad, 0.1).is_err() && m.cascade(&bad).is_err());
+    }
+
+    #[derive(Debug)]
+    struct Shift {
+        s: [Real; 3],
+        lo: [Real; 3],
+        hi: [Real; 3],
+    }
+    impl Warp for Shift {
+        fn bounds(&self) -> (V3, V3) {
+            (V3(self.lo), V3(self.hi))
+        }
+        fn pull(&self, x: V3) -> Option<(V3, [[Real; 3]; 3])> {
+            let inside = (0..3).all(|a| x.0[a] > self.lo[a] && x.0[a] < self.hi[a]);
+            inside.then(|| {
+                (
+                    V3([0, 1, 2].map(|a| x.0[a] - self.s[a])),
+                    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                )
+            })
+        }
+    }
+
+    #[test]
+    fn smoke3_warped_bases_use_the_pull_back() {
+        let mut m = fixture().clone();
+        let lat = m.lattice().clone();
+        let c = coeffs(m.len());
+        let i = lat.layers()[1].node_flat([5, 5, 5]).unwrap() + 2;
+        let ci = lat.centre(i);
+        let h = lat.layers()[1].half;
+        let s = [0.05, -0.02, 0.01];
+        m.set_warp(
+            i,
+            Some(Arc::new(Shift {
+                s,
+                lo: [0, 1, 2].map(|a| ci[a] + s[a] - h),
+                hi: [0, 1, 2].map(|a| ci[a] + s[a] + h),
+            })),
+        );
+        let base = fixture();
+        for p in 0..50 {
+            let x = [0, 1, 2].map(|a| ci[a] + 0.9 * h * ((p * (a + 2)) as Real).sin());
+            let (u, u0) = (m.velocity(&c, V3(x)).0, base.velocity(&c, V3(x)).0);
+            let bi = lat.basis_velocity(i, x);
+            let inside = (0..3).all(|a| (x[a] - ci[a] - s[a]).abs() < h);
+            let bw = if inside {
+                lat.basis_velocity(i, [0, 1, 2].map(|a| x[a] - s[a]))
+            } else {
+                [0.0; 3]
+            };
+            for a in 0..3 {
+                let want = u0[a] - c[i] * bi[a] + c[i] * bw[a];
+                assert!((u[a] - want).abs() < 1e-12, "{} vs {want}", u[a]);
+            }
+        }
+        m.set_warp(i, None);
+        let x = V3(ci);
+        assert!((m.velocity(&c, x).0[0] - base.velocity(&c, x).0[0]).abs() < 1e-15);
+    }
+}
