@@ -105,9 +105,56 @@ impl Grid {
 
     /// Calls `f(j, |p - x_j|²)` for every point `j` with `|p - x_j| < r`, in increasing
     /// cell order and, within a cell, increasing index.
+    #[inline]
     pub fn for_each_within(&self, p: V3, r: Real, mut f: impl FnMut(usize, Real)) {
-        if self.order.is_empty() || !p.is_finite() {
+        self.visit_sorted(p, r, |k, d2| {
+            f(self.order[k] as usize, d2);
+            false
+        });
+    }
+
+    /// Whether `f(j, |p − x_j|²)` holds for some point `j` within `r` of `p`; stops at the
+    /// first (same visiting order as [`Grid::for_each_within`]).
+    #[inline]
+    pub fn any_within(&self, p: V3, r: Real, mut f: impl FnMut(usize, Real) -> bool) -> bool {
+        self.visit_sorted(p, r, |k, d2| f(self.order[k] as usize, d2))
+    }
+
+    /// Appends to `out` the positions in the grid's internal (cell, index) order of the
+    /// points within `r` of `p`, in increasing order: a candidate list for
+    /// [`Grid::for_each_listed`] at any `q` with `|q − p| + r' ≤ r`.
+    pub fn sorted_within(&self, p: V3, r: Real, out: &mut Vec<u32>) {
+        self.visit_sorted(p, r, |k, _| {
+            out.push(k as u32);
+            false
+        });
+    }
+
+    /// [`Grid::for_each_within`]`(p, r, f)` over a candidate list from
+    /// [`Grid::sorted_within`]`(a, R, ..)` with `|p − a| + r ≤ R` (the caller checks):
+    /// the same neighbours with the same distances in the same order, without the cell walk.
+    #[inline]
+    pub fn for_each_listed(&self, p: V3, r: Real, list: &[u32], mut f: impl FnMut(usize, Real)) {
+        if !p.is_finite() {
             return;
+        }
+        let r2 = r * r;
+        for &k in list {
+            let k = k as usize;
+            let d2 = (self.sorted[k] - p).norm2();
+            if d2 < r2 {
+                f(self.order[k] as usize, d2);
+            }
+        }
+    }
+
+    /// The cell walk of [`Grid::for_each_within`], calling `f(k, d²)` with `k` the position
+    /// in `order`/`sorted` (increasing: cells are visited in storage order) until `f`
+    /// returns true; returns whether it did.
+    #[inline]
+    fn visit_sorted(&self, p: V3, r: Real, mut f: impl FnMut(usize, Real) -> bool) -> bool {
+        if self.order.is_empty() || !p.is_finite() {
+            return false;
         }
         let r2 = r * r;
         let inv = 1.0 / self.cell;
@@ -119,7 +166,7 @@ impl Grid {
             let hi = (p[a] + r - self.origin[a]) * inv;
             let max = self.dims[a] - 1;
             if hi < 0.0 || lo >= (max + 1) as Real {
-                return;
+                return false;
             }
             range[a] = (
                 if lo < 0.0 { 0 } else { lo as usize },
@@ -161,12 +208,13 @@ impl Grid {
                 let b = self.cell_start[row + x1 + 1] as usize;
                 for k in a..b {
                     let d2 = (self.sorted[k] - p).norm2();
-                    if d2 < r2 {
-                        f(self.order[k] as usize, d2);
+                    if d2 < r2 && f(k, d2) {
+                        return true;
                     }
                 }
             }
         }
+        false
     }
 
     /// Indices of the points within `r` of `p`, sorted by index.
@@ -231,6 +279,27 @@ mod tests {
                         .collect();
                     assert_eq!(got, want, "query {qi} r {r} cell {cell}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn listed_queries_equal_grid_queries_near_the_anchor() {
+        let pts = lcg_points(3000, 5, 1.0);
+        let g = Grid::build(&pts, 0.04);
+        let mut list = Vec::new();
+        for &a in pts.iter().step_by(41) {
+            list.clear();
+            g.sorted_within(a, 0.1, &mut list);
+            for q in [
+                a,
+                a + V3::new(0.015, -0.01, 0.005),
+                a + V3::new(0.0, 0.0, -0.02),
+            ] {
+                let (mut x, mut y) = (Vec::new(), Vec::new());
+                g.for_each_within(q, 0.08, |j, d2| x.push((j, d2.to_bits())));
+                g.for_each_listed(q, 0.08, &list, |j, d2| y.push((j, d2.to_bits())));
+                assert_eq!(x, y);
             }
         }
     }

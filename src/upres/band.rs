@@ -66,6 +66,18 @@ impl BandParams {
     }
 }
 
+/// The coarse particles within the band radius plus a margin of one anchor position: lets
+/// the repeated band evaluations of a frame's maintenance iterations at a slowly moving
+/// point skip the grid walk (points move well under a margin per iteration). Only valid
+/// for the band it was filled on.
+#[derive(Clone, Debug, Default)]
+pub struct Near {
+    anchor: V3,
+    filled: bool,
+    /// Grid-internal positions ([`Grid::sorted_within`]).
+    list: Vec<u32>,
+}
+
 /// The band of one coarse frame: coarse positions, their ψ and a grid over them.
 #[derive(Clone, Debug)]
 pub struct Band {
@@ -74,6 +86,8 @@ pub struct Band {
     grid: Grid,
     /// 1/ψ_i, computed on first use (only particles near the surface are ever asked for).
     inv_psi: Lazy,
+    /// Distinct per constructed band (clones share it): lets callers cache evaluations.
+    id: u64,
 }
 
 impl Band {
@@ -84,12 +98,19 @@ impl Band {
         // instead of 3³ large ones (27·R³), 1.7× fewer distance tests.
         let grid = Grid::build(coarse, 0.5 * p.radius);
         let inv_psi = Lazy::new(coarse.len());
+        static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         Band {
             p,
             a: p.falloff(),
             grid,
             inv_psi,
+            id: NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         }
+    }
+
+    /// An identifier distinct for every band built by [`Band::new`] (shared by clones).
+    pub fn id(&self) -> u64 {
+        self.id
     }
 
     /// Parameters of this band.
@@ -127,6 +148,36 @@ impl Band {
             grad += (y - pts[j]) * (-2.0 * self.a * fi);
         });
         (f, grad)
+    }
+
+    /// [`Band::metaball`] through a per-point candidate cache (see [`Near`]): the same
+    /// sums, term for term in the same order, while `y` stays within `margin` of where the
+    /// cache was filled.
+    pub fn metaball_near(&self, y: V3, near: &mut Near, margin: Real) -> (Real, V3) {
+        let slack = 0.9 * margin;
+        if !near.filled || (y - near.anchor).norm2() > slack * slack {
+            near.list.clear();
+            self.grid
+                .sorted_within(y, self.p.radius + margin, &mut near.list);
+            near.anchor = y;
+            near.filled = true;
+        }
+        let mut f = 0.0;
+        let mut grad = V3::ZERO;
+        let pts = self.grid.points();
+        self.grid
+            .for_each_listed(y, self.p.radius, &near.list, |j, d2| {
+                let fi = (-self.a * d2).exp() * self.inv_psi(j);
+                f += fi;
+                grad += (y - pts[j]) * (-2.0 * self.a * fi);
+            });
+        (f, grad)
+    }
+
+    /// [`Band::level_and_direction`] through a candidate cache (bit-identical results).
+    pub fn level_and_direction_near(&self, y: V3, near: &mut Near, margin: Real) -> (Real, V3) {
+        let (f, grad) = self.metaball_near(y, near, margin);
+        (self.rescale(f), (-grad).normalized())
     }
 
     /// `g(z)` of Eq. 2.7. Above f = 1 (deep inside) the root is clamped at 0, giving the
@@ -216,6 +267,30 @@ mod tests {
         let a = BandParams::paper(1.0).falloff();
         let want = (2.0 / (1.0 + (-4.5f64).exp())).ln() / 0.3125;
         assert!((a - want).abs() < 1e-15 && (a - 2.1824).abs() < 1e-3);
+    }
+
+    #[test]
+    fn cached_evaluation_is_bit_identical() {
+        let lc = 0.1;
+        let pts: Vec<V3> = (0..400)
+            .map(|i| {
+                let t = i as Real;
+                V3::new((t * 0.37).sin(), (t * 0.73).cos(), (t * 0.11).sin()) * 0.3
+            })
+            .collect();
+        let band = Band::new(&pts, BandParams::paper(lc));
+        let mut near = Near::default();
+        for k in 0..300 {
+            let y = V3::new(
+                0.1 + 0.001 * k as Real,
+                -0.05,
+                0.02 * (k as Real * 0.1).sin(),
+            );
+            let a = band.level_and_direction(y);
+            let b = band.level_and_direction_near(y, &mut near, 0.25 * lc);
+            assert_eq!(a.0.to_bits(), b.0.to_bits());
+            assert_eq!(a.1, b.1);
+        }
     }
 
     #[test]

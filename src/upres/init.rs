@@ -62,25 +62,27 @@ pub fn initial_points(coarse: &Grid, radius: Real, lambda_f: Real, seed: u64) ->
     let pts = coarse.points();
     let per: Vec<Vec<V3>> = (0..pts.len())
         .into_par_iter()
-        .map(|i| {
+        .map_init(Vec::new, |near: &mut Vec<(Real, V3)>, i| {
             let c = pts[i];
             if !c.is_finite() {
                 return Vec::new();
             }
-            // Fully covered particles contribute nothing: skip them cheaply when their six
-            // axis extremes and the sample set all fall inside neighbours.
-            let mut near = Vec::new();
-            coarse.for_each_within(c, 2.0 * radius, |j, _| {
+            // Neighbours nearest first: they cover most samples, so the coverage test of an
+            // interior sample usually stops at the first few (the test itself is an `all`,
+            // independent of the order).
+            near.clear();
+            coarse.for_each_within(c, 2.0 * radius, |j, d2| {
                 if j != i {
-                    near.push(pts[j]);
+                    near.push((d2, pts[j]));
                 }
             });
+            near.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
             let mut rng = SplitMix64::keyed(seed, i as u64);
             let rot = random_rotation(&mut rng);
             let r2 = radius * radius;
             dirs.iter()
                 .map(|&d| c + rot(d) * radius)
-                .filter(|&p| near.iter().all(|&q| (p - q).norm2() >= r2))
+                .filter(|&p| near.iter().all(|&(_, q)| (p - q).norm2() >= r2))
                 .collect()
         })
         .collect();

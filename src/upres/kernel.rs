@@ -83,6 +83,20 @@ pub fn surface_weights(grid: &Grid, delta: Real) -> Neighbours {
 /// the densities of Eq. 2.2, and are then normalised into Eq. 2.3 for the requested rows.
 /// Equal to [`weights`] with [`densities`] (tested).
 pub fn surface_weights_first(grid: &Grid, delta: Real, rows: usize) -> Neighbours {
+    surface_weights_capped(grid, delta, rows, None)
+}
+
+/// [`surface_weights_first`] keeping at most `cap` neighbours per row, the representative
+/// subset of §2.5 taken inside the same pass: every ⌈n/cap⌉-th entry of the index-sorted
+/// row (densities still from the full neighbourhoods), normalised over the kept entries.
+/// Equal to [`crate::upres::surface::subset`] of the full rows up to rounding (tested),
+/// without its second pass and copy.
+pub fn surface_weights_capped(
+    grid: &Grid,
+    delta: Real,
+    rows: usize,
+    cap: Option<usize>,
+) -> Neighbours {
     // Points are processed in fixed chunks, each gathering its rows into one flat buffer
     // (no allocation per point); chunk order, and so the output, is independent of threads.
     const CHUNK: usize = 256;
@@ -136,8 +150,22 @@ pub fn surface_weights_first(grid: &Grid, delta: Real, rows: usize) -> Neighbour
             let used: usize = counts.iter().map(|&c| c as usize).sum();
             entries.truncate(used);
             let mut at = 0;
-            for &cnt in counts.iter() {
-                let row = &mut entries[at..at + cnt as usize];
+            let mut kept = 0;
+            for cnt in counts.iter_mut() {
+                let n = *cnt as usize;
+                if let Some(k) = cap {
+                    // Compact the subset to the front of what is left of the buffer.
+                    let stride = n.div_ceil(k.max(1)).max(1);
+                    let mut m = 0;
+                    for q in (at..at + n).step_by(stride) {
+                        entries[kept + m] = entries[q];
+                        m += 1;
+                    }
+                    *cnt = m as u32;
+                } else {
+                    debug_assert_eq!(kept, at);
+                }
+                let row = &mut entries[kept..kept + *cnt as usize];
                 let mut s = 0.0;
                 for e in row.iter_mut() {
                     e.1 /= rho[e.0 as usize];
@@ -148,8 +176,10 @@ pub fn surface_weights_first(grid: &Grid, delta: Real, rows: usize) -> Neighbour
                         e.1 /= s;
                     }
                 }
-                at += cnt as usize;
+                at += n;
+                kept += *cnt as usize;
             }
+            entries.truncate(kept);
         });
     let total: usize = chunks.iter().map(|c| c.1.len()).sum();
     let mut start = Vec::with_capacity(rows + 1);
@@ -219,6 +249,27 @@ mod tests {
         assert_eq!(a.index, b.index);
         for (x, y) in a.weight.iter().zip(&b.weight) {
             assert!((x - y).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn capped_rows_equal_the_subset_of_full_rows() {
+        let pts: Vec<V3> = (0..600)
+            .map(|i| {
+                let t = i as Real;
+                V3::new((t * 0.37).sin(), (t * 0.73).cos(), (t * 0.11).sin() * 0.2)
+            })
+            .collect();
+        let g = Grid::build(&pts, 0.3);
+        let full = surface_weights_first(&g, 0.3, 450);
+        for k in [1, 3, 8, 1000] {
+            let a = surface_weights_capped(&g, 0.3, 450, Some(k));
+            let b = crate::upres::surface::subset(&full, k);
+            assert_eq!(a.start, b.start, "cap {k}");
+            assert_eq!(a.index, b.index, "cap {k}");
+            for (x, y) in a.weight.iter().zip(&b.weight) {
+                assert!((x - y).abs() < 1e-14);
+            }
         }
     }
 

@@ -35,11 +35,8 @@ pub fn survivors(
             if cull[i] {
                 return false;
             }
-            let mut older_close = false;
-            grid.for_each_within(pos[i], delete_dist, |j, _| {
-                if j < n_real && j != i && !cull[j] && (serial[j], j) < (serial[i], i) {
-                    older_close = true;
-                }
+            let older_close = grid.any_within(pos[i], delete_dist, |j, _| {
+                j < n_real && j != i && !cull[j] && (serial[j], j) < (serial[i], i)
             });
             !older_close
         })
@@ -67,12 +64,7 @@ pub fn insertions(
                 return None;
             }
             let c = pos[i] + d * lambda_f;
-            let mut occupied = false;
-            grid.for_each_within(c, lambda_f, |j, _| {
-                if j != i {
-                    occupied = true;
-                }
-            });
+            let occupied = grid.any_within(c, lambda_f, |j, _| j != i);
             (!occupied).then_some((i as u32, c))
         })
         .collect();
@@ -84,12 +76,7 @@ pub fn insertions(
     let mut accepted = vec![false; cand.len()];
     let mut out = Vec::new();
     for k in 0..cand.len() {
-        let mut clash = false;
-        cgrid.for_each_within(cpos[k], lambda_f, |m, _| {
-            if m < k && accepted[m] {
-                clash = true;
-            }
-        });
+        let clash = cgrid.any_within(cpos[k], lambda_f, |m, _| m < k && accepted[m]);
         if !clash {
             accepted[k] = true;
             out.push(cand[k]);

@@ -12,9 +12,9 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::band::Band;
+use super::band::{Band, Near};
 use super::ghost::{Extended, Mirror};
-use super::kernel::surface_weights_first;
+use super::kernel::surface_weights_capped;
 use super::{advect, init, maintain, normals, regularise};
 use crate::geom::V3;
 use crate::math::Real;
@@ -68,14 +68,32 @@ pub struct Frame {
 }
 
 /// The fine surface.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default)]
 pub struct Surface {
     pub pos: Vec<V3>,
     pub normal: Vec<V3>,
     /// Creation order: the larger, the more recent (deletion removes the newer of two).
     pub serial: Vec<u64>,
     pub next_serial: u64,
+    /// Band gradient directions left by [`Surface::maintain`], each with the position it
+    /// was evaluated at; [`Surface::compute_normals`] reuses an entry only while the point
+    /// is still exactly there (a cache: not part of the state, not compared).
+    band_dir: Vec<(V3, V3)>,
+    /// [`Band::id`] of the band `band_dir` was evaluated on.
+    band_id: Option<u64>,
 }
+
+impl PartialEq for Surface {
+    fn eq(&self, o: &Self) -> bool {
+        self.pos == o.pos
+            && self.normal == o.normal
+            && self.serial == o.serial
+            && self.next_serial == o.next_serial
+    }
+}
+
+/// Margin of the per-point coarse candidate lists of [`Surface::maintain`], in band radii.
+const NEAR_MARGIN: Real = 0.15;
 
 /// `out[k] = v[src[k]]`.
 pub fn remap<T: Copy>(v: &[T], src: &[u32]) -> Vec<T> {
@@ -85,16 +103,15 @@ pub fn remap<T: Copy>(v: &[T], src: &[u32]) -> Vec<T> {
 /// λ-radius weight rows of the real points over the extended set.
 fn rows(ext: &Extended, radius: Real, cap: Option<usize>) -> (Grid, Neighbours) {
     let grid = Grid::build(&ext.pos, radius);
-    let mut nb = surface_weights_first(&grid, radius, ext.n_real);
-    if let Some(k) = cap {
-        nb = subset(&nb, k);
-    }
+    let nb = surface_weights_capped(&grid, radius, ext.n_real, cap);
     (grid, nb)
 }
 
 /// A representative subset of at most `k` neighbours per row: every ⌈n/k⌉-th entry (rows
 /// are sorted by index, which follows creation order and is spatially uncorrelated), with
-/// the weights renormalised. §2.5 names the λc neighbourhoods as the bottleneck.
+/// the weights renormalised. §2.5 names the λc neighbourhoods as the bottleneck. The
+/// maintenance loop takes the same subset inside the row pass
+/// ([`super::kernel::surface_weights_capped`]); this two-pass form is its reference.
 pub fn subset(nb: &Neighbours, k: usize) -> Neighbours {
     let k = k.max(1);
     let rows: Vec<Vec<(u32, Real)>> = (0..nb.len())
@@ -128,6 +145,8 @@ impl Surface {
             serial: (0..n as u64).collect(),
             next_serial: n as u64,
             pos,
+            band_dir: Vec::new(),
+            band_id: None,
         }
     }
 
@@ -159,10 +178,16 @@ impl Surface {
         bounds: &[&dyn Mirror],
         p: &SurfaceParams,
     ) -> (Frame, Neighbours) {
+        // The band gradient at each point; maintenance leaves it for the final positions.
+        let cached = self.band_id == Some(band.id()) && self.band_dir.len() == self.pos.len();
         let init: Vec<V3> = self
             .pos
             .par_iter()
-            .map(|&x| band.level_and_direction(x).1)
+            .enumerate()
+            .map(|(i, &x)| match self.band_dir.get(i) {
+                Some(&(at, g)) if cached && at == x => g,
+                _ => band.level_and_direction(x).1,
+            })
             .collect();
         self.normals_from(&init, bounds, p)
     }
@@ -193,6 +218,8 @@ impl Surface {
         iterations: usize,
     ) -> (Vec<u32>, MaintenanceStats) {
         let t0 = Instant::now();
+        self.band_dir.clear();
+        self.band_id = Some(band.id());
         let mut ancestry: Vec<u32> = (0..self.len() as u32).collect();
         let mut stats = MaintenanceStats {
             iterations,
@@ -201,6 +228,18 @@ impl Surface {
         let reach = p.normal_radius.max(2.0 * p.tangent_radius);
         let (lo, hi) = p.level_range;
         let w = band.params().outer - band.params().inner;
+        // Per point, the coarse particles near it (band radius + margin), reused by every
+        // band evaluation of this call until the point has moved about the margin: the
+        // evaluations are bit-identical to fresh grid queries.
+        // The margin (0.15 of the band radius) was the fastest of 0.1 / 0.15 / 0.3 on
+        // double_drop (docs/BENCHMARKS.md).
+        let margin = NEAR_MARGIN * band.params().radius;
+        let mut near: Vec<Near> = vec![Near::default(); self.len()];
+        let take = |near: &mut Vec<Near>, keep: &[u32]| -> Vec<Near> {
+            keep.iter()
+                .map(|&k| std::mem::take(&mut near[k as usize]))
+                .collect()
+        };
         let mut clock = Instant::now();
         let mut lap = |k: usize, st: &mut MaintenanceStats| {
             st.stage_seconds[k] += clock.elapsed().as_secs_f64();
@@ -213,7 +252,8 @@ impl Surface {
             let eval: Vec<(Real, V3)> = self
                 .pos
                 .par_iter()
-                .map(|&x| band.level_and_direction(x))
+                .zip(near.par_iter_mut())
+                .map(|(&x, c)| band.level_and_direction_near(x, c, margin))
                 .collect();
             let keep: Vec<u32> = (0..self.len() as u32)
                 .filter(|&i| {
@@ -223,6 +263,7 @@ impl Surface {
                 .collect();
             stats.deleted += self.len() - keep.len();
             self.keep(&keep);
+            near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
             let eval = remap(&eval, &keep);
             let init: Vec<V3> = eval.iter().map(|e| e.1).collect();
@@ -263,6 +304,7 @@ impl Surface {
             let keep = maintain::survivors(&grid, ext.n_real, &self.serial, &cull, p.delete_dist);
             stats.deleted += self.len() - keep.len();
             self.keep(&keep);
+            near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
             lap(4, &mut stats);
             // Insertion along the tangent push of the tangent step (the paper: "as it was
@@ -283,6 +325,7 @@ impl Surface {
                 self.serial.push(self.next_serial);
                 self.next_serial += 1;
                 ancestry.push(ancestry[parent as usize]);
+                near.push(Near::default());
             }
             lap(5, &mut stats);
         }
@@ -292,7 +335,8 @@ impl Surface {
         let eval: Vec<(Real, V3)> = self
             .pos
             .par_iter()
-            .map(|&x| band.level_and_direction(x))
+            .zip(near.par_iter_mut())
+            .map(|(&x, c)| band.level_and_direction_near(x, c, margin))
             .collect();
         let keep: Vec<u32> = (0..self.len() as u32)
             .filter(|&i| {
@@ -306,7 +350,26 @@ impl Surface {
         stats.deleted += self.len() - keep.len();
         self.keep(&keep);
         ancestry = remap(&ancestry, &keep);
-        self.pos.par_iter_mut().for_each(|x| *x = band.project(*x));
+        // Eq. 2.9 with the evaluation just made (what `Band::project` would recompute);
+        // a point the projection moves gets its gradient evaluated again where it lands.
+        let eval = remap(&eval, &keep);
+        let mut near = take(&mut near, &keep);
+        self.band_dir = self
+            .pos
+            .par_iter_mut()
+            .zip(&eval)
+            .zip(near.par_iter_mut())
+            .map(|((x, &(l, g)), c)| {
+                if l < 0.0 {
+                    *x -= g * (w * l);
+                } else if l > 1.0 {
+                    *x -= g * (w * (l - 1.0));
+                } else {
+                    return (*x, g);
+                }
+                (*x, band.level_and_direction_near(*x, c, margin).1)
+            })
+            .collect();
         lap(0, &mut stats);
         stats.seconds = t0.elapsed().as_secs_f64();
         (ancestry, stats)
