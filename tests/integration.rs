@@ -20,5 +20,7 @@ mod smoke_cli;
 
 #[path = "integration/bench_cli.rs"]
 mod bench_cli;
+#[path = "integration/smoke_sim_cli.rs"]
+mod smoke_sim_cli;
 #[path = "integration/wrinkle_cli.rs"]
 mod wrinkle_cli;

@@ -50,7 +50,21 @@ pub fn run(a: &Args) -> Result<()> {
         t.elapsed().as_secs_f64()
     );
     println!("  surfaces, displaced points, previews: {}", dir.display());
-    println!("smoke: only `iterfx smoke basis` so far (issue 4)");
+    let dir = a.output.join("smoke");
+    let t = std::time::Instant::now();
+    super::smoke::run(super::smoke::Args {
+        command: None,
+        sim: Box::new(super::smoke::SimArgs {
+            output: Some(dir.clone()),
+            preview: true,
+            ..Default::default()
+        }),
+    })?;
+    println!(
+        "smoke: embedded 3D plume (configs/smoke-plume.json, 2 layers, φ = 1/4, bases around particles); {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    println!("  particle caches, previews: {}", dir.display());
     Ok(())
 }
 

@@ -41,7 +41,7 @@ pub enum Command {
     Decompose(Box<decompose::Args>),
     /// Add fine surface waves to a coarse particle liquid simulation (thesis ch. 2).
     Upres(Box<upres::Args>),
-    /// Model-reduced smoke with local bases (thesis ch. 3); so far `smoke basis`.
+    /// Model-reduced smoke with local divergence-free bases (thesis ch. 3), 2D and 3D.
     Smoke(smoke::Args),
     /// Synthesise a focal stack from RGB + depth with thin-lens defocus (ground truths).
     FocalStack(focal_stack::Args),

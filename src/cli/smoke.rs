@@ -1,7 +1,9 @@
-//! `iterfx smoke`: model-reduced smoke with local bases (thesis ch. 3). So far only
-//! `smoke basis`, which derives a basis template from its constraints (§3.4), tabulates it
-//! and prints the weights and the measured properties (see `crate::smoke::measure`).
+//! `iterfx smoke`: model-reduced smoke with local bases (thesis ch. 3). `smoke basis`
+//! derives a basis template from its constraints (§3.4), tabulates it and prints the
+//! weights and the measured properties (see `crate::smoke::measure`); `smoke` itself runs a
+//! scene: the frame loop, outputs, report and checkpoints around [`crate::smoke::sim::Sim`].
 
+use crate::math::Real;
 use crate::pipeline::usage;
 use crate::smoke::basis::{Axis, Basis2, Ratio};
 use crate::smoke::constraints::{Solution, FREE, HARMONICS};
@@ -11,15 +13,72 @@ use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
 use std::fmt::Write as _;
 use std::io::Write as _;
+use std::path::PathBuf;
 
 /// Model-reduced smoke with local divergence-free bases (thesis ch. 3).
 ///
-/// The simulation itself is not implemented yet; `smoke basis` derives and checks the
-/// basis templates it will use.
+/// Simulates the scene of --scene FILE (JSON, see docs/smoke.md) and writes per frame
+/// particles_NNNN.ply (x, y, z, id, age), optionally velocity_NNNN.vtk and
+/// preview_NNNN.png, plus report.json and checkpoint.bin. Without --scene it runs the
+/// embedded 3D plume (configs/smoke-plume.json) into iterfx-out/smoke. `smoke basis`
+/// derives and checks the basis templates.
 #[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct Args {
     #[command(subcommand)]
     pub command: Option<SmokeCommand>,
+    #[command(flatten)]
+    pub sim: Box<SimArgs>,
+}
+
+/// Flags of the simulation (`iterfx smoke` without a subcommand).
+#[derive(clap::Args, Debug, Default, Clone)]
+pub struct SimArgs {
+    /// Scene JSON (every key and default: docs/smoke.md; mesh files are relative to it)
+    /// [default: the embedded plume, configs/smoke-plume.json].
+    #[arg(long, visible_alias = "config", value_name = "FILE")]
+    pub scene: Option<PathBuf>,
+    /// Override one scene key: a dotted path and a JSON value, e.g.
+    /// --set coverage.strategy='"regular"' --set frames=10 (repeatable; after the file).
+    #[arg(long, value_name = "KEY=JSON")]
+    pub set: Vec<String>,
+    /// Print the fully resolved scene (JSON, every default filled in) and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Frames to write, A-B or A-B:STEP within 1..=frames; earlier frames are simulated
+    /// but not written [default: all].
+    #[arg(long, value_name = "A-B[:S]")]
+    pub frames: Option<String>,
+    /// Threads [default: all cores; results are the same for any count].
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+
+    /// Output directory [default: iterfx-out/smoke].
+    #[arg(short, long, value_name = "DIR", help_heading = "Output")]
+    pub output: Option<PathBuf>,
+    /// Write ASCII PLY instead of binary little-endian.
+    #[arg(long, help_heading = "Output")]
+    pub ascii: bool,
+    /// Also write velocity_NNNN.vtk: the velocity sampled at N points per scene unit over
+    /// the domain (legacy VTK STRUCTURED_POINTS, binary). Cost and size grow as N^dim.
+    #[arg(long, value_name = "N", help_heading = "Output")]
+    pub velocity_grid: Option<usize>,
+    /// Also write preview_NNNN.png: particle density seen along −z.
+    #[arg(long, help_heading = "Output")]
+    pub preview: bool,
+    /// Preview size in pixels on the long side [default: 512].
+    #[arg(long, value_name = "PX", help_heading = "Output")]
+    pub preview_size: Option<usize>,
+    /// Write the run report (JSON) here [default: DIR/report.json].
+    #[arg(long, value_name = "FILE", help_heading = "Output")]
+    pub report: Option<PathBuf>,
+    /// Write DIR/checkpoint.bin every N frames (and after the last; 0: never) [default: 1].
+    #[arg(long, value_name = "N", help_heading = "Output")]
+    pub checkpoint_every: Option<usize>,
+    /// Continue from DIR/checkpoint.bin (same scene required): frames up to the checkpoint
+    /// are skipped, later ones come out bit-identical to an uninterrupted run.
+    #[arg(long, help_heading = "Output")]
+    pub resume: bool,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -55,9 +114,7 @@ pub struct BasisArgs {
 pub fn run(args: Args) -> Result<()> {
     match args.command {
         Some(SmokeCommand::Basis(a)) => basis(&a),
-        None => Err(usage(
-            "smoke simulation is not implemented yet (issue 4); try `iterfx smoke basis --ratio 2:1 --json`",
-        )),
+        None => simulate(&args.sim),
     }
 }
 
@@ -236,4 +293,662 @@ fn table_text(
         );
     }
     text
+}
+
+// ---------------------------------------------------------------------------------------
+// The simulation driver: scene loading, the frame loop, outputs, report, checkpoints.
+
+/// Default output directory of `iterfx smoke`.
+pub const DEFAULT_OUTPUT: &str = "iterfx-out/smoke";
+
+/// The embedded default scene (a 3D plume).
+pub const EMBEDDED_SCENE: &str = include_str!("../../configs/smoke-plume.json");
+
+/// Largest velocity grid (points) written per frame.
+pub const MAX_GRID_POINTS: usize = 1 << 26;
+
+/// Output settings of a run (what is written, not what is simulated).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Outputs {
+    pub dir: PathBuf,
+    pub report: PathBuf,
+    /// Frames to write (sorted, within 1..=frames).
+    pub frames: Vec<u64>,
+    pub ascii: bool,
+    pub velocity_grid: Option<usize>,
+    pub preview: Option<usize>,
+    pub checkpoint_every: usize,
+    pub resume: bool,
+}
+
+/// The scene of the flags: the file (or the embedded plume), `--set` overrides, then
+/// validation of every value. Returns the scene and the folder its mesh paths are relative to.
+pub fn load_scene(a: &SimArgs) -> Result<(crate::smoke::scene::Scene, PathBuf)> {
+    use crate::smoke::scene::Scene;
+    let (text, name, base) = match &a.scene {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| match e.kind() {
+                std::io::ErrorKind::NotFound => {
+                    usage(format!("{}: scene file not found", p.display()))
+                }
+                _ => usage(format!("{}: cannot read scene: {e}", p.display())),
+            })?;
+            let base = p.parent().map(PathBuf::from).unwrap_or_default();
+            (text, p.display().to_string(), base)
+        }
+        None => (
+            EMBEDDED_SCENE.to_string(),
+            "embedded scene configs/smoke-plume.json".to_string(),
+            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/configs")),
+        ),
+    };
+    let mut scene = Scene::parse(&text, &name).map_err(usage)?;
+    if !a.set.is_empty() {
+        let mut v = serde_json::to_value(&scene).expect("scene serialises");
+        for s in &a.set {
+            let (key, val) = s
+                .split_once('=')
+                .ok_or_else(|| usage(format!("--set {s:?}: expected KEY=JSON")))?;
+            let val: Value = serde_json::from_str(val)
+                .or_else(|_| serde_json::from_str(&format!("\"{val}\"")))
+                .map_err(|e| usage(format!("--set {key}: invalid JSON value: {e}")))?;
+            let mut at = &mut v;
+            let parts: Vec<&str> = key.split('.').collect();
+            for (k, part) in parts.iter().enumerate() {
+                let obj = at
+                    .as_object_mut()
+                    .ok_or_else(|| usage(format!("--set {key}: {part} is not inside an object")))?;
+                if k + 1 == parts.len() {
+                    obj.insert(part.to_string(), val.clone());
+                    break;
+                }
+                at = obj.entry(part.to_string()).or_insert_with(|| json!({}));
+            }
+        }
+        scene = serde_json::from_value(v).map_err(|e| usage(format!("{name}: --set: {e}")))?;
+    }
+    let problems = scene.problems();
+    if !problems.is_empty() {
+        return Err(usage(format!("{name}: {}", problems.join("; "))));
+    }
+    Ok((scene, base))
+}
+
+/// The outputs of the flags for `scene`, validated (usage errors).
+pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<Outputs> {
+    let dir = a
+        .output
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_OUTPUT));
+    let report = a.report.clone().unwrap_or_else(|| dir.join("report.json"));
+    let frames: Vec<u64> = match &a.frames {
+        None => (1..=scene.frames as u64).collect(),
+        Some(f) => {
+            let r = crate::pipeline::FrameRange::parse(f).map_err(usage)?;
+            if r.start < 1 || r.end > scene.frames as i64 {
+                return Err(usage(format!(
+                    "--frames {f}: the scene has frames 1-{}",
+                    scene.frames
+                )));
+            }
+            r.frames().into_iter().map(|f| f as u64).collect()
+        }
+    };
+    if frames.is_empty() {
+        return Err(usage("--frames selects no frame"));
+    }
+    if let Some(n) = a.velocity_grid {
+        if n == 0 {
+            return Err(usage("--velocity-grid must be at least 1 point per unit"));
+        }
+        let pts = grid_dims(scene, n)
+            .iter()
+            .map(|&d| d as Real)
+            .product::<Real>();
+        if pts > MAX_GRID_POINTS as Real {
+            return Err(usage(format!(
+                "--velocity-grid {n}: {pts:.3e} points per frame (≈ {:.1} GiB) exceeds {MAX_GRID_POINTS}; lower N",
+                pts * 12.0 / (1u64 << 30) as Real
+            )));
+        }
+    }
+    let preview = match (a.preview, a.preview_size) {
+        (_, Some(s)) if !(16..=8192).contains(&s) => {
+            return Err(usage(format!(
+                "--preview-size must be in 16..=8192, got {s}"
+            )))
+        }
+        (true, s) => Some(s.unwrap_or(512)),
+        (false, _) => None,
+    };
+    if a.threads == Some(0) {
+        return Err(usage("--threads must be at least 1"));
+    }
+    Ok(Outputs {
+        dir,
+        report,
+        frames,
+        ascii: a.ascii,
+        velocity_grid: a.velocity_grid,
+        preview,
+        checkpoint_every: a.checkpoint_every.unwrap_or(1),
+        resume: a.resume,
+    })
+}
+
+/// `iterfx smoke`: load and check everything, build the model, run.
+pub fn simulate(a: &SimArgs) -> Result<()> {
+    let (scene, base) = load_scene(a)?;
+    if a.print_config {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&scene).expect("scene serialises")
+        );
+        return Ok(());
+    }
+    let out = outputs(a, &scene)?;
+    let go = || -> Result<()> {
+        let mut warnings = Vec::new();
+        let name = a
+            .scene
+            .as_ref()
+            .map_or("embedded scene".to_string(), |p| p.display().to_string());
+        let obstacles = crate::smoke::scene::load_obstacles(&scene, &base, &mut warnings)
+            .map_err(|e| usage(format!("{name}: {e}")))?;
+        let model = crate::smoke::build::build_model(&scene).map_err(usage)?;
+        let report = run_sim(&scene, model, obstacles, &out, warnings)?;
+        log::info!(
+            "smoke: wrote {} frame(s) to {} (report {})",
+            out.frames.len(),
+            out.dir.display(),
+            report
+                .path
+                .as_ref()
+                .map_or(String::new(), |p| p.display().to_string())
+        );
+        Ok(())
+    };
+    match a.threads {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| anyhow::anyhow!("thread pool: {e}"))?
+            .install(go),
+        None => go(),
+    }
+}
+
+/// FNV-1a of what determines the simulated state: the scene, the mesh files, the basis count.
+pub fn fingerprint(
+    scene: &crate::smoke::scene::Scene,
+    obstacles: &[crate::smoke::scene::SceneObstacle],
+    bases: usize,
+) -> u64 {
+    let mut s = serde_json::to_string(scene).expect("scene serialises");
+    for o in obstacles {
+        s.push_str(&format!("|{:016x}", o.file_hash));
+    }
+    s.push_str(&format!("|{bases}"));
+    crate::smoke::scene::fnv1a(s.as_bytes())
+}
+
+/// Runs a scene with a built model and writes the outputs; returns the report (also saved).
+pub fn run_sim(
+    scene: &crate::smoke::scene::Scene,
+    model: Box<dyn crate::smoke::model::Model>,
+    obstacles: Vec<crate::smoke::scene::SceneObstacle>,
+    out: &Outputs,
+    warnings: Vec<String>,
+) -> Result<crate::pipeline::Report> {
+    use crate::io::checkpoint::Checkpoint;
+    use crate::smoke::sim::Sim;
+    use anyhow::anyhow;
+    use std::time::Instant;
+    let t_run = Instant::now();
+    let fp = fingerprint(scene, &obstacles, model.len());
+    let mut report = crate::pipeline::Report::new(
+        "iterfx smoke",
+        json!({
+            "scene": scene,
+            "outputs": out,
+            "total_bases": model.len(),
+            "layers": (0..model.layers()).map(|l| model.layer_k(l)).collect::<Vec<_>>(),
+            "fingerprint": format!("{fp:016x}"),
+        }),
+        Some(out.report.clone()),
+    );
+    for w in warnings {
+        report.warn(w);
+    }
+    let mut sim = Sim::new(scene, model, obstacles).map_err(|e| usage(e.to_string()))?;
+    let last = *out.frames.last().expect("non-empty frames");
+    let ck_path = out.dir.join("checkpoint.bin");
+    if out.resume && ck_path.is_file() {
+        let ck = Checkpoint::read(&ck_path)?;
+        if ck.ints.get("fingerprint").map(Vec::as_slice) != Some(&[fp][..]) {
+            return Err(usage(format!(
+                "{}: written for another scene; remove it or run without --resume",
+                ck_path.display()
+            )));
+        }
+        let done = ck
+            .ints
+            .get("frame")
+            .and_then(|v| v.first())
+            .copied()
+            .unwrap_or(0);
+        if done <= last {
+            sim.restore(&ck)
+                .map_err(|e| anyhow!("{}: {e}", ck_path.display()))?;
+            log::info!("resuming after frame {done} from {}", ck_path.display());
+        } else {
+            report.warn(format!(
+                "{}: checkpoint after frame {done} is past the last requested frame {last}; simulating from the start",
+                ck_path.display()
+            ));
+        }
+    }
+    let write: std::collections::BTreeSet<u64> = out.frames.iter().copied().collect();
+    let todo = write.iter().filter(|&&f| f > sim.frame).count() as u64;
+    let bar = super::progress::frame_bar(todo, "smoke");
+    // Frames whose projections stopped at the sweep cap: count, largest final residual,
+    // first frame (one warning for the run, not one per frame).
+    let mut gs_capped: (usize, Real, Option<u64>) = (0, 0.0, None);
+    let result: Result<()> = (|| {
+        while sim.frame < last {
+            let t0 = Instant::now();
+            let st = sim
+                .step()
+                .map_err(|e| anyhow!("frame {}: {e}", sim.frame + 1))?;
+            let frame = st.frame;
+            let t_sim = t0.elapsed().as_secs_f64();
+            let written = write.contains(&frame);
+            let t_w = Instant::now();
+            if written {
+                write_frame(&sim, frame, out).with_context(|| format!("frame {frame}"))?;
+            }
+            let every = out.checkpoint_every;
+            if every > 0 && (frame % every as u64 == 0 || frame == last) {
+                let mut ck = sim.to_checkpoint();
+                ck.ints.insert("fingerprint".into(), vec![fp]);
+                ck.ints.insert("frame".into(), vec![frame]);
+                ck.write(&ck_path)?;
+            }
+            if st.gs_not_converged > 0 {
+                gs_capped.0 += 1;
+                gs_capped.1 = gs_capped.1.max(st.gs_final_residual);
+                gs_capped.2.get_or_insert(frame);
+            }
+            let mut v = serde_json::to_value(&st).expect("stats serialise");
+            v["written"] = json!(written);
+            v["simulate_s"] = json!(t_sim);
+            v["disk_io_s"] = json!(t_w.elapsed().as_secs_f64());
+            v["total_s"] = json!(t0.elapsed().as_secs_f64());
+            report.frames.push(v);
+            report.total_s = t_run.elapsed().as_secs_f64();
+            report.save()?;
+            if written {
+                bar.inc(1);
+            }
+        }
+        Ok(())
+    })();
+    super::progress::finish(&bar);
+    if let (n, r, Some(first)) = gs_capped {
+        report.warn(format!(
+            "{n} frame(s) from frame {first} on: force projections stopped at {} Gauss–Seidel sweeps above tol {:.1e} (largest final residual {r:.2e}; per-frame values in the report)",
+            scene.gauss_seidel.sweeps, scene.gauss_seidel.tol
+        ));
+    }
+    report.total_s = t_run.elapsed().as_secs_f64();
+    report.save()?;
+    result?;
+    Ok(report)
+}
+
+/// Points per axis of the velocity grid at `n` per unit (1 along z in 2D).
+pub fn grid_dims(scene: &crate::smoke::scene::Scene, n: usize) -> [usize; 3] {
+    let (lo, hi) = scene.bounds();
+    std::array::from_fn(|a| {
+        if a >= scene.dimension {
+            1
+        } else {
+            ((hi[a] - lo[a]) * n as Real + 1e-9).floor() as usize + 1
+        }
+    })
+}
+
+fn write_frame(sim: &crate::smoke::sim::Sim, frame: u64, out: &Outputs) -> Result<()> {
+    write_particles(
+        &out.dir.join(format!("particles_{frame:04}.ply")),
+        &sim.particles,
+        out.ascii,
+        &format!(
+            "iterfx {} smoke frame {frame} t={}",
+            crate::pipeline::report::VERSION,
+            sim.time()
+        ),
+    )?;
+    if let Some(n) = out.velocity_grid {
+        write_velocity_vtk(
+            &out.dir.join(format!("velocity_{frame:04}.vtk")),
+            sim,
+            n,
+            frame,
+        )?;
+    }
+    if let Some(size) = out.preview {
+        let img = preview(sim, size);
+        crate::io::image::write_png8(&out.dir.join(format!("preview_{frame:04}.png")), &img)?;
+    }
+    Ok(())
+}
+
+/// Writes the particles as PLY: `float x, y, z`, `uint id`, `float age` (atomically).
+pub fn write_particles(
+    path: &std::path::Path,
+    p: &crate::smoke::particles::Particles,
+    ascii: bool,
+    comment: &str,
+) -> Result<(), crate::io::IoError> {
+    crate::io::atomic::write_atomic(path, |w| {
+        let fmt = if ascii {
+            "ascii"
+        } else {
+            "binary_little_endian"
+        };
+        write!(
+            w,
+            "ply\nformat {fmt} 1.0\ncomment {}\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uint id\nproperty float age\nend_header\n",
+            comment.replace(['\n', '\r'], " "),
+            p.len()
+        )?;
+        let mut buf = Vec::with_capacity(20 * p.len().min(1 << 16));
+        for i in 0..p.len() {
+            let x = p.pos[i];
+            // Ids beyond u32 wrap (4 billion particles per run are not expected).
+            let id = p.id[i] as u32;
+            if ascii {
+                buf.extend_from_slice(
+                    format!(
+                        "{} {} {} {} {}\n",
+                        x[0] as f32, x[1] as f32, x[2] as f32, id, p.age[i] as f32
+                    )
+                    .as_bytes(),
+                );
+            } else {
+                for v in [x[0] as f32, x[1] as f32, x[2] as f32] {
+                    buf.extend_from_slice(&v.to_le_bytes());
+                }
+                buf.extend_from_slice(&id.to_le_bytes());
+                buf.extend_from_slice(&(p.age[i] as f32).to_le_bytes());
+            }
+            if buf.len() >= 1 << 20 {
+                w.write_all(&buf)?;
+                buf.clear();
+            }
+        }
+        w.write_all(&buf)
+    })
+}
+
+/// Writes the velocity on the grid of [`grid_dims`] as legacy VTK STRUCTURED_POINTS
+/// (binary: big-endian float32 vectors "velocity", x fastest), atomically.
+fn write_velocity_vtk(
+    path: &std::path::Path,
+    sim: &crate::smoke::sim::Sim,
+    n: usize,
+    frame: u64,
+) -> Result<()> {
+    use rayon::prelude::*;
+    let d = grid_dims(&sim.scene, n);
+    let (lo, _) = sim.scene.bounds();
+    let h = 1.0 / n as Real;
+    let z0 = if sim.scene.dimension == 2 { 0.0 } else { lo[2] };
+    let total = d[0] * d[1] * d[2];
+    let vel: Vec<crate::geom::V3> = (0..total)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y, z) = (i % d[0], (i / d[0]) % d[1], i / (d[0] * d[1]));
+            let p = crate::geom::V3::new(
+                lo[0] + x as Real * h,
+                lo[1] + y as Real * h,
+                z0 + z as Real * h,
+            );
+            sim.velocity(p)
+        })
+        .collect();
+    crate::io::atomic::write_atomic(path, |w| {
+        write!(
+            w,
+            "# vtk DataFile Version 3.0\niterfx smoke velocity frame {frame} t={}\nBINARY\nDATASET STRUCTURED_POINTS\nDIMENSIONS {} {} {}\nORIGIN {} {} {}\nSPACING {h} {h} {h}\nPOINT_DATA {total}\nVECTORS velocity float\n",
+            sim.time(), d[0], d[1], d[2], lo[0], lo[1], z0
+        )?;
+        let mut buf = Vec::with_capacity(12 * total.min(1 << 16));
+        for v in &vel {
+            for a in 0..3 {
+                buf.extend_from_slice(&(v[a] as f32).to_be_bytes());
+            }
+            if buf.len() >= 1 << 20 {
+                w.write_all(&buf)?;
+                buf.clear();
+            }
+        }
+        w.write_all(&buf)?;
+        w.write_all(b"\n")
+    })?;
+    Ok(())
+}
+
+/// Particle density seen along −z (orthographic, x right, y up), bilinear splats,
+/// `size` pixels on the long side; gray = 1 − exp(−density / mean occupied density).
+pub fn preview(sim: &crate::smoke::sim::Sim, size: usize) -> crate::raster::Image {
+    use crate::raster::{Image, Plane};
+    let (lo, hi) = sim.scene.bounds();
+    let (ex, ey) = (hi[0] - lo[0], hi[1] - lo[1]);
+    let s = size as Real / ex.max(ey);
+    let w = ((ex * s).round() as usize).max(1);
+    let h = ((ey * s).round() as usize).max(1);
+    let mut pl = Plane::zeros(w, h);
+    for x in &sim.particles.pos {
+        let px = (x[0] - lo[0]) * s - 0.5;
+        let py = (hi[1] - x[1]) * s - 0.5;
+        let (i0, j0) = (px.floor(), py.floor());
+        let (fx, fy) = (px - i0, py - j0);
+        for (di, wx) in [(0, 1.0 - fx), (1, fx)] {
+            for (dj, wy) in [(0, 1.0 - fy), (1, fy)] {
+                let (i, j) = (i0 as i64 + di, j0 as i64 + dj);
+                if i >= 0 && j >= 0 && (i as usize) < w && (j as usize) < h {
+                    *pl.at_mut(i as usize, j as usize) += wx * wy;
+                }
+            }
+        }
+    }
+    let occupied: Vec<Real> = pl.data.iter().copied().filter(|&v| v > 0.0).collect();
+    let scale = if occupied.is_empty() {
+        1.0
+    } else {
+        occupied.iter().sum::<Real>() / occupied.len() as Real
+    };
+    for v in &mut pl.data {
+        *v = 1.0 - (-*v / scale).exp();
+    }
+    Image::gray(pl)
+}
+
+#[cfg(test)]
+mod sim_tests {
+    use super::*;
+    use crate::smoke::scene::Scene;
+    use crate::smoke::sim::mock::Mock;
+
+    fn scene() -> Scene {
+        let s = Scene::parse(
+            r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [2, 2]}, "dt": 0.05, "frames": 6,
+                "layers": {"levels": 2}, "coverage": {"strategy": "particles"}, "forces": {"buoyancy": 0.01},
+                "sources": [{"shape": "box", "min": [0.8, 0.2], "max": [1.2, 0.4], "rate": 300}]}"#,
+            "t",
+        )
+        .unwrap();
+        assert!(s.problems().is_empty());
+        s
+    }
+
+    fn model(s: &Scene) -> Box<dyn crate::smoke::model::Model> {
+        let (lo, hi) = s.bounds();
+        Box::new(Mock::lattice(2, lo, hi, 2, 0.25))
+    }
+
+    fn outs(dir: &std::path::Path, args: &[&str]) -> Outputs {
+        let mut a = SimArgs {
+            output: Some(dir.to_path_buf()),
+            ..Default::default()
+        };
+        for w in args.windows(2) {
+            match w[0] {
+                "--frames" => a.frames = Some(w[1].to_string()),
+                "--checkpoint-every" => a.checkpoint_every = Some(w[1].parse().unwrap()),
+                "--velocity-grid" => a.velocity_grid = Some(w[1].parse().unwrap()),
+                _ => {}
+            }
+        }
+        a.resume = args.contains(&"--resume");
+        a.preview = args.contains(&"--preview");
+        outputs(&a, &scene()).unwrap()
+    }
+
+    fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                let n = p.file_name().unwrap().to_string_lossy().to_string();
+                n.starts_with("particles_")
+                    || n.starts_with("velocity_")
+                    || n.starts_with("preview_")
+            })
+            .map(|p| {
+                (
+                    p.file_name().unwrap().to_string_lossy().to_string(),
+                    std::fs::read(&p).unwrap(),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn resume_from_a_checkpoint_writes_the_same_bytes_and_outputs_are_well_formed() {
+        let s = scene();
+        let full = tempfile::tempdir().unwrap();
+        let rep = run_sim(
+            &s,
+            model(&s),
+            vec![],
+            &outs(full.path(), &["--velocity-grid", "4", "--preview"]),
+            vec![],
+        )
+        .unwrap();
+        assert_eq!(rep.frames.len(), 6);
+        let f_full = files(full.path());
+        assert_eq!(f_full.len(), 18);
+
+        // A run killed after frame 3 (checkpoint every 3), then resumed.
+        let part = tempfile::tempdir().unwrap();
+        run_sim(
+            &s,
+            model(&s),
+            vec![],
+            &outs(
+                part.path(),
+                &[
+                    "--frames",
+                    "1-3",
+                    "--checkpoint-every",
+                    "3",
+                    "--velocity-grid",
+                    "4",
+                    "--preview",
+                ],
+            ),
+            vec![],
+        )
+        .unwrap();
+        let rep = run_sim(
+            &s,
+            model(&s),
+            vec![],
+            &outs(
+                part.path(),
+                &["--resume", "--velocity-grid", "4", "--preview"],
+            ),
+            vec![],
+        )
+        .unwrap();
+        assert_eq!(rep.frames.len(), 3, "resumed after frame 3");
+        assert_eq!(files(part.path()), f_full);
+
+        // PLY header and body size: 20 bytes per particle.
+        let (name, ply) = &f_full[5];
+        assert_eq!(name, "particles_0006.ply");
+        let end = ply.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        let head = std::str::from_utf8(&ply[..end]).unwrap();
+        assert!(
+            head.contains("property uint id\nproperty float age\n"),
+            "{head}"
+        );
+        let n: usize = head
+            .lines()
+            .find_map(|l| l.strip_prefix("element vertex "))
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert_eq!(n, 90);
+        assert_eq!(ply.len() - end, 20 * n);
+        // VTK: 9×9×1 points at 4 per unit over [0, 2]².
+        let (_, vtk) = &f_full[17];
+        let text = String::from_utf8_lossy(vtk);
+        assert!(text.contains("DIMENSIONS 9 9 1\n") && text.contains("VECTORS velocity float\n"));
+        let r: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(full.path().join("report.json")).unwrap())
+                .unwrap();
+        let f0 = &r["frames"][0];
+        for k in [
+            "buoyancy",
+            "stretch",
+            "boundary",
+            "basis_advection",
+            "energy",
+            "particle_advection",
+        ] {
+            assert!(f0["times"][k].is_number(), "{k}");
+        }
+        assert!(f0["active_bases"].as_u64().unwrap() > 0);
+        assert_eq!(f0["particles"], 15);
+    }
+
+    #[test]
+    fn one_and_two_threads_write_the_same_frames() {
+        let s = scene();
+        let d1 = tempfile::tempdir().unwrap();
+        let d2 = tempfile::tempdir().unwrap();
+        for (d, t) in [(&d1, 1), (&d2, 2)] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                run_sim(
+                    &s,
+                    model(&s),
+                    vec![],
+                    &outs(d.path(), &["--velocity-grid", "4"]),
+                    vec![],
+                )
+                .unwrap()
+            });
+        }
+        assert_eq!(files(d1.path()), files(d2.path()));
+    }
 }

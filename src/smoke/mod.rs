@@ -10,6 +10,7 @@
 //! here.
 
 pub mod basis;
+pub mod build;
 pub mod cascade;
 pub mod constraints;
 pub mod coupling;
@@ -22,7 +23,10 @@ pub mod measure;
 pub mod model;
 pub mod model2;
 pub mod model3;
+pub mod particles;
 pub mod project;
+pub mod scene;
+pub mod sim;
 pub mod template;
 pub mod transport;
 pub mod warp;

@@ -123,9 +123,13 @@ impl Model for Model2 {
         if active == self.active {
             return Ok(());
         }
-        self.cascade =
-            Cascade::with_active(&self.lattice, &self.inter, self.cascade_params, Some(&active))
-                .map_err(|e| ModelError(e.to_string()))?;
+        self.cascade = Cascade::with_active(
+            &self.lattice,
+            &self.inter,
+            self.cascade_params,
+            Some(&active),
+        )
+        .map_err(|e| ModelError(e.to_string()))?;
         self.active = active;
         Ok(())
     }
@@ -251,7 +255,8 @@ mod tests {
         assert_eq!([got.0[0], got.0[1], got.0[2]], [want[0], want[1], 0.0]);
         // Switch off every basis that contributes at x except one.
         let mut contributing = Vec::new();
-        m.lattice().for_each_at([0.73, 0.61], |i, _| contributing.push(i));
+        m.lattice()
+            .for_each_at([0.73, 0.61], |i, _| contributing.push(i));
         assert!(contributing.len() > 4);
         let keep = contributing[2];
         let active: Vec<bool> = (0..m.len()).map(|i| i == keep).collect();
@@ -284,7 +289,9 @@ mod tests {
     fn smoke_model2_warped_basis_is_evaluated_through_the_warp() {
         let mut m = model(1);
         let i = m.len() / 2;
-        let c: Vec<Real> = (0..m.len()).map(|j| if j == i { 1.5 } else { 0.0 }).collect();
+        let c: Vec<Real> = (0..m.len())
+            .map(|j| if j == i { 1.5 } else { 0.0 })
+            .collect();
         let ctr = m.centre(i);
         let h = m.support_half(i);
         let x = ctr + V3::new(0.3 * h.0[0], -0.2 * h.0[1], 0.0);
@@ -327,7 +334,10 @@ mod tests {
             .zip(&c)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, Real::max);
-        eprintln!("active-subset projection: {} sweeps, max error {err:.1e}", rep.sweeps);
+        eprintln!(
+            "active-subset projection: {} sweeps, max error {err:.1e}",
+            rep.sweeps
+        );
         assert!(err < 1e-8);
         assert!(c.iter().zip(&active).all(|(&v, &a)| a || v == 0.0));
     }

@@ -182,7 +182,10 @@ pub fn gauss_seidel_active(
         sweeps: 0,
         stop: Stop::NotFinite,
     };
-    if rhs.len() != n || c.len() != n || inter.rows.len() != n || active.is_some_and(|a| a.len() != n)
+    if rhs.len() != n
+        || c.len() != n
+        || inter.rows.len() != n
+        || active.is_some_and(|a| a.len() != n)
     {
         return bad;
     }

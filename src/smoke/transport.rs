@@ -394,11 +394,7 @@ impl Transporter {
                     || split(u[0]).0 != idx[0]
                     || split(u[1]).0 != idx[1];
                 let table = self.tables.get(layer.template);
-                let avail = |q| {
-                    layer
-                        .flat(q)
-                        .is_some_and(|f| active.is_none_or(|a| a[f]))
-                };
+                let avail = |q| layer.flat(q).is_some_and(|f| active.is_none_or(|a| a[f]));
                 let (w, fb) = shift_weights(self.method, table, phi, u, avail);
                 let w = w
                     .into_iter()

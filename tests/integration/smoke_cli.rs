@@ -65,9 +65,7 @@ fn smoke_basis_json_reproduces_table_3_1() {
 }
 
 #[test]
-fn smoke_without_subcommand_and_bad_flags_are_usage_errors() {
-    let r = run(bin().arg("smoke"));
-    assert_one_line_error(&r, 2, "smoke basis");
+fn smoke_basis_bad_flags_are_usage_errors() {
     let r = run(bin().args(["smoke", "basis", "--grid", "30"]));
     assert_one_line_error(&r, 2, "--grid");
     let r = run(bin().args(["smoke", "basis", "--ratio", "0:1"]));

@@ -1,0 +1,831 @@
+//! The smoke scene description (JSON), thesis §3.5–3.7: domain box, dimension, frequency
+//! layers and tiling (§3.4.1, Eq. 3.28), coverage strategy (§3.6), time stepping, particle
+//! sources, forces (buoyancy, wind), obstacles (§3.6.1–3.6.2: spheres, boxes, OBJ/PLY
+//! meshes, keyframed paths), energy transfer τ(k) = λ‖k‖^ε (§3.5.3), Gauss–Seidel settings
+//! (§3.5.1), particle advection and the seed of every random draw.
+//!
+//! Parsing rejects unknown keys (naming them) and malformed JSON (with line and column);
+//! [`Scene::problems`] lists every impossible value at once. Values that only the model can
+//! judge (τ(k) < 1 on every layer, lattice size) are checked when the model is built.
+//! Every key and default is documented in `docs/smoke.md`.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::geom::{PlacedShape, Shape, Transform, V3};
+use crate::math::Real;
+
+/// The whole scene. Every key has a default ([`Scene::default`] is the 3D plume of
+/// `configs/smoke-plume.json` without its source), so a scene file lists only what differs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scene {
+    /// 2 or 3 (default 3).
+    pub dimension: usize,
+    /// Simulation box, scene units (the k = 1 basis support is one unit).
+    pub domain: Domain,
+    /// Power-of-two frequency layers.
+    pub layers: Layers,
+    /// Tiling density φ: 0.5 or 0.25 (default 0.25, the thesis' choice).
+    pub phi: Real,
+    /// Offset layers by Eq. 3.28 (default true).
+    pub offset: bool,
+    /// Which bases are active (§3.6).
+    pub coverage: Coverage,
+    /// Time per frame, seconds (default 1/24).
+    pub dt: Real,
+    /// Number of frames simulated (default 48); frames are numbered 1..=frames.
+    pub frames: usize,
+    /// Substeps per frame (default 2): the dynamics step is dt / substeps.
+    pub substeps: usize,
+    /// Particle emitters.
+    pub sources: Vec<Source>,
+    /// External forces.
+    pub forces: Forces,
+    /// Solid obstacles.
+    pub obstacles: Vec<Obstacle>,
+    /// Energy cascade τ(k) = λ‖k‖^ε.
+    pub energy: Energy,
+    /// Force projection sweeps.
+    pub gauss_seidel: GaussSeidel,
+    /// Particle advection.
+    pub advection: Advection,
+    /// Seed of every random draw (emission positions) (default 1).
+    pub seed: u64,
+    /// Obstacle coupling band σ of Eq. 3.29, scene units (default 0.1).
+    pub sigma: Real,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Domain {
+    /// Lower corner, 2 or 3 numbers (z ignored in 2D).
+    pub min: Vec<Real>,
+    /// Upper corner.
+    pub max: Vec<Real>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Layers {
+    /// Exponent of the coarsest frequency, k = 2^coarsest (default 0).
+    pub coarsest: u32,
+    /// Number of octaves (default 2: k = 1, 2).
+    pub levels: u32,
+    /// Largest |log2 kx − log2 ky| of a 2D layer (0 = isotropic; default 0).
+    pub anisotropy: u32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Strategy {
+    /// Every basis of every layer.
+    Regular,
+    /// Finer layers only near the domain walls and obstacles.
+    Boundaries,
+    /// Only bases whose support (dilated by a margin) contains a particle.
+    Particles,
+    /// Finer layers only near the camera.
+    View,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Coverage {
+    /// regular | boundaries | particles | view (default particles, as the thesis' plume).
+    pub strategy: Strategy,
+    /// `boundaries`: a finer basis is active when its centre is within this distance of a
+    /// wall or obstacle surface, scene units (default 0.25).
+    pub boundary_distance: Real,
+    /// `particles`: margin added to each support half-extent, scene units (default 0.05).
+    pub particle_margin: Real,
+    /// `view`: camera position (default [0.5, 0.5, 3]).
+    pub camera: Vec<Real>,
+    /// `view`: for finer layer l ≥ 1, the largest distance from the camera of an active
+    /// basis centre is view_distance[l − 1] (the last entry repeats; default [2.5, 1.5]).
+    pub view_distance: Vec<Real>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceShape {
+    Sphere,
+    Box,
+}
+
+/// A particle emitter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Source {
+    /// sphere | box.
+    pub shape: SourceShape,
+    /// Sphere centre.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center: Option<Vec<Real>>,
+    /// Sphere radius.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<Real>,
+    /// Box lower corner.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min: Option<Vec<Real>>,
+    /// Box upper corner.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<Vec<Real>>,
+    /// Particles per second.
+    pub rate: Real,
+    /// Initial velocity of the smoke, scene units/s: projected onto the bases as an impulse
+    /// over the source volume in every substep that emits (default 0).
+    #[serde(default = "zero3")]
+    pub velocity: Vec<Real>,
+    /// Emission start time, s (default 0).
+    #[serde(default)]
+    pub start: Real,
+    /// Emission end time, s (default: never).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end: Option<Real>,
+}
+
+fn zero3() -> Vec<Real> {
+    vec![0.0, 0.0, 0.0]
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Forces {
+    /// Buoyancy force per particle along +y (default 0.002; the total scales with the particle count).
+    pub buoyancy: Real,
+    /// A constant force per particle added to buoyancy (default 0).
+    pub wind: Vec<Real>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObstacleShape {
+    Sphere,
+    Box,
+    Mesh,
+}
+
+/// One keyframe of an obstacle path.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Keyframe {
+    /// Time, s.
+    pub t: Real,
+    /// Translation added to the obstacle's transform at time t.
+    pub translation: Vec<Real>,
+}
+
+/// A solid obstacle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// sphere | box | mesh.
+    #[serde(rename = "type")]
+    pub kind: ObstacleShape,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center: Option<Vec<Real>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<Real>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min: Option<Vec<Real>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<Vec<Real>>,
+    /// Mesh file (.obj or .ply), relative to the scene file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<String>,
+    /// Rotation, XYZ Euler angles in degrees (default 0).
+    #[serde(default = "zero3")]
+    pub rotation_deg: Vec<Real>,
+    /// Translation (default 0).
+    #[serde(default = "zero3")]
+    pub translation: Vec<Real>,
+    /// Keyframed path: translations added over time, linearly interpolated, held constant
+    /// before the first and after the last key (default: static).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub path: Vec<Keyframe>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Energy {
+    /// λ of τ(k) = λ‖k‖^ε (default 0.05).
+    pub lambda: Real,
+    /// ε (default 5/6).
+    pub epsilon: Real,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GaussSeidel {
+    /// Most sweeps per projection (default 10).
+    pub sweeps: usize,
+    /// Relative residual to stop at (default 1e-10).
+    pub tol: Real,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Midpoint, 2nd order.
+    Rk2,
+    /// Kutta, 3rd order.
+    Rk3,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Advection {
+    /// rk2 | rk3 (default rk3).
+    pub method: Method,
+}
+
+impl Default for Scene {
+    fn default() -> Self {
+        Scene {
+            dimension: 3,
+            domain: Domain::default(),
+            layers: Layers::default(),
+            phi: 0.25,
+            offset: true,
+            coverage: Coverage::default(),
+            dt: 1.0 / 24.0,
+            frames: 48,
+            substeps: 2,
+            sources: Vec::new(),
+            forces: Forces::default(),
+            obstacles: Vec::new(),
+            energy: Energy::default(),
+            gauss_seidel: GaussSeidel::default(),
+            advection: Advection::default(),
+            seed: 1,
+            sigma: 0.1,
+        }
+    }
+}
+
+impl Default for Domain {
+    fn default() -> Self {
+        Domain {
+            min: vec![0.0, 0.0, 0.0],
+            max: vec![1.0, 2.0, 1.0],
+        }
+    }
+}
+
+impl Default for Layers {
+    fn default() -> Self {
+        Layers {
+            coarsest: 0,
+            levels: 2,
+            anisotropy: 0,
+        }
+    }
+}
+
+impl Default for Coverage {
+    fn default() -> Self {
+        Coverage {
+            strategy: Strategy::Particles,
+            boundary_distance: 0.25,
+            particle_margin: 0.05,
+            camera: vec![0.5, 0.5, 3.0],
+            view_distance: vec![2.5, 1.5],
+        }
+    }
+}
+
+impl Default for Forces {
+    fn default() -> Self {
+        Forces {
+            buoyancy: 0.002,
+            wind: zero3(),
+        }
+    }
+}
+
+impl Default for Energy {
+    fn default() -> Self {
+        Energy {
+            lambda: 0.05,
+            epsilon: 5.0 / 6.0,
+        }
+    }
+}
+
+impl Default for GaussSeidel {
+    fn default() -> Self {
+        GaussSeidel {
+            sweeps: 10,
+            tol: 1e-10,
+        }
+    }
+}
+
+impl Default for Advection {
+    fn default() -> Self {
+        Advection {
+            method: Method::Rk3,
+        }
+    }
+}
+
+/// A 2- or 3-vector of the scene as a [`V3`] (z = 0 when missing), or a message.
+pub fn v3(v: &[Real], what: &str) -> Result<V3, String> {
+    match v {
+        [x, y] => Ok(V3::new(*x, *y, 0.0)),
+        [x, y, z] => Ok(V3::new(*x, *y, *z)),
+        _ => Err(format!("{what}: expected 2 or 3 numbers, got {}", v.len())),
+    }
+    .and_then(|p| {
+        if p.is_finite() {
+            Ok(p)
+        } else {
+            Err(format!("{what}: not finite"))
+        }
+    })
+}
+
+impl Scene {
+    /// Parses scene JSON; `name` (the file) prefixes every message. Unknown keys are named,
+    /// malformed JSON gives line and column (serde_json's "at line L column C").
+    pub fn parse(text: &str, name: &str) -> Result<Scene, String> {
+        serde_json::from_str::<Scene>(text).map_err(|e| {
+            let what = match e.classify() {
+                serde_json::error::Category::Syntax | serde_json::error::Category::Eof => {
+                    "malformed JSON"
+                }
+                _ => "invalid scene",
+            };
+            format!("{name}: {what}: {e}")
+        })
+    }
+
+    /// Domain corners (z = 0..0 is widened to ±0.5 in 2D so 3D code sees a slab).
+    pub fn bounds(&self) -> (V3, V3) {
+        let lo = v3(&self.domain.min, "domain.min").unwrap_or(V3::ZERO);
+        let hi = v3(&self.domain.max, "domain.max").unwrap_or(V3::ZERO);
+        if self.dimension == 2 {
+            (V3::new(lo[0], lo[1], -0.5), V3::new(hi[0], hi[1], 0.5))
+        } else {
+            (lo, hi)
+        }
+    }
+
+    /// Whether `p` is inside the domain (first `dimension` axes, closed box).
+    pub fn contains(&self, p: V3) -> bool {
+        let (lo, hi) = self.bounds();
+        (0..self.dimension.min(3)).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
+    }
+
+    /// Substep length dt / substeps.
+    pub fn substep_dt(&self) -> Real {
+        self.dt / self.substeps.max(1) as Real
+    }
+
+    /// Every impossible value, one message each (empty when the scene is usable).
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        let dim = self.dimension;
+        if dim != 2 && dim != 3 {
+            p.push(format!("dimension must be 2 or 3, got {dim}"));
+        }
+        let pos = |v: Real| v > 0.0 && v.is_finite();
+        let nonneg = |v: Real| v >= 0.0 && v.is_finite();
+        let lo = v3(&self.domain.min, "domain.min")
+            .map_err(|e| p.push(e))
+            .ok();
+        let hi = v3(&self.domain.max, "domain.max")
+            .map_err(|e| p.push(e))
+            .ok();
+        if let (Some(lo), Some(hi)) = (lo, hi) {
+            for a in 0..dim.min(3) {
+                if hi[a] - lo[a] <= 0.0 {
+                    p.push(format!(
+                        "domain size along {} must be positive, got {} (min {:?}, max {:?})",
+                        ["x", "y", "z"][a],
+                        hi[a] - lo[a],
+                        self.domain.min,
+                        self.domain.max
+                    ));
+                }
+            }
+        }
+        if self.layers.levels == 0 || self.layers.levels > 12 {
+            p.push(format!(
+                "layers.levels must be in 1..=12, got {}",
+                self.layers.levels
+            ));
+        }
+        if self.layers.coarsest + self.layers.levels > 12 {
+            p.push(format!(
+                "layers.coarsest + layers.levels must be at most 12, got {}",
+                self.layers.coarsest + self.layers.levels
+            ));
+        }
+        if self.layers.anisotropy > 2 || (dim == 3 && self.layers.anisotropy != 0) {
+            p.push(format!(
+                "layers.anisotropy must be 0, 1 or 2 (0 in 3D), got {}",
+                self.layers.anisotropy
+            ));
+        }
+        if self.phi != 0.5 && self.phi != 0.25 {
+            p.push(format!("phi must be 0.5 or 0.25, got {}", self.phi));
+        }
+        let c = &self.coverage;
+        if !nonneg(c.boundary_distance) {
+            p.push(format!(
+                "coverage.boundary_distance must be ≥ 0, got {}",
+                c.boundary_distance
+            ));
+        }
+        if !nonneg(c.particle_margin) {
+            p.push(format!(
+                "coverage.particle_margin must be ≥ 0, got {}",
+                c.particle_margin
+            ));
+        }
+        if let Err(e) = v3(&c.camera, "coverage.camera") {
+            p.push(e);
+        }
+        if let Some(d) = c.view_distance.iter().find(|d| !nonneg(**d)) {
+            p.push(format!("coverage.view_distance must be ≥ 0, got {d}"));
+        }
+        if !pos(self.dt) {
+            p.push(format!("dt must be positive, got {}", self.dt));
+        }
+        if self.frames == 0 || self.frames > crate::pipeline::frames::MAX_FRAMES {
+            p.push(format!(
+                "frames must be in 1..=10000000, got {}",
+                self.frames
+            ));
+        }
+        if self.substeps == 0 || self.substeps > 10_000 {
+            p.push(format!(
+                "substeps must be in 1..=10000, got {}",
+                self.substeps
+            ));
+        }
+        for (k, s) in self.sources.iter().enumerate() {
+            if let Err(e) = self.source_problem(s) {
+                p.push(format!("sources[{k}]: {e}"));
+            }
+        }
+        if !self.forces.buoyancy.is_finite() {
+            p.push("forces.buoyancy must be finite".into());
+        }
+        if let Err(e) = v3(&self.forces.wind, "forces.wind") {
+            p.push(e);
+        }
+        for (k, o) in self.obstacles.iter().enumerate() {
+            if let Err(e) = obstacle_problem(o) {
+                p.push(format!("obstacles[{k}]: {e}"));
+            }
+        }
+        if !nonneg(self.energy.lambda) {
+            p.push(format!(
+                "energy.lambda must be ≥ 0, got {}",
+                self.energy.lambda
+            ));
+        }
+        if !nonneg(self.energy.epsilon) {
+            p.push(format!(
+                "energy.epsilon must be ≥ 0, got {}",
+                self.energy.epsilon
+            ));
+        }
+        if self.gauss_seidel.sweeps == 0 || self.gauss_seidel.sweeps > 10_000 {
+            p.push(format!(
+                "gauss_seidel.sweeps must be in 1..=10000, got {}",
+                self.gauss_seidel.sweeps
+            ));
+        }
+        if !nonneg(self.gauss_seidel.tol) {
+            p.push(format!(
+                "gauss_seidel.tol must be ≥ 0, got {}",
+                self.gauss_seidel.tol
+            ));
+        }
+        if !pos(self.sigma) {
+            p.push(format!("sigma must be positive, got {}", self.sigma));
+        }
+        p
+    }
+
+    fn source_problem(&self, s: &Source) -> Result<(), String> {
+        if !(s.rate >= 0.0 && s.rate.is_finite()) {
+            return Err(format!("rate must be ≥ 0 particles/s, got {}", s.rate));
+        }
+        if s.rate > 1e8 {
+            return Err(format!("rate {} particles/s is absurd (max 1e8)", s.rate));
+        }
+        v3(&s.velocity, "velocity")?;
+        if !s.start.is_finite() || s.end.is_some_and(|e| !(e >= s.start && e.is_finite())) {
+            return Err(format!(
+                "start {} / end {:?} must be finite with end ≥ start",
+                s.start, s.end
+            ));
+        }
+        let (lo, hi) = match s.shape {
+            SourceShape::Sphere => {
+                let (Some(c), Some(r)) = (&s.center, s.radius) else {
+                    return Err("a sphere source needs center and radius".into());
+                };
+                if s.min.is_some() || s.max.is_some() {
+                    return Err("a sphere source takes center and radius, not min/max".into());
+                }
+                let c = v3(c, "center")?;
+                if !(r > 0.0 && r.is_finite()) {
+                    return Err(format!("radius must be positive, got {r}"));
+                }
+                (c - V3::new(r, r, r), c + V3::new(r, r, r))
+            }
+            SourceShape::Box => {
+                let (Some(lo), Some(hi)) = (&s.min, &s.max) else {
+                    return Err("a box source needs min and max".into());
+                };
+                if s.center.is_some() || s.radius.is_some() {
+                    return Err("a box source takes min and max, not center/radius".into());
+                }
+                let (lo, hi) = (v3(lo, "min")?, v3(hi, "max")?);
+                if let Some(a) = (0..self.dimension.min(3)).find(|&a| hi[a] <= lo[a]) {
+                    return Err(format!(
+                        "box size along {} must be positive, got {}",
+                        ["x", "y", "z"][a],
+                        hi[a] - lo[a]
+                    ));
+                }
+                (lo, hi)
+            }
+        };
+        if !(self.contains(lo) && self.contains(hi)) {
+            return Err(format!(
+                "emitter bounds {:?}..{:?} lie outside the domain {:?}..{:?}",
+                &lo.0[..self.dimension.min(3)],
+                &hi.0[..self.dimension.min(3)],
+                self.domain.min,
+                self.domain.max
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn obstacle_problem(o: &Obstacle) -> Result<(), String> {
+    let has = |b: bool, what: &str| if b { Err(what.to_string()) } else { Ok(()) };
+    match o.kind {
+        ObstacleShape::Sphere => {
+            let (Some(c), Some(r)) = (&o.center, o.radius) else {
+                return Err("a sphere needs center and radius".into());
+            };
+            has(
+                o.min.is_some() || o.max.is_some() || o.file.is_some(),
+                "a sphere takes center and radius only",
+            )?;
+            v3(c, "center")?;
+            if !(r > 0.0 && r.is_finite()) {
+                return Err(format!("radius must be positive, got {r}"));
+            }
+        }
+        ObstacleShape::Box => {
+            let (Some(lo), Some(hi)) = (&o.min, &o.max) else {
+                return Err("a box needs min and max".into());
+            };
+            has(
+                o.center.is_some() || o.radius.is_some() || o.file.is_some(),
+                "a box takes min and max only",
+            )?;
+            let axes = if lo.len() == 3 && hi.len() == 3 { 3 } else { 2 };
+            let (lo, hi) = (v3(lo, "min")?, v3(hi, "max")?);
+            if let Some(a) = (0..axes).find(|&a| hi[a] <= lo[a]) {
+                return Err(format!(
+                    "box size along {} must be positive, got {}",
+                    ["x", "y", "z"][a],
+                    hi[a] - lo[a]
+                ));
+            }
+        }
+        ObstacleShape::Mesh => {
+            if o.file.as_deref().is_none_or(str::is_empty) {
+                return Err("a mesh needs file".into());
+            }
+            has(
+                o.center.is_some() || o.radius.is_some() || o.min.is_some() || o.max.is_some(),
+                "a mesh takes file (and a transform) only",
+            )?;
+        }
+    }
+    v3(&o.rotation_deg, "rotation_deg")?;
+    v3(&o.translation, "translation")?;
+    for (k, key) in o.path.iter().enumerate() {
+        if !key.t.is_finite() {
+            return Err(format!("path[{k}].t is not finite"));
+        }
+        if k > 0 && key.t <= o.path[k - 1].t {
+            return Err(format!("path[{k}].t must increase, got {}", key.t));
+        }
+        v3(&key.translation, &format!("path[{k}].translation"))?;
+    }
+    Ok(())
+}
+
+/// An obstacle ready for queries: its shape in its own frame, the base pose and the path.
+#[derive(Clone, Debug)]
+pub struct SceneObstacle {
+    pub shape: Shape,
+    pub pose: Transform,
+    /// (t, translation) keys; empty = static.
+    pub path: Vec<(Real, V3)>,
+    /// FNV-1a of the mesh file bytes (0 for analytic shapes), for checkpoint fingerprints.
+    pub file_hash: u64,
+}
+
+impl SceneObstacle {
+    /// Whether the obstacle moves.
+    pub fn is_static(&self) -> bool {
+        self.path.is_empty()
+    }
+
+    /// The path translation at time t (linear between keys, clamped at the ends).
+    pub fn offset_at(&self, t: Real) -> V3 {
+        let p = &self.path;
+        match p.len() {
+            0 => V3::ZERO,
+            _ if t <= p[0].0 => p[0].1,
+            n if t >= p[n - 1].0 => p[n - 1].1,
+            _ => {
+                let k = p.iter().position(|q| q.0 > t).unwrap_or(1).max(1);
+                let (t0, a) = p[k - 1];
+                let (t1, b) = p[k];
+                let s = (t - t0) / (t1 - t0);
+                a + (b - a) * s
+            }
+        }
+    }
+
+    /// The placed shape at time t.
+    pub fn at(&self, t: Real) -> PlacedShape {
+        let off = self.offset_at(t);
+        let pose = Transform {
+            rotation: self.pose.rotation,
+            translation: self.pose.translation + off,
+        };
+        PlacedShape::new(self.shape.clone(), pose)
+    }
+}
+
+/// FNV-1a of bytes.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h = (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// Builds the obstacles; meshes are read relative to `base` (the scene file's folder). An
+/// unreadable mesh is an error naming the file; an open mesh adds a warning to `warnings`.
+pub fn load_obstacles(
+    scene: &Scene,
+    base: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<SceneObstacle>, String> {
+    let mut out = Vec::new();
+    for (k, o) in scene.obstacles.iter().enumerate() {
+        let e = |m: String| format!("obstacles[{k}]: {m}");
+        let vec = |v: &Option<Vec<Real>>, w: &str| v3(v.as_deref().unwrap_or(&[]), w).map_err(e);
+        let mut file_hash = 0;
+        let shape = match o.kind {
+            ObstacleShape::Sphere => {
+                Shape::sphere(vec(&o.center, "center")?, o.radius.unwrap_or(0.0)).map_err(e)?
+            }
+            ObstacleShape::Box => {
+                let (mut lo, mut hi) = (vec(&o.min, "min")?, vec(&o.max, "max")?);
+                let flat = o.min.as_ref().is_some_and(|v| v.len() == 2)
+                    || o.max.as_ref().is_some_and(|v| v.len() == 2);
+                if scene.dimension == 2 || flat {
+                    // A 2D box: a slab through every z.
+                    lo.0[2] = -1e6;
+                    hi.0[2] = 1e6;
+                }
+                Shape::cuboid(lo, hi).map_err(e)?
+            }
+            ObstacleShape::Mesh => {
+                let rel = o.file.clone().unwrap_or_default();
+                let path: PathBuf = base.join(&rel);
+                let bytes = std::fs::read(&path)
+                    .map_err(|err| e(format!("{}: cannot read mesh: {err}", path.display())))?;
+                file_hash = fnv1a(&bytes);
+                let m = crate::io::mesh::read_mesh(&path).map_err(|err| e(err.to_string()))?;
+                if !m.is_closed() {
+                    warnings.push(format!(
+                        "obstacles[{k}]: mesh {} is not closed: inside/outside is only defined near its surface",
+                        path.display()
+                    ));
+                }
+                Shape::Mesh(std::sync::Arc::new(m))
+            }
+        };
+        let rot = v3(&o.rotation_deg, "rotation_deg").map_err(e)?;
+        let tr = v3(&o.translation, "translation").map_err(e)?;
+        let d2r = std::f64::consts::PI / 180.0;
+        let pose =
+            Transform::from_euler_xyz([rot[0] * d2r, rot[1] * d2r, rot[2] * d2r], tr).map_err(e)?;
+        let path = o
+            .path
+            .iter()
+            .map(|q| Ok((q.t, v3(&q.translation, "path translation").map_err(e)?)))
+            .collect::<Result<Vec<_>, String>>()?;
+        out.push(SceneObstacle {
+            shape,
+            pose,
+            path,
+            file_hash,
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_key_is_named_and_malformed_json_gives_line_and_column() {
+        let e = Scene::parse("{\n  \"dimension\": 2,\n  \"bouyancy\": 1\n}", "s.json").unwrap_err();
+        assert!(e.contains("s.json") && e.contains("`bouyancy`"), "{e}");
+        let e = Scene::parse("{\"forces\": {\"wnd\": [0,0,0]}}", "s.json").unwrap_err();
+        assert!(e.contains("`wnd`"), "{e}");
+        let e = Scene::parse("{\n  \"dimension\": 2,\n  \"dt\": ,\n}", "s.json").unwrap_err();
+        assert!(
+            e.contains("malformed JSON") && e.contains("line 3 column"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'));
+    }
+
+    #[test]
+    fn defaults_round_trip_and_are_valid() {
+        let s = Scene::default();
+        assert!(s.problems().is_empty(), "{:?}", s.problems());
+        let text = serde_json::to_string(&s).unwrap();
+        assert_eq!(Scene::parse(&text, "x").unwrap(), s);
+        let shipped = include_str!("../../configs/smoke-plume.json");
+        let plume = Scene::parse(shipped, "smoke-plume.json").unwrap();
+        assert!(plume.problems().is_empty(), "{:?}", plume.problems());
+        let obst = include_str!("../../configs/smoke-2d-obstacle.json");
+        let o = Scene::parse(obst, "smoke-2d-obstacle.json").unwrap();
+        assert!(o.problems().is_empty(), "{:?}", o.problems());
+    }
+
+    #[test]
+    fn negative_size_and_emitter_outside_are_refused() {
+        let s = Scene::parse(
+            r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [-1, 1]}}"#,
+            "s",
+        )
+        .unwrap();
+        let p = s.problems();
+        assert!(p.iter().any(|m| m.contains("domain size along x")), "{p:?}");
+        let s = Scene::parse(
+            r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [1, 1]},
+                "sources": [{"shape": "sphere", "center": [0.95, 0.5], "radius": 0.1, "rate": 10}]}"#,
+            "s",
+        )
+        .unwrap();
+        let p = s.problems();
+        assert!(
+            p.iter()
+                .any(|m| m.contains("sources[0]") && m.contains("outside the domain")),
+            "{p:?}"
+        );
+        let s = Scene::parse(
+            r#"{"sources": [{"shape": "sphere", "center": [0.5, 0.5, 0.5], "radius": -0.1, "rate": 10}],
+                "obstacles": [{"type": "sphere", "center": [0.5, 1, 0.5], "radius": 0}], "dt": 0}"#,
+            "s",
+        )
+        .unwrap();
+        let p = s.problems();
+        assert!(p.iter().any(|m| m.contains("sources[0]: radius")), "{p:?}");
+        assert!(
+            p.iter().any(|m| m.contains("obstacles[0]: radius")),
+            "{p:?}"
+        );
+        assert!(p.iter().any(|m| m.contains("dt must be positive")), "{p:?}");
+        assert!(p.iter().all(|m| !m.contains('\n')));
+    }
+
+    #[test]
+    fn keyframed_path_interpolates_linearly_and_clamps() {
+        let o = SceneObstacle {
+            shape: Shape::sphere(V3::ZERO, 0.1).unwrap(),
+            pose: Transform::IDENTITY,
+            path: vec![(1.0, V3::new(0.0, 0.0, 0.0)), (3.0, V3::new(2.0, 0.0, 0.0))],
+            file_hash: 0,
+        };
+        assert_eq!(o.offset_at(0.0), V3::ZERO);
+        assert_eq!(o.offset_at(2.0), V3::new(1.0, 0.0, 0.0));
+        assert_eq!(o.offset_at(5.0), V3::new(2.0, 0.0, 0.0));
+        assert!((o.at(2.5).sdf(V3::new(1.5, 0.0, 0.0)) + 0.1).abs() < 1e-12);
+    }
+}

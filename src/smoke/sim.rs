@@ -1,0 +1,1230 @@
+//! The smoke time loop, thesis §3.5–3.7, over any [`Model`] (2D or 3D lattice). One
+//! substep, in the order of Table 3.3's columns:
+//!
+//! 1. coverage (§3.6): recompute the active set ([`coverage`]); bases switched off lose
+//!    their coefficients;
+//! 2. emission of new particles ([`super::particles::emit`]);
+//! 3. buoyancy ("buoy."): a [`ForceSample`] f = buoyancy·ŷ + wind (w = 1) at every particle
+//!    plus the source impulses, ⟨b_i, f⟩ by [`Model::rhs`], projected by [`Model::project`]
+//!    warm-started from the previous force coefficients, then c += Δt·f̃;
+//! 4. "stretch" (basis deformation, §3.6.1) and "boundary" (moving-obstacle coupling,
+//!    Eq. 3.29, §3.6.2) are hooks: their columns are timed (0 today) and the coupling's
+//!    coefficients live in [`Sim::c_boundary`], added to c when particles are advected;
+//! 5. transport ("basis adv.", Eqs. 3.21–3.24) and 6. cascade ("energy", Eqs. 3.25–3.27);
+//! 7. particle advection ("particle adv.") in u = Σ (c + c_boundary)_i b_i, removal of
+//!    particles outside the domain, push-out of particles inside obstacles.
+//!
+//! Also here: the measurements reported against the physics, the sampled divergence of the
+//! reconstructed velocity ([`divergence`]) and its kinetic energy spectrum ([`spectrum`]).
+//! Everything is deterministic at any thread count (element-wise parallel loops, sums in
+//! index order).
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::model::{ForceSample, Model, ModelError};
+use super::particles::{advect, emit, obstacles_at, push_out, Emitter, Particles};
+use super::project::GsParams;
+use super::scene::{v3, Scene, SceneObstacle, Strategy};
+use crate::geom::{PlacedShape, V3};
+use crate::io::checkpoint::Checkpoint;
+use crate::math::Real;
+
+/// Seconds per Table 3.3 stage (summed over the substeps of a frame), plus the rest.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct StageTimes {
+    pub coverage: f64,
+    pub emit: f64,
+    pub buoyancy: f64,
+    pub stretch: f64,
+    pub boundary: f64,
+    pub basis_advection: f64,
+    pub energy: f64,
+    pub particle_advection: f64,
+}
+
+/// What a frame did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct FrameStats {
+    pub frame: u64,
+    pub time: Real,
+    pub particles: usize,
+    pub emitted: u64,
+    /// Particles removed for leaving the domain.
+    pub removed: usize,
+    pub active_bases: usize,
+    pub total_bases: usize,
+    /// Gauss–Seidel sweeps summed over the substeps, and the last projection's final
+    /// relative residual.
+    pub gs_sweeps: usize,
+    pub gs_final_residual: Real,
+    /// Projections that stopped at the sweep limit above the tolerance.
+    pub gs_not_converged: usize,
+    /// Mean over substeps of the fraction of particles found inside an obstacle after
+    /// advection (they are pushed out).
+    pub inside_obstacle_fraction: Real,
+    /// Σ |coefficient| that transport moved out of the lattice.
+    pub transport_lost: Real,
+    /// Σ |c| after the frame.
+    pub coefficient_l1: Real,
+    pub times: StageTimes,
+}
+
+/// Failures of a step (a model operation).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("{stage}: {err}")]
+    Model {
+        stage: &'static str,
+        err: ModelError,
+    },
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// The simulation state and its settings.
+pub struct Sim {
+    pub scene: Scene,
+    pub model: Box<dyn Model>,
+    pub obstacles: Vec<SceneObstacle>,
+    pub emitters: Vec<Emitter>,
+    /// Basis coefficients of the fluid.
+    pub c: Vec<Real>,
+    /// Projected force coefficients of the last substep (Gauss–Seidel warm start).
+    pub c_force: Vec<Real>,
+    /// Moving-obstacle coupling coefficients (§3.6.2), added to c for particle advection
+    /// (hook: zero until the coupling is wired).
+    pub c_boundary: Vec<Real>,
+    pub particles: Particles,
+    pub next_id: u64,
+    /// Substeps done.
+    pub substep: u64,
+    /// Frames done.
+    pub frame: u64,
+}
+
+impl Sim {
+    /// A simulation at t = 0 with no particles. The scene must be valid
+    /// ([`Scene::problems`] empty) and the model built from it.
+    pub fn new(
+        scene: &Scene,
+        model: Box<dyn Model>,
+        obstacles: Vec<SceneObstacle>,
+    ) -> Result<Sim, SimError> {
+        if model.dim() != scene.dimension {
+            return Err(SimError::Setup(format!(
+                "the model is {}D but the scene is {}D",
+                model.dim(),
+                scene.dimension
+            )));
+        }
+        let n = model.len();
+        Ok(Sim {
+            emitters: Emitter::from_scene(scene),
+            scene: scene.clone(),
+            model,
+            obstacles,
+            c: vec![0.0; n],
+            c_force: vec![0.0; n],
+            c_boundary: vec![0.0; n],
+            particles: Particles::default(),
+            next_id: 0,
+            substep: 0,
+            frame: 0,
+        })
+    }
+
+    /// Simulated time.
+    pub fn time(&self) -> Real {
+        self.substep as Real * self.scene.substep_dt()
+    }
+
+    /// The placed obstacles at the current time.
+    pub fn obstacles_now(&self) -> Vec<PlacedShape> {
+        obstacles_at(&self.obstacles, self.time())
+    }
+
+    /// Velocity of the fluid plus the obstacle coupling at x.
+    pub fn velocity(&self, x: V3) -> V3 {
+        if self.c_boundary.iter().all(|&b| b == 0.0) {
+            return self.model.velocity(&self.c, x);
+        }
+        let c: Vec<Real> = self
+            .c
+            .iter()
+            .zip(&self.c_boundary)
+            .map(|(a, b)| a + b)
+            .collect();
+        self.model.velocity(&c, x)
+    }
+
+    /// Runs one frame (`substeps` substeps).
+    pub fn step(&mut self) -> Result<FrameStats, SimError> {
+        let mut st = FrameStats::default();
+        let mut inside = 0.0;
+        for _ in 0..self.scene.substeps {
+            inside += self.substep(&mut st)?;
+        }
+        self.frame += 1;
+        st.frame = self.frame;
+        st.time = self.time();
+        st.particles = self.particles.len();
+        st.active_bases = self.model.active().iter().filter(|&&a| a).count();
+        st.total_bases = self.model.len();
+        st.inside_obstacle_fraction = inside / self.scene.substeps as Real;
+        st.coefficient_l1 = self.c.iter().map(|v| v.abs()).sum();
+        Ok(st)
+    }
+
+    /// One substep; returns the fraction of particles found inside an obstacle.
+    pub fn substep(&mut self, st: &mut FrameStats) -> Result<Real, SimError> {
+        let dt = self.scene.substep_dt();
+        let t0 = self.time();
+        let t1 = (self.substep + 1) as Real * dt;
+        let dim = self.scene.dimension;
+        let obstacles = self.obstacles_now();
+
+        // 1. coverage
+        let clock = Instant::now();
+        let active = coverage(
+            self.model.as_ref(),
+            &self.scene,
+            &self.particles.pos,
+            &obstacles,
+        );
+        for (i, &a) in active.iter().enumerate() {
+            if !a {
+                self.c[i] = 0.0;
+                self.c_force[i] = 0.0;
+                self.c_boundary[i] = 0.0;
+            }
+        }
+        self.model
+            .set_active(active)
+            .map_err(|err| SimError::Model {
+                stage: "coverage",
+                err,
+            })?;
+        st.times.coverage += clock.elapsed().as_secs_f64();
+
+        // 2. emission
+        let clock = Instant::now();
+        let first_new = self.particles.len();
+        let counts = emit(
+            &self.emitters,
+            self.scene.seed,
+            t0,
+            t1,
+            &mut self.next_id,
+            &mut self.particles,
+        );
+        st.emitted += counts.iter().sum::<u64>();
+        st.times.emit += clock.elapsed().as_secs_f64();
+
+        // 3. buoyancy (+ wind, + source impulses)
+        let clock = Instant::now();
+        let up = V3::new(0.0, self.scene.forces.buoyancy, 0.0);
+        let wind = v3(&self.scene.forces.wind, "wind").unwrap_or(V3::ZERO);
+        let f = up + wind;
+        let mut samples: Vec<ForceSample> = if f == V3::ZERO {
+            Vec::new()
+        } else {
+            self.particles
+                .pos
+                .iter()
+                .map(|&x| ForceSample { x, f, w: 1.0 })
+                .collect()
+        };
+        let mut at = first_new;
+        for (em, &n) in self.emitters.iter().zip(&counts) {
+            let n = n as usize;
+            if n > 0 && em.velocity != V3::ZERO {
+                let w = em.volume() / n as Real;
+                for &x in &self.particles.pos[at..at + n] {
+                    samples.push(ForceSample {
+                        x,
+                        f: em.velocity / dt,
+                        w,
+                    });
+                }
+            }
+            at += n;
+        }
+        if !samples.is_empty() {
+            let rhs = self.model.rhs(&samples);
+            let gs = GsParams {
+                max_sweeps: self.scene.gauss_seidel.sweeps,
+                tol: self.scene.gauss_seidel.tol,
+                parallel: true,
+            };
+            let rep = self.model.project(&rhs, &mut self.c_force, gs);
+            st.gs_sweeps += rep.sweeps;
+            st.gs_final_residual = rep.residuals.last().copied().unwrap_or(0.0);
+            if rep.stop == super::project::Stop::MaxSweeps {
+                st.gs_not_converged += 1;
+            }
+            for (c, f) in self.c.iter_mut().zip(&self.c_force) {
+                *c += dt * f;
+            }
+        }
+        st.times.buoyancy += clock.elapsed().as_secs_f64();
+
+        // 4. stretch and boundary coupling: hooks (wired by the model owner).
+        st.times.stretch += 0.0;
+        st.times.boundary += 0.0;
+
+        // 5. transport
+        let clock = Instant::now();
+        let (c, rep) = self
+            .model
+            .transport(&self.c, dt)
+            .map_err(|err| SimError::Model {
+                stage: "transport",
+                err,
+            })?;
+        st.transport_lost += rep.moved.lost;
+        self.c = c;
+        st.times.basis_advection += clock.elapsed().as_secs_f64();
+
+        // 6. cascade
+        let clock = Instant::now();
+        self.c = self.model.cascade(&self.c).map_err(|err| SimError::Model {
+            stage: "cascade",
+            err,
+        })?;
+        st.times.energy += clock.elapsed().as_secs_f64();
+
+        // 7. particle advection
+        let clock = Instant::now();
+        let method = self.scene.advection.method;
+        {
+            let coupled: Vec<Real>;
+            let c: &[Real] = if self.c_boundary.iter().all(|&b| b == 0.0) {
+                &self.c
+            } else {
+                coupled = self
+                    .c
+                    .iter()
+                    .zip(&self.c_boundary)
+                    .map(|(a, b)| a + b)
+                    .collect();
+                &coupled
+            };
+            let model = self.model.as_ref();
+            let u = |x: V3| model.velocity(c, x);
+            advect(&mut self.particles.pos, dt, method, &u);
+        }
+        for a in &mut self.particles.age {
+            *a += dt;
+        }
+        // The emission ages already count the part of this substep after emission.
+        for a in &mut self.particles.age[first_new..] {
+            *a -= dt;
+        }
+        self.substep += 1;
+        let keep: Vec<bool> = self
+            .particles
+            .pos
+            .iter()
+            .map(|&x| self.scene.contains(x))
+            .collect();
+        let before = self.particles.len();
+        self.particles.retain(&keep);
+        st.removed += before - self.particles.len();
+        let obstacles_t1 = self.obstacles_now();
+        let inside = push_out(&mut self.particles.pos, &obstacles_t1, dim);
+        st.times.particle_advection += clock.elapsed().as_secs_f64();
+        Ok(if self.particles.is_empty() {
+            0.0
+        } else {
+            inside as Real / self.particles.len() as Real
+        })
+    }
+
+    /// The state as a checkpoint (bit-exact floats).
+    pub fn to_checkpoint(&self) -> Checkpoint {
+        let mut ck = Checkpoint::default();
+        ck.floats.insert("c".into(), self.c.clone());
+        ck.floats.insert("c_force".into(), self.c_force.clone());
+        ck.floats
+            .insert("c_boundary".into(), self.c_boundary.clone());
+        ck.floats.insert(
+            "pos".into(),
+            self.particles.pos.iter().flat_map(|p| p.0).collect(),
+        );
+        ck.floats.insert("age".into(), self.particles.age.clone());
+        ck.ints.insert("id".into(), self.particles.id.clone());
+        ck.ints.insert(
+            "active".into(),
+            self.model.active().iter().map(|&a| a as u64).collect(),
+        );
+        ck.ints.insert(
+            "counters".into(),
+            vec![self.next_id, self.substep, self.frame],
+        );
+        ck
+    }
+
+    /// Restores a state written by [`Sim::to_checkpoint`] for the same scene and model.
+    pub fn restore(&mut self, ck: &Checkpoint) -> Result<(), SimError> {
+        let e = SimError::Checkpoint;
+        let n = self.model.len();
+        let get = |name: &str, len: Option<usize>| -> Result<Vec<Real>, SimError> {
+            let v = ck.f64s(name).map_err(e)?;
+            if len.is_some_and(|l| l != v.len()) {
+                return Err(e(format!("{name} has {} values, the model {}", v.len(), n)));
+            }
+            Ok(v.to_vec())
+        };
+        let c = get("c", Some(n))?;
+        let cf = get("c_force", Some(n))?;
+        let cb = get("c_boundary", Some(n))?;
+        let pos = get("pos", None)?;
+        let age = get("age", None)?;
+        let id = ck.u64s("id").map_err(e)?.to_vec();
+        let active: Vec<bool> = ck
+            .u64s("active")
+            .map_err(e)?
+            .iter()
+            .map(|&a| a != 0)
+            .collect();
+        let counters = ck.u64s("counters").map_err(e)?;
+        if pos.len() != 3 * age.len()
+            || id.len() != age.len()
+            || counters.len() != 3
+            || active.len() != n
+        {
+            return Err(e("inconsistent particle arrays".into()));
+        }
+        self.model
+            .set_active(active)
+            .map_err(|err| SimError::Model {
+                stage: "restore",
+                err,
+            })?;
+        self.c = c;
+        self.c_force = cf;
+        self.c_boundary = cb;
+        self.particles = Particles {
+            pos: pos
+                .chunks_exact(3)
+                .map(|p| V3::new(p[0], p[1], p[2]))
+                .collect(),
+            id,
+            age,
+        };
+        self.next_id = counters[0];
+        self.substep = counters[1];
+        self.frame = counters[2];
+        Ok(())
+    }
+}
+
+/// Distance from x to the nearest domain wall (first `dim` axes; positive inside).
+fn wall_distance(scene: &Scene, x: V3) -> Real {
+    let (lo, hi) = scene.bounds();
+    (0..scene.dimension)
+        .map(|a| (x[a] - lo[a]).min(hi[a] - x[a]))
+        .fold(Real::INFINITY, Real::min)
+}
+
+/// Whether layer l is finer than the coarsest layer.
+fn is_finer(model: &dyn Model, l: usize) -> bool {
+    let max = |k: [u32; 3]| *k.iter().max().unwrap_or(&1);
+    max(model.layer_k(l)) > max(model.layer_k(0))
+}
+
+/// The active set of a coverage strategy (§3.6, Fig. 3.11):
+/// * `regular`: every basis;
+/// * `boundaries`: the coarsest layer everywhere, finer layers only where the basis centre
+///   is within `boundary_distance` of a domain wall or an obstacle surface (|SDF|);
+/// * `particles`: bases whose support, dilated by `particle_margin` on every side, contains
+///   a particle (none when there are no particles);
+/// * `view`: the coarsest layer everywhere, finer layer l only where the centre is within
+///   `view_distance[l − 1]` (last entry repeated) of the camera.
+pub fn coverage(
+    model: &dyn Model,
+    scene: &Scene,
+    particles: &[V3],
+    obstacles: &[PlacedShape],
+) -> Vec<bool> {
+    let n = model.len();
+    let cov = &scene.coverage;
+    let dim = scene.dimension;
+    match cov.strategy {
+        Strategy::Regular => vec![true; n],
+        Strategy::Boundaries => (0..n)
+            .into_par_iter()
+            .map(|i| {
+                if !is_finer(model, model.layer_of(i)) {
+                    return true;
+                }
+                let x = model.centre(i);
+                let mut d = wall_distance(scene, x);
+                for o in obstacles {
+                    d = d.min(o.sdf(x).abs());
+                }
+                d <= cov.boundary_distance
+            })
+            .collect(),
+        Strategy::View => {
+            let cam = v3(&cov.camera, "camera").unwrap_or(V3::ZERO);
+            (0..n)
+                .into_par_iter()
+                .map(|i| {
+                    let l = model.layer_of(i);
+                    if !is_finer(model, l) || cov.view_distance.is_empty() {
+                        return true;
+                    }
+                    let k = (l.max(1) - 1).min(cov.view_distance.len() - 1);
+                    let mut d = model.centre(i) - cam;
+                    if dim == 2 {
+                        d.0[2] = 0.0;
+                    }
+                    d.norm() <= cov.view_distance[k]
+                })
+                .collect()
+        }
+        Strategy::Particles => {
+            if particles.is_empty() {
+                return vec![false; n];
+            }
+            let grid = CellGrid::new(particles, model, cov.particle_margin, dim);
+            (0..n)
+                .into_par_iter()
+                .map(|i| {
+                    let h = model.support_half(i) + V3::new(1.0, 1.0, 1.0) * cov.particle_margin;
+                    grid.any_in_box(model.centre(i), h, dim)
+                })
+                .collect()
+        }
+    }
+}
+
+/// Particles binned into cubic cells (CSR), for box queries.
+struct CellGrid<'a> {
+    pts: &'a [V3],
+    lo: V3,
+    h: Real,
+    dims: [usize; 3],
+    start: Vec<usize>,
+    idx: Vec<usize>,
+}
+
+impl<'a> CellGrid<'a> {
+    fn new(pts: &'a [V3], model: &dyn Model, margin: Real, dim: usize) -> CellGrid<'a> {
+        let mut lo = pts[0];
+        let mut hi = pts[0];
+        for &p in pts {
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        // Cell = the smallest dilated support half-extent, enlarged to cap the cell count.
+        let mut h = Real::INFINITY;
+        for i in 0..model.len() {
+            let s = model.support_half(i);
+            for a in 0..dim {
+                h = h.min(s[a] + margin);
+            }
+        }
+        if !(h.is_finite() && h > 0.0) {
+            h = 1.0;
+        }
+        let ext = hi - lo;
+        let cells = |h: Real| -> Vec<usize> {
+            (0..3)
+                .map(|a| {
+                    if a < dim {
+                        (ext[a] / h) as usize + 1
+                    } else {
+                        1
+                    }
+                })
+                .collect()
+        };
+        while cells(h).iter().product::<usize>() > 1 << 22 {
+            h *= 2.0;
+        }
+        let c = cells(h);
+        let dims = [c[0], c[1], c[2]];
+        let cell_of = |p: V3| -> usize {
+            let mut k = [0usize; 3];
+            for a in 0..dim {
+                k[a] = (((p[a] - lo[a]) / h) as usize).min(dims[a] - 1);
+            }
+            (k[2] * dims[1] + k[1]) * dims[0] + k[0]
+        };
+        let ncell = dims[0] * dims[1] * dims[2];
+        let mut count = vec![0usize; ncell + 1];
+        let cell: Vec<usize> = pts.iter().map(|&p| cell_of(p)).collect();
+        for &c in &cell {
+            count[c + 1] += 1;
+        }
+        for k in 0..ncell {
+            count[k + 1] += count[k];
+        }
+        let mut fill = count.clone();
+        let mut idx = vec![0; pts.len()];
+        for (i, &c) in cell.iter().enumerate() {
+            idx[fill[c]] = i;
+            fill[c] += 1;
+        }
+        CellGrid {
+            pts,
+            lo,
+            h,
+            dims,
+            start: count,
+            idx,
+        }
+    }
+
+    /// Whether any point lies in the closed box centre ± half (first `dim` axes).
+    fn any_in_box(&self, c: V3, half: V3, dim: usize) -> bool {
+        let mut r = [(0usize, 0usize); 3];
+        for a in 0..3 {
+            if a >= dim {
+                r[a] = (0, 0);
+                continue;
+            }
+            let lo = ((c[a] - half[a] - self.lo[a]) / self.h).floor();
+            let hi = ((c[a] + half[a] - self.lo[a]) / self.h).floor();
+            if hi < 0.0 || lo > (self.dims[a] - 1) as Real {
+                return false;
+            }
+            r[a] = (lo.max(0.0) as usize, (hi as usize).min(self.dims[a] - 1));
+        }
+        for k in r[2].0..=r[2].1 {
+            for j in r[1].0..=r[1].1 {
+                for i in r[0].0..=r[0].1 {
+                    let cell = (k * self.dims[1] + j) * self.dims[0] + i;
+                    for &p in &self.idx[self.start[cell]..self.start[cell + 1]] {
+                        let x = self.pts[p];
+                        if (0..dim).all(|a| (x[a] - c[a]).abs() <= half[a]) {
+                            return true;
+                        }
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+/// Sample points of a regular grid: `n` per axis on the first `dim` axes over [lo, hi]
+/// (cell centres), z = lo.z... in 2D.
+fn grid_points(lo: V3, hi: V3, n: usize, dim: usize) -> (Vec<V3>, V3) {
+    let h = V3(std::array::from_fn(|a| (hi[a] - lo[a]) / n as Real));
+    let nz = if dim == 3 { n } else { 1 };
+    let mut pts = Vec::with_capacity(n * n * nz);
+    for k in 0..nz {
+        for j in 0..n {
+            for i in 0..n {
+                let z = if dim == 3 {
+                    lo[2] + (k as Real + 0.5) * h[2]
+                } else {
+                    0.0
+                };
+                pts.push(V3::new(
+                    lo[0] + (i as Real + 0.5) * h[0],
+                    lo[1] + (j as Real + 0.5) * h[1],
+                    z,
+                ));
+            }
+        }
+    }
+    (pts, h)
+}
+
+/// The sampled divergence of a velocity field.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Divergence {
+    pub max_abs: Real,
+    pub rms: Real,
+    /// RMS |u| over the same samples.
+    pub u_rms: Real,
+    /// max_abs · L / u_rms with L the smallest box side: ≈ 0 for a divergence-free field.
+    pub relative_max: Real,
+    pub relative_rms: Real,
+}
+
+/// Divergence of `u` by central differences (step `fd`) at the `n`^dim cell centres of the
+/// box [lo, hi].
+pub fn divergence(
+    u: &(dyn Fn(V3) -> V3 + Sync),
+    lo: V3,
+    hi: V3,
+    n: usize,
+    dim: usize,
+    fd: Real,
+) -> Divergence {
+    let (pts, _) = grid_points(lo, hi, n.max(1), dim);
+    let vals: Vec<(Real, Real)> = pts
+        .par_iter()
+        .map(|&x| {
+            let mut d = 0.0;
+            for a in 0..dim {
+                let mut e = V3::ZERO;
+                e.0[a] = fd;
+                d += (u(x + e)[a] - u(x - e)[a]) / (2.0 * fd);
+            }
+            (d, u(x).norm2())
+        })
+        .collect();
+    let m = vals.len().max(1) as Real;
+    let max_abs = vals.iter().map(|v| v.0.abs()).fold(0.0, Real::max);
+    let rms = (vals.iter().map(|v| v.0 * v.0).sum::<Real>() / m).sqrt();
+    let u_rms = (vals.iter().map(|v| v.1).sum::<Real>() / m).sqrt();
+    let l = (0..dim)
+        .map(|a| hi[a] - lo[a])
+        .fold(Real::INFINITY, Real::min);
+    let scale = if u_rms > 0.0 { l / u_rms } else { 0.0 };
+    Divergence {
+        max_abs,
+        rms,
+        u_rms,
+        relative_max: max_abs * scale,
+        relative_rms: rms * scale,
+    }
+}
+
+/// A shell-averaged kinetic energy spectrum.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Spectrum {
+    /// Wavenumber of each shell, radians per scene unit (shell s: |k| ≈ s·2π/L_max).
+    pub k: Vec<Real>,
+    /// Energy per shell: Σ ½|û(k)|² / N² over the modes of the shell.
+    pub e: Vec<Real>,
+    /// Least-squares slope of log E against log k over the shells with E > 1e-12·max E (compare
+    /// with −5/3); 0 with fewer than two shells.
+    pub slope: Real,
+}
+
+/// The kinetic energy spectrum of `u` sampled on `n`^dim cell centres of [lo, hi] (FFT per
+/// axis, the box taken as periodic), shells 1..=n/2.
+pub fn spectrum(u: &(dyn Fn(V3) -> V3 + Sync), lo: V3, hi: V3, n: usize, dim: usize) -> Spectrum {
+    use rustfft::num_complex::Complex;
+    let n = n.max(2);
+    let (pts, _) = grid_points(lo, hi, n, dim);
+    let vel: Vec<V3> = pts.par_iter().map(|&x| u(x)).collect();
+    let nz = if dim == 3 { n } else { 1 };
+    let total = n * n * nz;
+    let mut planner = rustfft::FftPlanner::<Real>::new();
+    let fft = planner.plan_fft_forward(n);
+    let lmax = (0..dim).map(|a| hi[a] - lo[a]).fold(0.0, Real::max);
+    let nshell = n / 2;
+    let mut e = vec![0.0; nshell + 1];
+    for comp in 0..dim {
+        let mut data: Vec<Complex<Real>> = vel.iter().map(|v| Complex::new(v[comp], 0.0)).collect();
+        // Along x (contiguous rows).
+        for row in data.chunks_exact_mut(n) {
+            fft.process(row);
+        }
+        // Along y and z by gathering lines.
+        let strides: Vec<(usize, usize)> = if dim == 3 {
+            vec![(n, 1), (n * n, 2)]
+        } else {
+            vec![(n, 1)]
+        };
+        for &(stride, _) in &strides {
+            let mut line = vec![Complex::new(0.0, 0.0); n];
+            for base in 0..total {
+                // Line starts: indices whose coordinate along this axis is 0.
+                if (base / stride) % n != 0 {
+                    continue;
+                }
+                for (t, l) in line.iter_mut().enumerate() {
+                    *l = data[base + t * stride];
+                }
+                fft.process(&mut line);
+                for (t, l) in line.iter().enumerate() {
+                    data[base + t * stride] = *l;
+                }
+            }
+        }
+        let freq = |m: usize| {
+            if m <= n / 2 {
+                m as Real
+            } else {
+                m as Real - n as Real
+            }
+        };
+        for (idx, v) in data.iter().enumerate() {
+            let (i, j, k) = (idx % n, (idx / n) % n, idx / (n * n));
+            let mut kk = 0.0;
+            let ms = [freq(i), freq(j), freq(k)];
+            for a in 0..dim {
+                let f = ms[a] / (hi[a] - lo[a]) * lmax;
+                kk += f * f;
+            }
+            let s = kk.sqrt().round() as usize;
+            if (1..=nshell).contains(&s) {
+                e[s] += 0.5 * v.norm_sqr() / (total as Real * total as Real);
+            }
+        }
+    }
+    let dk = 2.0 * std::f64::consts::PI / lmax;
+    let k: Vec<Real> = (1..=nshell).map(|s| s as Real * dk).collect();
+    let e: Vec<Real> = e[1..].to_vec();
+    let (mut sx, mut sy, mut sxx, mut sxy, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    // Shells below 1e-12 of the peak are round-off, not signal.
+    let floor = e.iter().copied().fold(0.0, Real::max) * 1e-12;
+    for (kv, ev) in k.iter().zip(&e) {
+        if *ev > floor {
+            let (x, y) = (kv.ln(), ev.ln());
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+            m += 1.0;
+        }
+    }
+    let den = m * sxx - sx * sx;
+    let slope = if m >= 2.0 && den.abs() > 0.0 {
+        (m * sxy - sx * sy) / den
+    } else {
+        0.0
+    };
+    Spectrum { k, e, slope }
+}
+
+/// A test-only model: compactly supported divergence-free "bases" u_i = curl(ψ_i ẑ) with
+/// ψ_i(x) = Π_a (1 − s_a²)² (s = (x − centre)/half), on power-of-two layers tiled at φ/k,
+/// plus an optional solid rotation. Projection is the identity (c = rhs), transport and
+/// cascade are the identity and a 1 % decay.
+#[cfg(test)]
+pub mod mock {
+    use super::*;
+    use crate::smoke::model::{TransportReport, Warp};
+    use crate::smoke::project::{GsReport, Stop};
+    use std::sync::Arc;
+
+    pub struct Mock {
+        pub dim: usize,
+        pub centres: Vec<V3>,
+        pub half: Vec<Real>,
+        pub layer: Vec<usize>,
+        pub ks: Vec<u32>,
+        pub active: Vec<bool>,
+        /// Solid rotation (centre, ω) added to the velocity.
+        pub rotation: Option<(V3, Real)>,
+    }
+
+    impl Mock {
+        /// Layers k = 1, 2, …, 2^(levels−1) over [lo, hi] with spacing φ/k, supports 1/k,
+        /// only supports inside the box.
+        pub fn lattice(dim: usize, lo: V3, hi: V3, levels: u32, phi: Real) -> Mock {
+            let mut m = Mock {
+                dim,
+                centres: Vec::new(),
+                half: Vec::new(),
+                layer: Vec::new(),
+                ks: Vec::new(),
+                active: Vec::new(),
+                rotation: None,
+            };
+            for l in 0..levels as usize {
+                let k = 1u32 << l;
+                let half = 0.5 / k as Real;
+                let sp = phi / k as Real;
+                m.ks.push(k);
+                let count = |a: usize| ((hi[a] - lo[a] - 2.0 * half) / sp + 1e-9).floor() as i64;
+                let (nx, ny) = (count(0), count(1));
+                let nz = if dim == 3 { count(2) } else { 0 };
+                for kz in 0..=nz {
+                    for j in 0..=ny {
+                        for i in 0..=nx {
+                            let z = if dim == 3 {
+                                lo[2] + half + kz as Real * sp
+                            } else {
+                                0.0
+                            };
+                            m.centres.push(V3::new(
+                                lo[0] + half + i as Real * sp,
+                                lo[1] + half + j as Real * sp,
+                                z,
+                            ));
+                            m.half.push(half);
+                            m.layer.push(l);
+                        }
+                    }
+                }
+            }
+            m.active = vec![true; m.centres.len()];
+            m
+        }
+
+        pub fn basis(&self, i: usize, x: V3) -> V3 {
+            let h = self.half[i];
+            let s = (x - self.centres[i]) / h;
+            let axes = if self.dim == 3 { 3 } else { 2 };
+            if (0..axes).any(|a| s[a].abs() >= 1.0) {
+                return V3::ZERO;
+            }
+            let g = |t: Real| (1.0 - t * t).powi(2);
+            let dg = |t: Real| -4.0 * t * (1.0 - t * t) / h;
+            let gz = if self.dim == 3 { g(s[2]) } else { 1.0 };
+            // u = (∂ψ/∂y, −∂ψ/∂x, 0)
+            V3::new(g(s[0]) * dg(s[1]) * gz, -dg(s[0]) * g(s[1]) * gz, 0.0)
+        }
+    }
+
+    impl Model for Mock {
+        fn dim(&self) -> usize {
+            self.dim
+        }
+        fn len(&self) -> usize {
+            self.centres.len()
+        }
+        fn layers(&self) -> usize {
+            self.ks.len()
+        }
+        fn layer_k(&self, l: usize) -> [u32; 3] {
+            let k = self.ks[l];
+            [k, k, if self.dim == 3 { k } else { 0 }]
+        }
+        fn layer_of(&self, i: usize) -> usize {
+            self.layer[i]
+        }
+        fn centre(&self, i: usize) -> V3 {
+            self.centres[i]
+        }
+        fn support_half(&self, i: usize) -> V3 {
+            let h = self.half[i];
+            V3::new(h, h, if self.dim == 3 { h } else { 0.0 })
+        }
+        fn active(&self) -> &[bool] {
+            &self.active
+        }
+        fn set_active(&mut self, active: Vec<bool>) -> Result<(), ModelError> {
+            if active.len() != self.len() {
+                return Err(ModelError("active length".into()));
+            }
+            self.active = active;
+            Ok(())
+        }
+        fn set_warp(&mut self, _: usize, _: Option<Arc<dyn Warp>>) {}
+        fn velocity(&self, c: &[Real], x: V3) -> V3 {
+            let mut u = V3::ZERO;
+            for i in 0..self.len() {
+                if self.active[i] && c[i] != 0.0 {
+                    u += self.basis(i, x) * c[i];
+                }
+            }
+            if let Some((o, w)) = self.rotation {
+                u += V3::new(-(x[1] - o[1]), x[0] - o[0], 0.0) * w;
+            }
+            u
+        }
+        fn rhs(&self, samples: &[ForceSample]) -> Vec<Real> {
+            (0..self.len())
+                .into_par_iter()
+                .map(|i| {
+                    if !self.active[i] {
+                        return 0.0;
+                    }
+                    samples
+                        .iter()
+                        .map(|s| s.w * self.basis(i, s.x).dot(s.f))
+                        .sum()
+                })
+                .collect()
+        }
+        fn project(&self, rhs: &[Real], c: &mut [Real], _gs: GsParams) -> GsReport {
+            c.copy_from_slice(rhs);
+            GsReport {
+                residuals: vec![1.0, 0.0],
+                sweeps: 1,
+                stop: Stop::Converged,
+            }
+        }
+        fn transport(
+            &self,
+            c: &[Real],
+            _dt: Real,
+        ) -> Result<(Vec<Real>, TransportReport), ModelError> {
+            Ok((c.to_vec(), TransportReport::default()))
+        }
+        fn cascade(&self, c: &[Real]) -> Result<Vec<Real>, ModelError> {
+            Ok(c.iter()
+                .zip(&self.active)
+                .map(|(v, &a)| if a { v * 0.99 } else { 0.0 })
+                .collect())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mock::Mock;
+    use super::*;
+    use crate::geom::{Shape, Transform};
+
+    /// A 2D test scene; `extra` (a JSON object, may be empty) replaces top-level keys.
+    fn scene_2d(extra: &str) -> Scene {
+        let mut v: serde_json::Value = serde_json::from_str(
+            r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [2, 2]}, "dt": 0.05, "substeps": 2,
+                 "layers": {"levels": 2}, "coverage": {"strategy": "regular"}, "forces": {"buoyancy": 0.01},
+                 "sources": [{"shape": "sphere", "center": [1, 0.4], "radius": 0.15, "rate": 400}]}"#,
+        )
+        .unwrap();
+        if !extra.is_empty() {
+            let e: serde_json::Value = serde_json::from_str(extra).unwrap();
+            for (k, x) in e.as_object().unwrap() {
+                v[k] = x.clone();
+            }
+        }
+        let s = Scene::parse(&v.to_string(), "test").unwrap();
+        assert!(s.problems().is_empty(), "{:?}", s.problems());
+        s
+    }
+
+    fn mock_for(s: &Scene) -> Box<dyn Model> {
+        let (lo, hi) = s.bounds();
+        Box::new(Mock::lattice(s.dimension, lo, hi, s.layers.levels, s.phi))
+    }
+
+    fn run(s: &Scene, frames: usize) -> Sim {
+        let mut sim = Sim::new(s, mock_for(s), Vec::new()).unwrap();
+        for _ in 0..frames {
+            sim.step().unwrap();
+        }
+        sim
+    }
+
+    fn bits(sim: &Sim) -> (Vec<u64>, Vec<u64>, Vec<u64>) {
+        (
+            sim.c.iter().map(|v| v.to_bits()).collect(),
+            sim.particles
+                .pos
+                .iter()
+                .flat_map(|p| p.0)
+                .map(|v| v.to_bits())
+                .collect(),
+            sim.particles.id.clone(),
+        )
+    }
+
+    #[test]
+    fn buoyancy_lifts_the_plume_and_the_emitter_rate_is_kept() {
+        let s = scene_2d("");
+        let mut sim = Sim::new(&s, mock_for(&s), Vec::new()).unwrap();
+        let mut emitted = 0;
+        for _ in 0..6 {
+            emitted += sim.step().unwrap().emitted;
+        }
+        // 400/s over 6 frames of 0.05 s.
+        assert_eq!(emitted, 120);
+        assert!(sim.c.iter().any(|&c| c != 0.0));
+        let u: Real = sim.particles.pos.iter().map(|&x| sim.velocity(x)[1]).sum();
+        assert!(u > 0.0, "mean upward velocity at the particles {u}");
+    }
+
+    #[test]
+    fn checkpoint_then_resume_is_bitwise_identical() {
+        let s = scene_2d("");
+        let full = run(&s, 8);
+        let half = run(&s, 3);
+        let bytes = half.to_checkpoint().to_bytes();
+        let mut resumed = Sim::new(&s, mock_for(&s), Vec::new()).unwrap();
+        resumed
+            .restore(&Checkpoint::from_bytes(&bytes).unwrap())
+            .unwrap();
+        for _ in 3..8 {
+            resumed.step().unwrap();
+        }
+        assert_eq!(bits(&full), bits(&resumed));
+        assert_eq!(full.particles.age, resumed.particles.age);
+    }
+
+    #[test]
+    fn one_and_two_threads_give_the_same_bits() {
+        let s = scene_2d(r#"{"coverage": {"strategy": "particles"}}"#);
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let a = one.install(|| bits(&run(&s, 6)));
+        let b = two.install(|| bits(&run(&s, 6)));
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn particles_entering_a_static_sphere_are_pushed_out() {
+        let s = scene_2d(
+            r#"{"forces": {"buoyancy": 0}, "obstacles": [{"type": "sphere", "center": [1.0, 1.0], "radius": 0.3}]}"#,
+        );
+        let (lo, hi) = s.bounds();
+        let mut m = Mock::lattice(2, lo, hi, 1, 0.5);
+        // Flow straight up through the sphere: a rotation about a far centre.
+        m.rotation = Some((V3::new(-20.0, 0.4, 0.0), 0.05));
+        let mut scene = s.clone();
+        scene.sources[0].rate = 0.0;
+        let obst =
+            super::super::scene::load_obstacles(&scene, std::path::Path::new("."), &mut Vec::new())
+                .unwrap();
+        let mut sim = Sim::new(&scene, Box::new(m), obst).unwrap();
+        sim.particles = Particles {
+            pos: vec![V3::new(1.0, 0.6, 0.0), V3::new(1.05, 0.65, 0.0)],
+            id: vec![0, 1],
+            age: vec![0.0, 0.0],
+        };
+        sim.next_id = 2;
+        let sphere = PlacedShape::new(
+            Shape::sphere(V3::new(1.0, 1.0, 0.0), 0.3).unwrap(),
+            Transform::IDENTITY,
+        );
+        let mut seen_inside = 0.0;
+        for _ in 0..10 {
+            let st = sim.step().unwrap();
+            seen_inside += st.inside_obstacle_fraction;
+            for &x in &sim.particles.pos {
+                assert!(
+                    sphere.sdf(x) >= -1e-12,
+                    "particle {x:?} inside at frame end"
+                );
+            }
+        }
+        assert!(
+            seen_inside > 0.0,
+            "the test flow must carry particles into the sphere"
+        );
+        assert_eq!(sim.particles.len(), 2);
+    }
+
+    #[test]
+    fn coverage_strategies_select_the_expected_bases() {
+        let base = r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [2, 2]}, "layers": {"levels": 2}, "phi": 0.5"#;
+        let mk = |cov: &str| Scene::parse(&format!("{base}, \"coverage\": {cov}}}"), "s").unwrap();
+        let s = mk(r#"{"strategy": "regular"}"#);
+        let (lo, hi) = s.bounds();
+        let m = Mock::lattice(2, lo, hi, 2, 0.5);
+        // Layer 0: centres 0.5, 1, 1.5 → 3×3; layer 1: 0.25…1.75 step 0.25 → 7×7.
+        assert_eq!(m.len(), 9 + 49);
+        assert!(coverage(&m, &s, &[], &[]).iter().all(|&a| a));
+
+        let s = mk(r#"{"strategy": "boundaries", "boundary_distance": 0.3}"#);
+        let a = coverage(&m, &s, &[], &[]);
+        for i in 0..m.len() {
+            let c = m.centre(i);
+            let d = c[0].min(c[1]).min(2.0 - c[0]).min(2.0 - c[1]);
+            assert_eq!(a[i], m.layer[i] == 0 || d <= 0.3, "basis {i} at {c:?}");
+        }
+        // Only the outer ring of layer 1 (24 of 49) is on.
+        assert_eq!(a.iter().filter(|&&x| x).count(), 9 + 24);
+        // An obstacle adds the fine bases around it.
+        let ob = PlacedShape::new(
+            Shape::sphere(V3::new(1.0, 1.0, 0.0), 0.2).unwrap(),
+            Transform::IDENTITY,
+        );
+        let b = coverage(&m, &s, &[], &[ob]);
+        let centre_fine = (0..m.len())
+            .find(|&i| m.layer[i] == 1 && m.centre(i) == V3::new(1.0, 1.0, 0.0))
+            .unwrap();
+        assert!(!a[centre_fine] && b[centre_fine]);
+
+        let s = mk(r#"{"strategy": "particles", "particle_margin": 0.0}"#);
+        let p = [V3::new(0.3, 0.3, 0.0)];
+        let a = coverage(&m, &s, &p, &[]);
+        for i in 0..m.len() {
+            let c = m.centre(i);
+            let h = m.half[i];
+            let want = (p[0][0] - c[0]).abs() <= h && (p[0][1] - c[1]).abs() <= h;
+            assert_eq!(a[i], want, "basis {i} at {c:?}");
+        }
+        // Layer 0 supports are [c−0.5, c+0.5]: only the one at 0.5 contains 0.3 per axis;
+        // layer 1 (half 0.25): centres 0.25 and 0.5 per axis.
+        assert_eq!(a.iter().filter(|&&x| x).count(), 1 + 4);
+        let s = mk(r#"{"strategy": "particles", "particle_margin": 0.3}"#);
+        assert_eq!(
+            coverage(&m, &s, &p, &[]).iter().filter(|&&x| x).count(),
+            4 + 9
+        );
+
+        let s = mk(r#"{"strategy": "view", "camera": [0, 0, 0], "view_distance": [0.8]}"#);
+        let a = coverage(&m, &s, &[], &[]);
+        for i in 0..m.len() {
+            let c = m.centre(i);
+            assert_eq!(a[i], m.layer[i] == 0 || c.norm() <= 0.8, "basis {i}");
+        }
+        assert_eq!(a.iter().filter(|&&x| x).count(), 9 + 6);
+    }
+
+    #[test]
+    fn coverage_switch_off_zeroes_coefficients() {
+        let s = scene_2d(r#"{"coverage": {"strategy": "particles"}, "forces": {"buoyancy": 2}}"#);
+        let mut sim = run(&s, 4);
+        let active = sim.model.active().to_vec();
+        assert!(active.iter().any(|&a| !a) && active.iter().any(|&a| a));
+        for (i, &a) in active.iter().enumerate() {
+            if !a {
+                assert_eq!(sim.c[i], 0.0);
+            }
+        }
+        sim.particles = Particles::default();
+        sim.emitters.clear();
+        sim.step().unwrap();
+        assert!(sim.c.iter().all(|&c| c == 0.0));
+    }
+
+    #[test]
+    fn divergence_is_zero_for_the_mock_bases_and_one_for_x() {
+        let s = scene_2d("");
+        let (lo, hi) = s.bounds();
+        let m = Mock::lattice(2, lo, hi, 2, 0.5);
+        let c: Vec<Real> = (0..m.len()).map(|i| ((i * 7 % 5) as Real) - 2.0).collect();
+        let u = |x: V3| m.velocity(&c, x);
+        let d = divergence(&u, lo, hi, 40, 2, 1e-5);
+        assert!(d.u_rms > 1.0);
+        assert!(d.relative_max < 1e-6, "{d:?}");
+        let ux = |x: V3| V3::new(x[0], 0.0, 0.0);
+        let d = divergence(&ux, V3::ZERO, V3::new(1.0, 1.0, 1.0), 10, 3, 1e-3);
+        assert!(
+            (d.max_abs - 1.0).abs() < 1e-9 && (d.rms - 1.0).abs() < 1e-9,
+            "{d:?}"
+        );
+    }
+
+    #[test]
+    fn spectrum_of_one_fourier_mode_peaks_at_its_wavenumber() {
+        for dim in [2, 3] {
+            let l = 2.0;
+            let u = |x: V3| {
+                V3::new(
+                    0.0,
+                    (2.0 * std::f64::consts::PI * 3.0 * x[0] / l).sin(),
+                    0.0,
+                )
+            };
+            let sp = spectrum(&u, V3::ZERO, V3::new(l, l, l), 16, dim);
+            let peak = (0..sp.e.len())
+                .max_by(|&a, &b| sp.e[a].total_cmp(&sp.e[b]))
+                .unwrap();
+            assert_eq!(peak + 1, 3, "dim {dim}: {:?}", sp.e);
+            assert!((sp.k[peak] - 2.0 * std::f64::consts::PI * 3.0 / l).abs() < 1e-12);
+            // Parseval: ½⟨u²⟩ = ¼ all in that shell.
+            assert!((sp.e[peak] - 0.25).abs() < 1e-9, "{}", sp.e[peak]);
+            let rest: Real = sp.e.iter().sum::<Real>() - sp.e[peak];
+            assert!(rest < 1e-20);
+        }
+        // A k^-5/3 energy spectrum built from modes fits its slope.
+        let u = |x: V3| {
+            let mut v = 0.0;
+            for m in 1..8 {
+                let a = (m as Real).powf(-5.0 / 6.0);
+                v += a * (2.0 * std::f64::consts::PI * m as Real * x[0]).sin();
+            }
+            V3::new(0.0, v, 0.0)
+        };
+        let sp = spectrum(&u, V3::ZERO, V3::new(1.0, 1.0, 1.0), 16, 2);
+        assert!((sp.slope + 5.0 / 3.0).abs() < 1e-6, "{}", sp.slope);
+    }
+}

@@ -1,0 +1,190 @@
+//! `iterfx smoke` (the simulation driver) end to end: bad scenes are one-line usage errors
+//! (exit 2) naming the file and leave no output; `--print-config` of the embedded default is
+//! `configs/smoke-plume.json`; a valid scene either runs (once a model is wired) or fails
+//! cleanly with the not-wired message.
+
+use crate::util::{assert_one_line_error, bin, run};
+use serde_json::Value;
+use std::fs;
+use std::path::Path;
+
+fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+    let p = dir.join(name);
+    fs::write(&p, text).unwrap();
+    p
+}
+
+/// Runs `smoke --scene FILE --output DIR/out` and checks a one-line exit-2 error naming
+/// `needle` and that nothing was written.
+fn refused(dir: &Path, scene: &Path, needle: &str) {
+    let out = dir.join("out");
+    let r = run(bin()
+        .args(["smoke", "--scene"])
+        .arg(scene)
+        .arg("--output")
+        .arg(&out));
+    assert_one_line_error(&r, 2, needle);
+    assert!(
+        r.stderr.contains(&scene.display().to_string()),
+        "the error names the scene file: {}",
+        r.stderr
+    );
+    assert!(!out.exists(), "no output for a refused scene: {}", r.stderr);
+}
+
+#[test]
+fn bad_scenes_are_one_line_usage_errors_without_outputs() {
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path();
+    let s = write(
+        dir,
+        "unknown.json",
+        "{\n  \"dimension\": 2,\n  \"bouyancy\": 1\n}\n",
+    );
+    refused(dir, &s, "`bouyancy`");
+    let s = write(
+        dir,
+        "nested.json",
+        "{\"coverage\": {\"stratgy\": \"view\"}}",
+    );
+    refused(dir, &s, "`stratgy`");
+    let s = write(
+        dir,
+        "malformed.json",
+        "{\n  \"dimension\": 2,\n  \"dt\": 0.1,,\n}\n",
+    );
+    refused(dir, &s, "line 3 column");
+    let s = write(
+        dir,
+        "negative.json",
+        r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [1, -2]}}"#,
+    );
+    refused(dir, &s, "domain size along y must be positive");
+    let s = write(
+        dir,
+        "outside.json",
+        r#"{"sources": [{"shape": "box", "min": [0.4, 1.9, 0.4], "max": [0.6, 2.1, 0.6], "rate": 100}]}"#,
+    );
+    refused(dir, &s, "sources[0]: emitter bounds");
+    let s = write(dir, "phi.json", r#"{"phi": 0.3, "frames": 0}"#);
+    refused(dir, &s, "phi must be 0.5 or 0.25");
+    let s = write(
+        dir,
+        "mesh.json",
+        r#"{"obstacles": [{"type": "mesh", "file": "missing_bunny.obj"}]}"#,
+    );
+    refused(dir, &s, "missing_bunny.obj");
+    // A wrong type: serde names the expected type and the position (not the key).
+    let s = write(dir, "type.json", r#"{"frames": "many"}"#);
+    refused(dir, &s, "expected usize at line 1 column");
+    // A missing scene file.
+    let missing = dir.join("nope.json");
+    let r = run(bin().args(["smoke", "--scene"]).arg(&missing));
+    assert_one_line_error(&r, 2, "nope.json");
+    // Flags checked against the scene.
+    let ok = write(dir, "ok.json", r#"{"frames": 4}"#);
+    for (flag, val, needle) in [
+        ("--frames", "3-9", "frames 1-4"),
+        ("--velocity-grid", "100000", "--velocity-grid"),
+        ("--set", "frames", "KEY=JSON"),
+        ("--set", "dt=-1", "dt must be positive"),
+    ] {
+        let out = dir.join("out");
+        let r = run(bin()
+            .args(["smoke", "--scene"])
+            .arg(&ok)
+            .args([flag, val, "--output"])
+            .arg(&out));
+        assert_one_line_error(&r, 2, needle);
+        assert!(!out.exists());
+    }
+}
+
+#[test]
+fn print_config_of_the_default_is_the_shipped_plume_and_set_overrides() {
+    let r = run(bin().args(["smoke", "--print-config"]));
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let printed: Value = serde_json::from_str(&r.stdout).unwrap();
+    let shipped: Value = serde_json::from_str(
+        &fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/smoke-plume.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        printed, shipped,
+        "configs/smoke-plume.json differs from --print-config"
+    );
+    assert_eq!(printed["dimension"], 3);
+    let r = run(bin().args([
+        "smoke",
+        "--print-config",
+        "--set",
+        "coverage.strategy=\"view\"",
+        "--set",
+        "frames=5",
+    ]));
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: Value = serde_json::from_str(&r.stdout).unwrap();
+    assert_eq!(v["coverage"]["strategy"], "view");
+    assert_eq!(v["frames"], 5);
+    // The 2D example parses and validates too.
+    let obst = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/smoke-2d-obstacle.json");
+    let r = run(bin()
+        .args(["smoke", "--print-config", "--scene"])
+        .arg(&obst));
+    assert_eq!(r.code, 0, "{}", r.stderr);
+}
+
+#[test]
+fn a_2d_scene_runs_with_the_real_model_resumes_exactly_and_ignores_thread_count() {
+    let d = tempfile::tempdir().unwrap();
+    let s = write(
+        d.path(),
+        "tiny.json",
+        r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [1, 1]}, "frames": 4,
+            "layers": {"levels": 2}, "coverage": {"strategy": "regular"},
+            "sources": [{"shape": "sphere", "center": [0.5, 0.3], "radius": 0.1, "rate": 200}]}"#,
+    );
+    let sim = |out: &Path, extra: &[&str]| {
+        let r = run(bin()
+            .args(["smoke", "-q", "--scene"])
+            .arg(&s)
+            .arg("--output")
+            .arg(out)
+            .args(extra));
+        assert_eq!(r.code, 0, "{}", r.stderr);
+    };
+    let full = d.path().join("full");
+    sim(
+        &full,
+        &["--velocity-grid", "8", "--preview", "--threads", "1"],
+    );
+    for f in [
+        "particles_0001.ply",
+        "particles_0004.ply",
+        "velocity_0004.vtk",
+        "preview_0004.png",
+        "report.json",
+        "checkpoint.bin",
+    ] {
+        assert!(full.join(f).is_file(), "{f} missing");
+    }
+    let rep: Value = serde_json::from_slice(&fs::read(full.join("report.json")).unwrap()).unwrap();
+    assert_eq!(rep["frames"].as_array().map(Vec::len), Some(4));
+    let last = &rep["frames"][3];
+    assert!(last["particles"].as_u64().unwrap() > 0);
+    assert!(last["active_bases"].as_u64().unwrap() > 0);
+    // The buoyant smoke moves: some coefficient is non-zero.
+    assert!(last["coefficient_l1"].as_f64().unwrap() > 0.0);
+    let two = d.path().join("two");
+    sim(&two, &["--threads", "2"]);
+    // A job killed after frame 2 and resumed writes the same frames.
+    let part = d.path().join("part");
+    sim(&part, &["--frames", "1-2", "--threads", "2"]);
+    sim(&part, &["--frames", "1-4", "--resume"]);
+    for f in ["particles_0002.ply", "particles_0004.ply"] {
+        let a = fs::read(full.join(f)).unwrap();
+        assert_eq!(a, fs::read(two.join(f)).unwrap(), "{f}: 1 vs 2 threads");
+        assert_eq!(a, fs::read(part.join(f)).unwrap(), "{f}: resumed run");
+    }
+}
