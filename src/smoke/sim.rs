@@ -7,9 +7,18 @@
 //! 3. buoyancy ("buoy."): a [`ForceSample`] f = buoyancy·ŷ + wind (w = 1) at every particle
 //!    plus the source impulses, ⟨b_i, f⟩ by [`Model::rhs`], projected by [`Model::project`]
 //!    warm-started from the previous force coefficients, then c += Δt·f̃;
-//! 4. "stretch" (basis deformation, §3.6.1) and "boundary" (moving-obstacle coupling,
-//!    Eq. 3.29, §3.6.2) are hooks: their columns are timed (0 today) and the coupling's
-//!    coefficients live in [`Sim::c_boundary`], added to c when particles are advected;
+//! 4. "stretch" (basis deformation, §3.6.1): done once, when the simulation is set up, for
+//!    the static obstacles ([`deform_bases`]): bases whose support reaches into one are
+//!    squashed and stretched out of it ([`super::warp::deform`]) or, with the centre closer
+//!    than a quarter support, switched off for the whole run; the column holds that set-up
+//!    time in the first frame. "boundary" (moving-obstacle coupling, Eq. 3.29, §3.6.2):
+//!    every substep the normal flow of each moving obstacle between t and t + Δt is sampled
+//!    in its σ band ([`super::coupling::band_samples`]) and projected onto the active bases
+//!    into [`Sim::c_boundary`], which is added to c when particles are advected. Departures:
+//!    the projection uses the active set (the thesis: only bases within σ, including those
+//!    inside the obstacle — here the right-hand side is non-zero only there, but
+//!    Gauss–Seidel spreads the solution to their neighbours), and c_boundary does not take
+//!    part in transport and cascade (no secondary motion from obstacles);
 //! 5. transport ("basis adv.", Eqs. 3.21–3.24) and 6. cascade ("energy", Eqs. 3.25–3.27);
 //! 7. particle advection ("particle adv.") in u = Σ (c + c_boundary)_i b_i, removal of
 //!    particles outside the domain, push-out of particles inside obstacles.
@@ -65,6 +74,14 @@ pub struct FrameStats {
     /// Mean over substeps of the fraction of particles found inside an obstacle after
     /// advection (they are pushed out).
     pub inside_obstacle_fraction: Real,
+    /// Bases deformed around static obstacles, and switched off because their centre is
+    /// too close to one (§3.6.1; set up once, reported every frame).
+    pub warped_bases: usize,
+    pub dropped_bases: usize,
+    /// Quadrature samples of the moving-obstacle normal flow (Eq. 3.29) this frame.
+    pub boundary_samples: usize,
+    /// Σ |c| after the frame.
+    pub boundary_l1: Real,
     /// Σ |coefficient| that transport moved out of the lattice.
     pub transport_lost: Real,
     /// Σ |c| after the frame.
@@ -105,6 +122,74 @@ pub struct Sim {
     pub substep: u64,
     /// Frames done.
     pub frame: u64,
+    /// Bases switched off for the whole run by the deformation of §3.6.1.
+    pub blocked: Vec<bool>,
+    pub warped: usize,
+    /// Seconds the deformation took (reported in the first frame's "stretch").
+    stretch_s: f64,
+}
+
+/// §3.6.1 for the static obstacles: every basis whose support box reaches into one is
+/// deformed against the fluid domain (the box minus the static obstacles); warped bases get
+/// their [`super::model::Warp`], dropped ones are returned as blocked. Returns (blocked,
+/// number warped).
+pub fn deform_bases(
+    model: &mut dyn Model,
+    scene: &Scene,
+    obstacles: &[SceneObstacle],
+) -> Result<(Vec<bool>, usize), SimError> {
+    use super::warp::{deform, Deformation};
+    use crate::geom::sdf::{FluidDomain, Sdf};
+    use crate::geom::shape::Walls;
+    use std::sync::Arc;
+    let n = model.len();
+    let statics: Vec<Arc<dyn Sdf>> = obstacles
+        .iter()
+        .filter(|o| o.is_static())
+        .map(|o| Arc::new(o.at(0.0)) as Arc<dyn Sdf>)
+        .collect();
+    if statics.is_empty() {
+        return Ok((vec![false; n], 0));
+    }
+    let (lo, hi) = scene.bounds();
+    let dim = scene.dimension;
+    let (wlo, whi) = if dim == 2 {
+        (
+            V3::new(lo.0[0], lo.0[1], -1.0),
+            V3::new(hi.0[0], hi.0[1], 1.0),
+        )
+    } else {
+        (lo, hi)
+    };
+    let walls = Walls::new(wlo, whi).map_err(SimError::Setup)?;
+    let union = crate::geom::sdf::Union::new(statics.clone());
+    let fluid = FluidDomain::new(Some(walls), statics, dim);
+    let results: Vec<Deformation> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let c = model.centre(i);
+            let h = model.support_half(i);
+            let reach = (0..dim).map(|a| h.0[a] * h.0[a]).sum::<Real>().sqrt();
+            if union.distance(c) >= reach {
+                Deformation::Undeformed
+            } else {
+                deform(c, h, &fluid)
+            }
+        })
+        .collect();
+    let mut blocked = vec![false; n];
+    let mut warped = 0;
+    for (i, d) in results.into_iter().enumerate() {
+        match d {
+            Deformation::Undeformed => {}
+            Deformation::Warped(w) => {
+                model.set_warp(i, Some(Arc::new(*w)));
+                warped += 1;
+            }
+            Deformation::Dropped(_) => blocked[i] = true,
+        }
+    }
+    Ok((blocked, warped))
 }
 
 impl Sim {
@@ -122,8 +207,15 @@ impl Sim {
                 scene.dimension
             )));
         }
+        let mut model = model;
+        let clock = Instant::now();
+        let (blocked, warped) = deform_bases(model.as_mut(), scene, &obstacles)?;
+        let stretch_s = clock.elapsed().as_secs_f64();
         let n = model.len();
         Ok(Sim {
+            blocked,
+            warped,
+            stretch_s,
             emitters: Emitter::from_scene(scene),
             scene: scene.clone(),
             model,
@@ -176,8 +268,65 @@ impl Sim {
         st.active_bases = self.model.active().iter().filter(|&&a| a).count();
         st.total_bases = self.model.len();
         st.inside_obstacle_fraction = inside / self.scene.substeps as Real;
+        st.warped_bases = self.warped;
+        st.dropped_bases = self.blocked.iter().filter(|&&b| b).count();
+        st.boundary_l1 = self.c_boundary.iter().map(|v| v.abs()).sum();
+        if self.frame == 1 {
+            st.times.stretch += self.stretch_s;
+        }
         st.coefficient_l1 = self.c.iter().map(|v| v.abs()).sum();
         Ok(st)
+    }
+
+    /// §3.6.2: project the normal flow of every moving obstacle between t0 and t1 onto the
+    /// active bases (warm start from the last substep) into `c_boundary`; zero when no
+    /// obstacle moves.
+    fn couple(
+        &mut self,
+        t0: Real,
+        t1: Real,
+        dt: Real,
+        st: &mut FrameStats,
+    ) -> Result<(), SimError> {
+        use super::coupling::{band_samples, NormalFlow};
+        let moving: Vec<&SceneObstacle> =
+            self.obstacles.iter().filter(|o| !o.is_static()).collect();
+        if moving.is_empty() {
+            return Ok(());
+        }
+        let dim = self.scene.dimension;
+        let sigma = self.scene.sigma;
+        // Quadrature spacing: an eighth of the finest support, at most σ/4.
+        let finest = (0..self.model.len())
+            .map(|i| self.model.support_half(i).0[0])
+            .fold(Real::INFINITY, Real::min);
+        let h = (finest / 4.0).min(sigma / 4.0);
+        let mut samples = Vec::new();
+        for o in moving {
+            let (prev, cur) = (o.at(t0), o.at(t1));
+            if prev.sdf(V3::ZERO) == cur.sdf(V3::ZERO) && o.offset_at(t0) == o.offset_at(t1) {
+                continue;
+            }
+            let flow = NormalFlow::new(&prev, &cur, dt, sigma)
+                .map_err(|e| SimError::Setup(e.to_string()))?;
+            let region = cur.aabb().expanded(sigma);
+            samples.extend(
+                band_samples(&flow, region, h, dim).map_err(|e| SimError::Setup(e.to_string()))?,
+            );
+        }
+        st.boundary_samples += samples.len();
+        if samples.is_empty() {
+            self.c_boundary.iter_mut().for_each(|v| *v = 0.0);
+            return Ok(());
+        }
+        let rhs = self.model.rhs(&samples);
+        let gs = GsParams {
+            max_sweeps: self.scene.gauss_seidel.sweeps,
+            tol: self.scene.gauss_seidel.tol,
+            parallel: true,
+        };
+        self.model.project(&rhs, &mut self.c_boundary, gs);
+        Ok(())
     }
 
     /// One substep; returns the fraction of particles found inside an obstacle.
@@ -190,12 +339,15 @@ impl Sim {
 
         // 1. coverage
         let clock = Instant::now();
-        let active = coverage(
+        let mut active = coverage(
             self.model.as_ref(),
             &self.scene,
             &self.particles.pos,
             &obstacles,
         );
+        for (a, &b) in active.iter_mut().zip(&self.blocked) {
+            *a &= !b;
+        }
         for (i, &a) in active.iter().enumerate() {
             if !a {
                 self.c[i] = 0.0;
@@ -273,9 +425,10 @@ impl Sim {
         }
         st.times.buoyancy += clock.elapsed().as_secs_f64();
 
-        // 4. stretch and boundary coupling: hooks (wired by the model owner).
-        st.times.stretch += 0.0;
-        st.times.boundary += 0.0;
+        // 4. moving-obstacle coupling (Eq. 3.29); the deformation ("stretch") was set up once.
+        let clock = Instant::now();
+        self.couple(t0, t1, dt, st)?;
+        st.times.boundary += clock.elapsed().as_secs_f64();
 
         // 5. transport
         let clock = Instant::now();
@@ -1226,5 +1379,101 @@ mod tests {
         };
         let sp = spectrum(&u, V3::ZERO, V3::new(1.0, 1.0, 1.0), 16, 2);
         assert!((sp.slope + 5.0 / 3.0).abs() < 1e-6, "{}", sp.slope);
+    }
+
+    fn real_sim(s: &Scene) -> Sim {
+        let obst =
+            super::super::scene::load_obstacles(s, std::path::Path::new("."), &mut Vec::new())
+                .unwrap();
+        let model = super::super::build::build_model(s).unwrap();
+        Sim::new(s, model, obst).unwrap()
+    }
+
+    /// §3.6.1 with the real 2D model: bases reaching into a static sphere are warped out of
+    /// it or switched off; no active basis keeps its centre inside; a plume rising into the
+    /// sphere keeps only a small fraction of its particles inside it (they are pushed out
+    /// after each substep; the fraction is measured before that).
+    #[test]
+    fn smoke_sim_static_sphere_deforms_bases_and_keeps_smoke_out() {
+        let s = scene_2d(
+            r#"{"obstacles": [{"type": "sphere", "center": [1.0, 1.0], "radius": 0.3}], "forces": {"buoyancy": 0.05}}"#,
+        );
+        let mut sim = real_sim(&s);
+        assert!(sim.warped > 0, "no basis was deformed");
+        assert!(sim.blocked.iter().any(|&b| b), "no basis was dropped");
+        let sphere = PlacedShape::new(
+            Shape::sphere(V3::new(1.0, 1.0, 0.0), 0.3).unwrap(),
+            Transform::IDENTITY,
+        );
+        let mut worst: Real = 0.0;
+        for _ in 0..30 {
+            let st = sim.step().unwrap();
+            worst = worst.max(st.inside_obstacle_fraction);
+            for (i, &a) in sim.model.active().iter().enumerate() {
+                if a {
+                    assert!(
+                        sphere.sdf(sim.model.centre(i)) > 0.0,
+                        "active basis {i} inside"
+                    );
+                }
+            }
+        }
+        let above = sim.particles.pos.iter().filter(|p| p.0[1] > 0.7).count();
+        eprintln!(
+            "static sphere: {} warped, {} dropped, worst inside fraction {worst:.4}, {above} of {} particles above y = 0.7",
+            sim.warped,
+            sim.blocked.iter().filter(|&&b| b).count(),
+            sim.particles.len()
+        );
+        assert!(above > 0, "the plume did not reach the sphere");
+        assert!(worst < 0.05, "inside fraction {worst}");
+        for p in &sim.particles.pos {
+            assert!(sphere.sdf(*p) >= -1e-9);
+        }
+    }
+
+    /// §3.6.2 with the real 2D model: a sphere moving along +x through resting smoke
+    /// pushes the particles in front of it along +x (Figure 3.13).
+    #[test]
+    fn smoke_sim_moving_obstacle_pushes_smoke_in_its_direction_of_motion() {
+        let s = scene_2d(
+            r#"{"forces": {"buoyancy": 0}, "sources": [], "sigma": 0.2,
+                "obstacles": [{"type": "sphere", "center": [0.6, 1.0], "radius": 0.2,
+                               "path": [{"t": 0, "translation": [0, 0]}, {"t": 10, "translation": [5, 0]}]}]}"#,
+        );
+        let mut sim = real_sim(&s);
+        // Particles in a patch just ahead of the sphere.
+        let mut pos = Vec::new();
+        for j in 0..9 {
+            for i in 0..9 {
+                pos.push(V3::new(
+                    0.85 + 0.02 * i as Real,
+                    0.92 + 0.02 * j as Real,
+                    0.0,
+                ));
+            }
+        }
+        let n = pos.len();
+        sim.particles = Particles {
+            pos: pos.clone(),
+            id: (0..n as u64).collect(),
+            age: vec![0.0; n],
+        };
+        sim.next_id = n as u64;
+        let st = sim.step().unwrap();
+        assert!(st.boundary_samples > 0 && st.boundary_l1 > 0.0);
+        let (mut dx, mut dy) = (0.0, 0.0);
+        for (a, b) in pos.iter().zip(&sim.particles.pos) {
+            dx += b.0[0] - a.0[0];
+            dy += (b.0[1] - a.0[1]).abs();
+        }
+        dx /= n as Real;
+        dy /= n as Real;
+        eprintln!("moving sphere (0.5 units/s): mean particle dx {dx:.2e}, mean |dy| {dy:.2e} over one frame");
+        assert!(dx > 0.0, "smoke was not pushed forward: dx {dx}");
+        assert!(
+            dx > dy,
+            "push is not along the motion: dx {dx} vs |dy| {dy}"
+        );
     }
 }
