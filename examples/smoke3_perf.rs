@@ -77,6 +77,7 @@ fn main() {
             max_sweeps: 10,
             tol: 0.0,
             parallel: true,
+            residual_every: 1,
         },
     );
     let pt = t.elapsed().as_secs_f64();

@@ -327,6 +327,7 @@ mod tests {
                 max_sweeps: 400,
                 tol: 1e-12,
                 parallel: true,
+                residual_every: 1,
             },
         );
         let err = want

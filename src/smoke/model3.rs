@@ -598,6 +598,9 @@ impl Model for Model3 {
                 }
             }
             sweeps += 1;
+            if !gs.check_after(sweeps) {
+                continue;
+            }
             let r = self.rel_residual(&rhs, c, norm);
             residuals.push(r);
             if !r.is_finite() {
@@ -1036,6 +1039,7 @@ mod tests {
             max_sweeps: 400,
             tol: 1e-12,
             parallel: true,
+            residual_every: 1,
         };
         let mut c_par = vec![0.0; m.len()];
         let rep = m.project(&rhs, &mut c_par, params);
@@ -1045,6 +1049,7 @@ mod tests {
             &mut c_seq,
             GsParams {
                 parallel: false,
+                residual_every: 1,
                 ..params
             },
         );

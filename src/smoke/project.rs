@@ -22,6 +22,16 @@ pub struct GsParams {
     pub tol: Real,
     /// Update each colour group in parallel (default true); false sweeps sequentially.
     pub parallel: bool,
+    /// Sweeps between residual checks (default 1: after every sweep). A check costs about
+    /// as much as a sweep; 0 checks only after the last sweep, so `tol` cannot stop early.
+    pub residual_every: usize,
+}
+
+impl GsParams {
+    /// Whether the residual is computed after sweep `k` (1-based) of at most `max_sweeps`.
+    pub fn check_after(&self, k: usize) -> bool {
+        k >= self.max_sweeps || (self.residual_every > 0 && k.is_multiple_of(self.residual_every))
+    }
 }
 
 impl Default for GsParams {
@@ -30,6 +40,7 @@ impl Default for GsParams {
             max_sweeps: 10,
             tol: 1e-10,
             parallel: true,
+            residual_every: 1,
         }
     }
 }
@@ -48,7 +59,8 @@ pub enum Stop {
 /// Residual curve and stop reason of one projection.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GsReport {
-    /// Relative residual before the first sweep and after every sweep.
+    /// Relative residual before the first sweep and after every checked sweep
+    /// ([`GsParams::residual_every`]; the last sweep is always checked).
     pub residuals: Vec<Real>,
     pub sweeps: usize,
     pub stop: Stop,
@@ -243,6 +255,9 @@ pub fn gauss_seidel_active(
             }
         }
         sweeps += 1;
+        if !params.check_after(sweeps) {
+            continue;
+        }
         let r = rel_residual(inter, rhs, c, norm, active);
         residuals.push(r);
         if !r.is_finite() {
@@ -318,6 +333,7 @@ mod tests {
             max_sweeps: 200,
             tol: 1e-12,
             parallel: true,
+            residual_every: 1,
         };
         let mut c_par = vec![0.0; lat.len()];
         let rep = gauss_seidel(lat, inter, &rhs, &mut c_par, params);
@@ -329,6 +345,7 @@ mod tests {
             &mut c_seq,
             GsParams {
                 parallel: false,
+                residual_every: 1,
                 ..params
             },
         );
@@ -403,5 +420,35 @@ mod tests {
             gauss_seidel(lat, inter, &rhs, &mut short, params).stop,
             Stop::NotFinite
         );
+    }
+
+    /// Skipping residual checks changes only the report: the iterates are the same bits, the
+    /// residual list holds the initial and the final value, and the final one is the same.
+    #[test]
+    fn smoke_project_residual_checks_do_not_change_the_iterates() {
+        let (lat, _, inter) = fixture();
+        let want = target(lat.len());
+        let rhs = gram_apply(inter, &want);
+        let run = |every: usize| {
+            let mut c = vec![0.0; lat.len()];
+            let p = GsParams {
+                max_sweeps: 7,
+                residual_every: every,
+                ..GsParams::default()
+            };
+            let rep = gauss_seidel(lat, inter, &rhs, &mut c, p);
+            (c, rep)
+        };
+        let (c1, r1) = run(1);
+        let (c0, r0) = run(0);
+        let (c3, r3) = run(3);
+        assert_eq!(c1, c0);
+        assert_eq!(c1, c3);
+        assert_eq!(r1.residuals.len(), 8);
+        assert_eq!(r0.residuals.len(), 2);
+        assert_eq!(r3.residuals.len(), 4); // initial, after 3, 6 and the last (7)
+        assert_eq!(r0.residuals.last(), r1.residuals.last());
+        assert_eq!(r3.residuals[2], r1.residuals[6]);
+        assert_eq!((r0.sweeps, r0.stop), (7, Stop::MaxSweeps));
     }
 }

@@ -222,6 +222,9 @@ pub struct GaussSeidel {
     pub sweeps: usize,
     /// Relative residual to stop at (default 1e-10).
     pub tol: Real,
+    /// Sweeps between residual checks (default 0: only after the last sweep). A check costs
+    /// about one sweep; `tol` can stop the sweeps only at a check.
+    pub residual_every: usize,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -318,6 +321,7 @@ impl Default for GaussSeidel {
         GaussSeidel {
             sweeps: 10,
             tol: 1e-10,
+            residual_every: 0,
         }
     }
 }

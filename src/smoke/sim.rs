@@ -324,6 +324,7 @@ impl Sim {
             max_sweeps: self.scene.gauss_seidel.sweeps,
             tol: self.scene.gauss_seidel.tol,
             parallel: true,
+            residual_every: self.scene.gauss_seidel.residual_every,
         };
         self.model.project(&rhs, &mut self.c_boundary, gs);
         Ok(())
@@ -412,6 +413,7 @@ impl Sim {
                 max_sweeps: self.scene.gauss_seidel.sweeps,
                 tol: self.scene.gauss_seidel.tol,
                 parallel: true,
+                residual_every: self.scene.gauss_seidel.residual_every,
             };
             let rep = self.model.project(&rhs, &mut self.c_force, gs);
             st.gs_sweeps += rep.sweeps;
