@@ -580,6 +580,9 @@ pub fn run_sim(
                 gs_capped.2.get_or_insert(frame);
             }
             let mut v = serde_json::to_value(&st).expect("stats serialise");
+            if frame == last {
+                v["measures"] = measures(&sim);
+            }
             v["written"] = json!(written);
             v["simulate_s"] = json!(t_sim);
             v["disk_io_s"] = json!(t_w.elapsed().as_secs_f64());
@@ -604,6 +607,29 @@ pub fn run_sim(
     report.save()?;
     result?;
     Ok(report)
+}
+
+/// §3.7 physical checks of the final frame's velocity (fluid + obstacle coupling): the
+/// sampled divergence (central differences at the cell centres of a 32² / 16³ grid over the
+/// domain; deformed bases are affine maps of divergence-free ones, so the figure holds near
+/// static obstacles too) and the kinetic energy spectrum (64² / 32³ samples) with its fitted
+/// log–log slope, to compare with Kolmogorov's −5/3.
+fn measures(sim: &crate::smoke::sim::Sim) -> Value {
+    use crate::smoke::sim::{divergence, spectrum};
+    let dim = sim.scene.dimension;
+    let (lo, hi) = sim.scene.bounds();
+    let side = (0..dim)
+        .map(|a| hi[a] - lo[a])
+        .fold(Real::INFINITY, Real::min);
+    let u = |x: crate::geom::V3| sim.velocity(x);
+    let (nd, ns) = if dim == 2 { (32, 64) } else { (16, 32) };
+    let d = divergence(&u, lo, hi, nd, dim, 1e-5 * side);
+    let sp = spectrum(&u, lo, hi, ns, dim);
+    json!({
+        "divergence": {"samples_per_axis": nd, "max_abs": d.max_abs, "rms": d.rms, "u_rms": d.u_rms,
+                       "relative_max": d.relative_max, "relative_rms": d.relative_rms},
+        "spectrum": {"samples_per_axis": ns, "k": sp.k, "e": sp.e, "slope": sp.slope, "kolmogorov_slope": -5.0 / 3.0},
+    })
 }
 
 /// Points per axis of the velocity grid at `n` per unit (1 along z in 2D).

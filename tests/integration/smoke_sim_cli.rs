@@ -176,6 +176,16 @@ fn a_2d_scene_runs_with_the_real_model_resumes_exactly_and_ignores_thread_count(
     assert!(last["active_bases"].as_u64().unwrap() > 0);
     // The buoyant smoke moves: some coefficient is non-zero.
     assert!(last["coefficient_l1"].as_f64().unwrap() > 0.0);
+    // The reconstructed velocity is divergence-free (central differences, relative to
+    // u_rms / L), and the spectrum is reported with its slope.
+    let div = &last["measures"]["divergence"];
+    assert!(div["u_rms"].as_f64().unwrap() > 0.0);
+    let rel = div["relative_max"].as_f64().unwrap();
+    assert!(rel < 1e-4, "relative divergence {rel}");
+    assert!(last["measures"]["spectrum"]["slope"]
+        .as_f64()
+        .unwrap()
+        .is_finite());
     let two = d.path().join("two");
     sim(&two, &["--threads", "2"]);
     // A job killed after frame 2 and resumed writes the same frames.
