@@ -220,7 +220,8 @@ pub struct Energy {
 pub struct GaussSeidel {
     /// Most sweeps per projection (default 10).
     pub sweeps: usize,
-    /// Relative residual to stop at (default 1e-10).
+    /// Relative residual to stop at (default 0: always run `sweeps` sweeps, as the thesis
+    /// does; a positive value also warns when it is not reached).
     pub tol: Real,
     /// Sweeps between residual checks (default 0: only after the last sweep). A check costs
     /// about one sweep; `tol` can stop the sweeps only at a check.
@@ -320,7 +321,7 @@ impl Default for GaussSeidel {
     fn default() -> Self {
         GaussSeidel {
             sweeps: 10,
-            tol: 1e-10,
+            tol: 0.0,
             residual_every: 0,
         }
     }

@@ -69,7 +69,7 @@ pub struct FrameStats {
     /// relative residual.
     pub gs_sweeps: usize,
     pub gs_final_residual: Real,
-    /// Projections that stopped at the sweep limit above the tolerance.
+    /// Projections that stopped at the sweep limit above a positive tolerance.
     pub gs_not_converged: usize,
     /// Mean over substeps of the fraction of particles found inside an obstacle after
     /// advection (they are pushed out).
@@ -418,7 +418,7 @@ impl Sim {
             let rep = self.model.project(&rhs, &mut self.c_force, gs);
             st.gs_sweeps += rep.sweeps;
             st.gs_final_residual = rep.residuals.last().copied().unwrap_or(0.0);
-            if rep.stop == super::project::Stop::MaxSweeps {
+            if rep.stop == super::project::Stop::MaxSweeps && gs.tol > 0.0 {
                 st.gs_not_converged += 1;
             }
             for (c, f) in self.c.iter_mut().zip(&self.c_force) {
