@@ -1478,4 +1478,59 @@ mod tests {
             "push is not along the motion: dx {dx} vs |dy| {dy}"
         );
     }
+
+    /// Extremes with the real 2D model: a lattice of exactly one basis, an obstacle that
+    /// covers the emitter, and 2000 frames of a forced plume without blow-up.
+    #[test]
+    fn smoke_sim_extremes_one_basis_covered_emitter_and_2000_frames() {
+        // One basis: the unit square holds exactly one k = 1 support at φ = 1/2.
+        let s = scene_2d(
+            r#"{"domain": {"min": [0, 0], "max": [1, 1]}, "phi": 0.5, "layers": {"levels": 1},
+                "sources": [{"shape": "sphere", "center": [0.5, 0.3], "radius": 0.1, "rate": 400}]}"#,
+        );
+        let mut sim = real_sim(&s);
+        assert_eq!(sim.model.len(), 1);
+        for _ in 0..20 {
+            let st = sim.step().unwrap();
+            assert!(st.coefficient_l1.is_finite());
+        }
+        assert!(sim.c[0] != 0.0, "buoyancy did not reach the single basis");
+        // The emitter lies inside an obstacle: particles are pushed out, none stays inside.
+        let s =
+            scene_2d(r#"{"obstacles": [{"type": "sphere", "center": [1.0, 0.4], "radius": 0.3}]}"#);
+        let mut sim = real_sim(&s);
+        let sphere = PlacedShape::new(
+            Shape::sphere(V3::new(1.0, 0.4, 0.0), 0.3).unwrap(),
+            Transform::IDENTITY,
+        );
+        for _ in 0..10 {
+            sim.step().unwrap();
+        }
+        assert!(!sim.particles.is_empty());
+        assert!(sim.particles.pos.iter().all(|p| sphere.sdf(*p) >= -1e-9));
+        // 2000 frames: the source stops after 2 s, so the forcing (buoyancy per particle)
+        // becomes constant; energy leaves through the finest layer of the cascade. A linear
+        // system with constant forcing and dissipation settles; an instability would grow
+        // without bound.
+        let s = scene_2d(
+            r#"{"domain": {"min": [0, 0], "max": [1, 1]}, "layers": {"levels": 2}, "substeps": 1,
+                "energy": {"lambda": 0.2},
+                "sources": [{"shape": "sphere", "center": [0.5, 0.2], "radius": 0.08, "rate": 100, "end": 2.0}]}"#,
+        );
+        let mut sim = real_sim(&s);
+        let mut l1 = Vec::new();
+        for _ in 0..2000 {
+            let st = sim.step().unwrap();
+            assert!(st.coefficient_l1.is_finite());
+            l1.push(st.coefficient_l1);
+        }
+        let peak_early = l1[..1000].iter().cloned().fold(0.0, Real::max);
+        let peak_late = l1[1000..].iter().cloned().fold(0.0, Real::max);
+        eprintln!(
+            "2000 frames: peak Σ|c| {peak_early:.3} (frames 1-1000), {peak_late:.3} (1001-2000), {} particles",
+            sim.particles.len()
+        );
+        assert!(peak_early > 0.0);
+        assert!(peak_late < 2.0 * peak_early, "{peak_late} vs {peak_early}");
+    }
 }
