@@ -500,7 +500,6 @@ pub fn run_sim(
     out: &Outputs,
     warnings: Vec<String>,
 ) -> Result<crate::pipeline::Report> {
-    use crate::io::checkpoint::Checkpoint;
     use crate::smoke::sim::Sim;
     use anyhow::anyhow;
     use std::time::Instant;
@@ -524,19 +523,7 @@ pub fn run_sim(
     let last = *out.frames.last().expect("non-empty frames");
     let ck_path = out.dir.join("checkpoint.bin");
     if out.resume && ck_path.is_file() {
-        let ck = Checkpoint::read(&ck_path)?;
-        if ck.ints.get("fingerprint").map(Vec::as_slice) != Some(&[fp][..]) {
-            return Err(usage(format!(
-                "{}: written for another scene; remove it or run without --resume",
-                ck_path.display()
-            )));
-        }
-        let done = ck
-            .ints
-            .get("frame")
-            .and_then(|v| v.first())
-            .copied()
-            .unwrap_or(0);
+        let (ck, done) = super::config::resume_checkpoint(&ck_path, fp)?;
         if done <= last {
             sim.restore(&ck)
                 .map_err(|e| anyhow!("{}: {e}", ck_path.display()))?;
@@ -621,7 +608,8 @@ fn measures(sim: &crate::smoke::sim::Sim) -> Value {
     let side = (0..dim)
         .map(|a| hi[a] - lo[a])
         .fold(Real::INFINITY, Real::min);
-    let u = |x: crate::geom::V3| sim.velocity(x);
+    let c = sim.coupled();
+    let u = |x: crate::geom::V3| sim.model.velocity(&c, x);
     let (nd, ns) = if dim == 2 { (32, 64) } else { (16, 32) };
     let d = divergence(&u, lo, hi, nd, dim, 1e-5 * side);
     let sp = spectrum(&u, lo, hi, ns, dim);
@@ -732,6 +720,7 @@ fn write_velocity_vtk(
     let h = 1.0 / n as Real;
     let z0 = if sim.scene.dimension == 2 { 0.0 } else { lo[2] };
     let total = d[0] * d[1] * d[2];
+    let c = sim.coupled();
     let vel: Vec<crate::geom::V3> = (0..total)
         .into_par_iter()
         .map(|i| {
@@ -741,7 +730,7 @@ fn write_velocity_vtk(
                 lo[1] + y as Real * h,
                 z0 + z as Real * h,
             );
-            sim.velocity(p)
+            sim.model.velocity(&c, p)
         })
         .collect();
     crate::io::atomic::write_atomic(path, |w| {

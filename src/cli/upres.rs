@@ -6,7 +6,6 @@ use super::config;
 use super::progress;
 use crate::geom::V3;
 use crate::geom::{PlacedShape, Shape, Transform};
-use crate::io::checkpoint::Checkpoint;
 use crate::io::mesh::read_mesh;
 use crate::io::particles::{read_particles, ParticleFrame};
 use crate::io::ply_out::{write_points, Column};
@@ -508,20 +507,8 @@ pub fn run_params(p: &Params) -> Result<Report> {
     let ck_path = out.join("checkpoint.bin");
     let mut start = 0usize;
     if p.resume && ck_path.is_file() {
-        let ck = Checkpoint::read(&ck_path)?;
-        let ok = ck.ints.get("fingerprint").map(|v| v.as_slice()) == Some(&[fp][..]);
-        if !ok {
-            return Err(usage(format!(
-                "{}: written with other parameters; remove it or run without --resume",
-                ck_path.display()
-            )));
-        }
-        let done = ck
-            .ints
-            .get("frame")
-            .and_then(|v| v.first())
-            .copied()
-            .unwrap_or(0) as i64;
+        let (ck, done) = super::config::resume_checkpoint(&ck_path, fp)?;
+        let done = done as i64;
         sim.restore(&ck)
             .map_err(|e| anyhow!("{}: {e}", ck_path.display()))?;
         start = frames

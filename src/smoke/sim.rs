@@ -129,6 +129,15 @@ pub struct Sim {
     stretch_s: f64,
 }
 
+/// c + c_boundary, borrowing c when the coupling is zero.
+fn coupled<'a>(c: &'a [Real], boundary: &[Real]) -> std::borrow::Cow<'a, [Real]> {
+    if boundary.iter().all(|&b| b == 0.0) {
+        std::borrow::Cow::Borrowed(c)
+    } else {
+        std::borrow::Cow::Owned(c.iter().zip(boundary).map(|(a, b)| a + b).collect())
+    }
+}
+
 /// §3.6.1 for the static obstacles: every basis whose support box reaches into one is
 /// deformed against the fluid domain (the box minus the static obstacles); warped bases get
 /// their [`super::model::Warp`], dropped ones are returned as blocked. Returns (blocked,
@@ -240,18 +249,16 @@ impl Sim {
         obstacles_at(&self.obstacles, self.time())
     }
 
-    /// Velocity of the fluid plus the obstacle coupling at x.
+    /// The coefficients particles move in: fluid plus obstacle coupling (borrowed when
+    /// there is no coupling). Build once, then evaluate many points with [`Model::velocity`].
+    pub fn coupled(&self) -> std::borrow::Cow<'_, [Real]> {
+        coupled(&self.c, &self.c_boundary)
+    }
+
+    /// Velocity of the fluid plus the obstacle coupling at x (one point; for many, use
+    /// [`Sim::coupled`] once).
     pub fn velocity(&self, x: V3) -> V3 {
-        if self.c_boundary.iter().all(|&b| b == 0.0) {
-            return self.model.velocity(&self.c, x);
-        }
-        let c: Vec<Real> = self
-            .c
-            .iter()
-            .zip(&self.c_boundary)
-            .map(|(a, b)| a + b)
-            .collect();
-        self.model.velocity(&c, x)
+        self.model.velocity(&self.coupled(), x)
     }
 
     /// Runs one frame (`substeps` substeps).
@@ -297,15 +304,14 @@ impl Sim {
         let dim = self.scene.dimension;
         let sigma = self.scene.sigma;
         // Quadrature spacing: an eighth of the finest support, at most σ/4.
-        let finest = (0..self.model.len())
-            .map(|i| self.model.support_half(i).0[0])
-            .fold(Real::INFINITY, Real::min);
+        let kmax = self.model.layer_k(self.model.layers().saturating_sub(1));
+        let finest = 0.5 / kmax[..dim].iter().copied().max().unwrap_or(1).max(1) as Real;
         let h = (finest / 4.0).min(sigma / 4.0);
         let mut samples = Vec::new();
         for o in moving {
             let (prev, cur) = (o.at(t0), o.at(t1));
-            if prev.sdf(V3::ZERO) == cur.sdf(V3::ZERO) && o.offset_at(t0) == o.offset_at(t1) {
-                continue;
+            if o.offset_at(t0) == o.offset_at(t1) {
+                continue; // at rest over this substep (paths translate only)
             }
             let flow = NormalFlow::new(&prev, &cur, dt, sigma)
                 .map_err(|e| SimError::Setup(e.to_string()))?;
@@ -457,20 +463,9 @@ impl Sim {
         let clock = Instant::now();
         let method = self.scene.advection.method;
         {
-            let coupled: Vec<Real>;
-            let c: &[Real] = if self.c_boundary.iter().all(|&b| b == 0.0) {
-                &self.c
-            } else {
-                coupled = self
-                    .c
-                    .iter()
-                    .zip(&self.c_boundary)
-                    .map(|(a, b)| a + b)
-                    .collect();
-                &coupled
-            };
+            let c = coupled(&self.c, &self.c_boundary);
             let model = self.model.as_ref();
-            let u = |x: V3| model.velocity(c, x);
+            let u = |x: V3| model.velocity(&c, x);
             advect(&mut self.particles.pos, dt, method, &u);
         }
         for a in &mut self.particles.age {
