@@ -38,7 +38,7 @@ where
             )));
         }
         // Checks unknown keys and types with the file's own name in the message.
-        let _: P = serde_json::from_value(v.clone())
+        let _: P = crate::io::json::from_value(v.clone())
             .map_err(|e| usage(format!("{}: {e}", path.display())))?;
         merge(&mut merged, v);
     }

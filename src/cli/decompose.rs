@@ -250,7 +250,7 @@ fn load_track(path: &str) -> Result<std::collections::BTreeMap<i64, EyePose>> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| usage(format!("{path}: cannot read gaze track: {e}")))?;
     let entries: Vec<TrackEntry> =
-        serde_json::from_str(&text).map_err(|e| usage(format!("{path}: {e}")))?;
+        crate::io::json::from_str(&text).map_err(|(_, e)| usage(format!("{path}: {e}")))?;
     let mut map = std::collections::BTreeMap::new();
     for e in entries {
         let pose = pose_from(e.eye_offset_mm, e.gaze);

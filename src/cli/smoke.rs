@@ -365,7 +365,7 @@ pub fn load_scene(a: &SimArgs) -> Result<(crate::smoke::scene::Scene, PathBuf)> 
                 at = obj.entry(part.to_string()).or_insert_with(|| json!({}));
             }
         }
-        scene = serde_json::from_value(v).map_err(|e| usage(format!("{name}: --set: {e}")))?;
+        scene = crate::io::json::from_value(v).map_err(|e| usage(format!("{name}: --set: {e}")))?;
     }
     let problems = scene.problems();
     if !problems.is_empty() {

@@ -10,6 +10,7 @@ pub mod atomic;
 pub mod checkpoint;
 pub mod error;
 pub mod image;
+pub mod json;
 pub mod mesh;
 pub mod particles;
 pub mod ply;

@@ -353,10 +353,11 @@ pub fn v3(v: &[Real], what: &str) -> Result<V3, String> {
 
 impl Scene {
     /// Parses scene JSON; `name` (the file) prefixes every message. Unknown keys are named,
-    /// malformed JSON gives line and column (serde_json's "at line L column C").
+    /// a value of the wrong type names its key path, malformed JSON gives line and column
+    /// (serde_json's "at line L column C").
     pub fn parse(text: &str, name: &str) -> Result<Scene, String> {
-        serde_json::from_str::<Scene>(text).map_err(|e| {
-            let what = match e.classify() {
+        crate::io::json::from_str::<Scene>(text).map_err(|(category, e)| {
+            let what = match category {
                 serde_json::error::Category::Syntax | serde_json::error::Category::Eof => {
                     "malformed JSON"
                 }
@@ -767,6 +768,16 @@ mod tests {
             "{e}"
         );
         assert!(!e.contains('\n'));
+        // A value of the wrong type names its key, not only the position.
+        let e = Scene::parse(
+            "{\n  \"obstacles\": [{\"type\": \"sphere\", \"center\": [0.5, 0.5, 0.5], \"radius\": \"big\"}]\n}",
+            "s.json",
+        )
+        .unwrap_err();
+        assert!(
+            e.contains("invalid scene: obstacles[0].radius: invalid type") && e.contains("line 2"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -74,9 +74,16 @@ fn bad_scenes_are_one_line_usage_errors_without_outputs() {
         r#"{"obstacles": [{"type": "mesh", "file": "missing_bunny.obj"}]}"#,
     );
     refused(dir, &s, "missing_bunny.obj");
-    // A wrong type: serde names the expected type and the position (not the key).
+    // A wrong type names the key path, the expected type and the position.
     let s = write(dir, "type.json", r#"{"frames": "many"}"#);
+    refused(dir, &s, "frames: invalid type");
     refused(dir, &s, "expected usize at line 1 column");
+    let s = write(
+        dir,
+        "nested_type.json",
+        r#"{"sources": [{"shape": "sphere", "center": [0.5, 0.3, 0.5], "radius": 0.1, "rate": "lots"}]}"#,
+    );
+    refused(dir, &s, "sources[0].rate: invalid type");
     // A missing scene file.
     let missing = dir.join("nope.json");
     let r = run(bin().args(["smoke", "--scene"]).arg(&missing));
@@ -98,6 +105,54 @@ fn bad_scenes_are_one_line_usage_errors_without_outputs() {
         assert_one_line_error(&r, 2, needle);
         assert!(!out.exists());
     }
+}
+
+#[test]
+fn an_open_mesh_obstacle_warns_once_and_the_run_goes_on() {
+    let d = tempfile::tempdir().unwrap();
+    // A unit cube around (0.5, 0.6) with its top face missing: open.
+    let mut obj = String::new();
+    for z in [0.0, 1.0] {
+        for y in [0.0, 1.0] {
+            for x in [0.0, 1.0] {
+                obj += &format!("v {} {} {}\n", 0.4 + 0.2 * x, 0.5 + 0.2 * y, -0.1 + 0.2 * z);
+            }
+        }
+    }
+    // Vertices 1..8: index = 1 + x + 2y + 4z. Five faces (no +y face), two triangles each.
+    obj += "f 1 3 4\nf 1 4 2\nf 5 6 8\nf 5 8 7\nf 1 2 6\nf 1 6 5\nf 1 5 7\nf 1 7 3\nf 2 4 8\nf 2 8 6\n";
+    write(d.path(), "open_box.obj", &obj);
+    let s = write(
+        d.path(),
+        "open.json",
+        r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [1, 1]}, "frames": 2,
+            "layers": {"levels": 1}, "coverage": {"strategy": "regular"},
+            "sources": [{"shape": "sphere", "center": [0.5, 0.2], "radius": 0.1, "rate": 50}],
+            "obstacles": [{"type": "mesh", "file": "open_box.obj"}]}"#,
+    );
+    let out = d.path().join("out");
+    let r = run(bin()
+        .args(["smoke", "-q", "--scene"])
+        .arg(&s)
+        .arg("--output")
+        .arg(&out));
+    assert_eq!(
+        r.code, 0,
+        "an open mesh is a warning, not an error: {}",
+        r.stderr
+    );
+    let warned: Vec<&str> = r
+        .stderr
+        .lines()
+        .filter(|l| l.contains("is not closed"))
+        .collect();
+    assert_eq!(warned.len(), 1, "one warning per run: {}", r.stderr);
+    assert!(
+        warned[0].contains("obstacles[0]") && warned[0].contains("open_box.obj"),
+        "{}",
+        warned[0]
+    );
+    assert!(out.join("particles_0002.ply").is_file());
 }
 
 #[test]
