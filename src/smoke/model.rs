@@ -93,8 +93,20 @@ pub trait Model: Send + Sync {
     /// warm-started from `c`.
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport;
     /// Rigid transport by Δt (Eqs. 3.21, 3.23) and, in 3D, rotation (Eq. 3.24), both with
-    /// L¹-normalised redistribution over active bases.
-    fn transport(&self, c: &[Real], dt: Real) -> Result<(Vec<Real>, TransportReport), ModelError>;
+    /// L¹-normalised redistribution over active bases: the coefficients `c` move in the
+    /// flow of their own field.
+    fn transport(&self, c: &[Real], dt: Real) -> Result<(Vec<Real>, TransportReport), ModelError> {
+        self.transport_by(c, c, dt)
+    }
+    /// Transport of `c` with the displacements and rotations (the interactions t_ij, r_ij)
+    /// taken from the field of `by` instead: §3.6.2 adds the boundary-flow coefficients to
+    /// the fluid's when computing the interactions, so `by` = c + c_boundary there.
+    fn transport_by(
+        &self,
+        c: &[Real],
+        by: &[Real],
+        dt: Real,
+    ) -> Result<(Vec<Real>, TransportReport), ModelError>;
     /// One step of the energy cascade (Eqs. 3.25–3.27) over active bases; the finest layer
     /// dissipates.
     fn cascade(&self, c: &[Real]) -> Result<Vec<Real>, ModelError>;

@@ -197,10 +197,16 @@ impl Model for Model2 {
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
         project::gauss_seidel_active(&self.lattice, &self.inter, rhs, c, gs, Some(&self.active))
     }
-    fn transport(&self, c: &[Real], dt: Real) -> Result<(Vec<Real>, TransportReport), ModelError> {
+    fn transport_by(
+        &self,
+        c: &[Real],
+        by: &[Real],
+        dt: Real,
+    ) -> Result<(Vec<Real>, TransportReport), ModelError> {
         self.check("coefficients", c.len())?;
+        self.check("interaction coefficients", by.len())?;
         let err = |e: &dyn std::fmt::Display| ModelError(e.to_string());
-        let d = Transporter::displacements(&self.inter, c, dt).map_err(|e| err(&e))?;
+        let d = Transporter::displacements(&self.inter, by, dt).map_err(|e| err(&e))?;
         let (out, moved) = self
             .transporter
             .move_coefficients_active(&self.lattice, c, &d, Some(&self.active))

@@ -616,21 +616,23 @@ impl Model for Model3 {
         }
     }
 
-    fn transport(&self, c: &[Real], dt: Real) -> Result<(Vec<Real>, TransportReport), ModelError> {
+    fn transport_by(
+        &self,
+        c: &[Real],
+        by: &[Real],
+        dt: Real,
+    ) -> Result<(Vec<Real>, TransportReport), ModelError> {
         let n = self.lat.len();
-        if c.len() != n {
-            return Err(ModelError(format!(
-                "expected {n} coefficients, got {}",
-                c.len()
-            )));
+        for (what, v) in [("coefficients", c), ("interaction coefficients", by)] {
+            if v.len() != n {
+                return Err(ModelError(format!("expected {n} {what}, got {}", v.len())));
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(ModelError(format!("{what}: basis {i} is not finite")));
+            }
         }
         if !dt.is_finite() {
             return Err(ModelError(format!("time step must be finite, got {dt}")));
-        }
-        if let Some(i) = c.iter().position(|v| !v.is_finite()) {
-            return Err(ModelError(format!(
-                "coefficient of basis {i} is not finite"
-            )));
         }
         let (disp, rot): (Vec<[Real; 3]>, Vec<[Real; 3]>) = (0..n)
             .into_par_iter()
@@ -638,7 +640,7 @@ impl Model for Model3 {
                 if c[i] == 0.0 || !self.active[i] {
                     ([0.0; 3], [0.0; 3])
                 } else {
-                    self.motion(i, c, dt)
+                    self.motion(i, by, dt)
                 }
             })
             .unzip();

@@ -295,7 +295,7 @@ impl Sim {
         dt: Real,
         st: &mut FrameStats,
     ) -> Result<(), SimError> {
-        use super::coupling::{band_samples, NormalFlow};
+        use super::coupling::{band_mask, band_samples, NormalFlow};
         let moving: Vec<&SceneObstacle> =
             self.obstacles.iter().filter(|o| !o.is_static()).collect();
         if moving.is_empty() {
@@ -308,6 +308,19 @@ impl Sim {
         let finest = 0.5 / kmax[..dim].iter().copied().max().unwrap_or(1).max(1) as Real;
         let h = (finest / 4.0).min(sigma / 4.0);
         let mut samples = Vec::new();
+        let n = self.model.len();
+        let mut band = vec![false; n];
+        let (centres, halves): (Vec<V3>, Vec<V3>) = (0..n)
+            .map(|i| {
+                let h = self.model.support_half(i);
+                let h = if dim == 2 {
+                    V3::new(h[0], h[1], 0.0)
+                } else {
+                    h
+                };
+                (self.model.centre(i), h)
+            })
+            .unzip();
         for o in moving {
             let (prev, cur) = (o.at(t0), o.at(t1));
             if o.offset_at(t0) == o.offset_at(t1) {
@@ -319,12 +332,36 @@ impl Sim {
             samples.extend(
                 band_samples(&flow, region, h, dim).map_err(|e| SimError::Setup(e.to_string()))?,
             );
+            // §3.6.2: "we then project this normal flow onto only the bases that fall
+            // within a neighborhood band of width σ around the boundary, including bases
+            // that intersect the interior of the obstacle".
+            for (b, m) in band
+                .iter_mut()
+                .zip(band_mask(&centres, &halves, &cur, sigma))
+            {
+                *b |= m;
+            }
         }
         st.boundary_samples += samples.len();
-        if samples.is_empty() {
+        let active = self.model.active().to_vec();
+        for (b, &a) in band.iter_mut().zip(&active) {
+            *b &= a;
+        }
+        for (cb, &b) in self.c_boundary.iter_mut().zip(&band) {
+            if !b {
+                *cb = 0.0;
+            }
+        }
+        if samples.is_empty() || !band.contains(&true) {
             self.c_boundary.iter_mut().for_each(|v| *v = 0.0);
             return Ok(());
         }
+        let model_err = |err| SimError::Model {
+            stage: "boundary",
+            err,
+        };
+        // Project on the band alone, then restore the coverage.
+        self.model.set_active(band).map_err(model_err)?;
         let rhs = self.model.rhs(&samples);
         let gs = GsParams {
             max_sweeps: self.scene.gauss_seidel.sweeps,
@@ -333,6 +370,7 @@ impl Sim {
             residual_every: self.scene.gauss_seidel.residual_every,
         };
         self.model.project(&rhs, &mut self.c_boundary, gs);
+        self.model.set_active(active).map_err(model_err)?;
         Ok(())
     }
 
@@ -344,7 +382,21 @@ impl Sim {
         let dim = self.scene.dimension;
         let obstacles = self.obstacles_now();
 
-        // 1. coverage
+        // 1. emission
+        let clock = Instant::now();
+        let first_new = self.particles.len();
+        let counts = emit(
+            &self.emitters,
+            self.scene.seed,
+            t0,
+            t1,
+            &mut self.next_id,
+            &mut self.particles,
+        );
+        st.emitted += counts.iter().sum::<u64>();
+        st.times.emit += clock.elapsed().as_secs_f64();
+
+        // 2. coverage, after emission so "around particles" covers the new ones
         let clock = Instant::now();
         let mut active = coverage(
             self.model.as_ref(),
@@ -369,20 +421,6 @@ impl Sim {
                 err,
             })?;
         st.times.coverage += clock.elapsed().as_secs_f64();
-
-        // 2. emission
-        let clock = Instant::now();
-        let first_new = self.particles.len();
-        let counts = emit(
-            &self.emitters,
-            self.scene.seed,
-            t0,
-            t1,
-            &mut self.next_id,
-            &mut self.particles,
-        );
-        st.emitted += counts.iter().sum::<u64>();
-        st.times.emit += clock.elapsed().as_secs_f64();
 
         // 3. buoyancy (+ wind, + source impulses)
         let clock = Instant::now();
@@ -438,15 +476,17 @@ impl Sim {
         self.couple(t0, t1, dt, st)?;
         st.times.boundary += clock.elapsed().as_secs_f64();
 
-        // 5. transport
+        // 5. transport, in the flow of fluid + boundary coefficients (§3.6.2: "we also add
+        // the boundary flow coefficients to the original coefficients when computing the
+        // fluid interactions"), so a moving obstacle carries smoke motion along.
         let clock = Instant::now();
-        let (c, rep) = self
-            .model
-            .transport(&self.c, dt)
-            .map_err(|err| SimError::Model {
-                stage: "transport",
-                err,
-            })?;
+        let by = coupled(&self.c, &self.c_boundary);
+        let moved = self.model.transport_by(&self.c, &by, dt);
+        drop(by);
+        let (c, rep) = moved.map_err(|err| SimError::Model {
+            stage: "transport",
+            err,
+        })?;
         st.transport_lost += rep.moved.lost;
         self.c = c;
         st.times.basis_advection += clock.elapsed().as_secs_f64();
@@ -1092,9 +1132,10 @@ pub mod mock {
                 stop: Stop::Converged,
             }
         }
-        fn transport(
+        fn transport_by(
             &self,
             c: &[Real],
+            _by: &[Real],
             _dt: Real,
         ) -> Result<(Vec<Real>, TransportReport), ModelError> {
             Ok((c.to_vec(), TransportReport::default()))
@@ -1471,6 +1512,65 @@ mod tests {
         assert!(
             dx > dy,
             "push is not along the motion: dx {dx} vs |dy| {dy}"
+        );
+        // §3.6.2: the boundary flow lives on the bases within σ of the obstacle only (the
+        // sphere is at x = 0.6 + 0.5 t now), while active bases exist beyond that band.
+        let centre = V3::new(0.6 + 0.5 * sim.time(), 1.0, 0.0);
+        let reach = |i: usize| {
+            let (c, h) = (sim.model.centre(i), sim.model.support_half(i));
+            let dx = ((c[0] - centre[0]).abs() - h[0]).max(0.0);
+            let dy = ((c[1] - centre[1]).abs() - h[1]).max(0.0);
+            (dx * dx + dy * dy).sqrt()
+        };
+        let (r, sigma) = (0.2, 0.2);
+        let n_b = sim.model.len();
+        let in_band = (0..n_b).filter(|&i| sim.c_boundary[i] != 0.0).count();
+        assert!(in_band > 0);
+        for i in (0..n_b).filter(|&i| sim.c_boundary[i] != 0.0) {
+            assert!(
+                reach(i) < r + sigma + 1e-9,
+                "basis {i} outside the σ band carries boundary flow"
+            );
+        }
+        let far_active = (0..n_b)
+            .filter(|&i| sim.model.active()[i] && reach(i) > r + sigma)
+            .count();
+        assert!(
+            far_active > 0,
+            "the test needs active bases outside the band"
+        );
+        // The boundary flow enters the fluid interactions: transporting a lone fluid basis
+        // ahead of the sphere by fluid + boundary coefficients moves it forward (+x), while
+        // a zero interaction field leaves it in place.
+        // The basis centred nearest the sphere's leading point.
+        let front = centre + V3::new(r, 0.0, 0.0);
+        let ahead = (0..n_b)
+            .filter(|&i| sim.c_boundary[i] != 0.0)
+            .min_by(|&a, &b| {
+                let d = |i: usize| (sim.model.centre(i) - front).norm();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap();
+        let mut lone = vec![0.0; n_b];
+        lone[ahead] = 1.0;
+        let dt = 0.1;
+        let (still, _) = sim.model.transport_by(&lone, &vec![0.0; n_b], dt).unwrap();
+        assert_eq!(still, lone, "no interaction field, no motion");
+        let by: Vec<Real> = sim.c_boundary.iter().map(|b| b * 50.0).collect();
+        let (moved, _) = sim.model.transport_by(&lone, &by, dt).unwrap();
+        let mean_x = |c: &[Real]| {
+            let w: Real = c.iter().map(|v| v.abs()).sum();
+            (0..n_b)
+                .map(|i| c[i].abs() * sim.model.centre(i)[0])
+                .sum::<Real>()
+                / w
+        };
+        assert!(
+            mean_x(&moved) > mean_x(&lone) + 1e-6,
+            "boundary flow did not carry basis {ahead} at {:?} forward: {} -> {}",
+            sim.model.centre(ahead),
+            mean_x(&lone),
+            mean_x(&moved)
         );
     }
 
