@@ -49,6 +49,13 @@ pub struct SimArgs {
     /// but not written [default: all].
     #[arg(long, value_name = "A-B[:S]")]
     pub frames: Option<String>,
+    /// Keep the interaction dictionary (§3.5.4: the BᵀB, transport and rotation
+    /// coefficients by relative scale and offset) in FILE: load it if it exists, compute
+    /// what this scene needs that it lacks, and (re)write it atomically. A file built for
+    /// another φ, offset setting or dimension is an error naming the parameter (delete it
+    /// or pass another path). Results are bit-identical with or without it.
+    #[arg(long, value_name = "FILE")]
+    pub dictionary: Option<PathBuf>,
     /// Threads [default: all cores; results are the same for any count].
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
@@ -455,7 +462,10 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
             .map_or("embedded scene".to_string(), |p| p.display().to_string());
         let obstacles = crate::smoke::scene::load_obstacles(&scene, &base, &mut warnings)
             .map_err(|e| usage(format!("{name}: {e}")))?;
-        let model = crate::smoke::build::build_model(&scene).map_err(usage)?;
+        let model = match &a.dictionary {
+            None => crate::smoke::build::build_model(&scene).map_err(usage)?,
+            Some(p) => cached_model(&scene, p)?,
+        };
         let report = run_sim(&scene, model, obstacles, &out, warnings)?;
         log::info!(
             "smoke: wrote {} frame(s) to {} (report {})",
@@ -476,6 +486,40 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
             .install(go),
         None => go(),
     }
+}
+
+/// The model with its interaction dictionary kept in `path`; logs what happened.
+fn cached_model(
+    scene: &crate::smoke::scene::Scene,
+    path: &std::path::Path,
+) -> Result<Box<dyn crate::smoke::model::Model>> {
+    use crate::smoke::build::{build_model_cached, CachedBuildError, DictionaryAction};
+    let (model, r) = build_model_cached(scene, path).map_err(|e| match e {
+        CachedBuildError::Model(m) | CachedBuildError::File(m) => usage(m),
+        CachedBuildError::Write(m) => anyhow::anyhow!("{m}"),
+    })?;
+    let p = path.display();
+    match r.action {
+        DictionaryAction::Loaded => log::info!(
+            "dictionary: loaded {p} ({} entries, {:.3} s; model {:.3} s)",
+            r.entries,
+            r.load_s,
+            r.build_s
+        ),
+        DictionaryAction::Built => log::info!(
+            "dictionary: {p} not found; computed {} entries ({:.3} s) and wrote it",
+            r.computed,
+            r.build_s
+        ),
+        DictionaryAction::Extended => log::info!(
+            "dictionary: loaded {p} ({:.3} s), computed {} missing entries ({:.3} s) and rewrote it ({} entries)",
+            r.load_s,
+            r.computed,
+            r.build_s,
+            r.entries
+        ),
+    }
+    Ok(model)
 }
 
 /// FNV-1a of what determines the simulated state: the scene, the mesh files, the basis count.

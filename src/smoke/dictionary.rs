@@ -10,8 +10,10 @@
 //! inserted. The value is scaled back by m^α with α = 0 for BᵀB, 1 for t (Table 3.2, 2D)
 //! and 2 for the 2D r (derived the same way from Eq. 3.15; Table 3.2 gives only the 3D
 //! value 5/2). [`Interactions`] is the per-basis cache: every overlapping pair of a
-//! lattice, looked up once. The dictionary saves to and loads from a small binary format.
+//! lattice, looked up once. The dictionary saves to and loads from the versioned, checksummed
+//! format of [`super::dictfile`] (`iterfx smoke --dictionary FILE`).
 
+use super::dictfile::{self, FileError, Params, Value};
 use super::lattice::Lattice;
 use super::template::{gauss_legendre, Placed2, Template2, TemplateError};
 use crate::math::Real;
@@ -23,8 +25,8 @@ use std::io::{Read, Write};
 pub const OFFSET_BITS: i32 = 32;
 /// Gauss–Legendre points per cell and axis for t and r.
 const GAUSS: usize = 6;
-/// File magic of the binary dictionary format.
-const MAGIC: &[u8; 8] = b"IFXDICT1";
+/// Bump when the templates or the quadrature change the stored values (file parameter).
+pub const REVISION: u64 = 1;
 /// Largest entry count accepted on load.
 const MAX_ENTRIES: u64 = 1 << 26;
 
@@ -72,8 +74,8 @@ pub enum DictionaryError {
     NotDyadic([Real; 2]),
     #[error("bad frequency {0:?}")]
     BadFrequency([u32; 2]),
-    #[error("dictionary file: {0}")]
-    Format(String),
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error("dictionary was built with {file} template cells, this run uses {run}")]
     CellsMismatch { file: usize, run: usize },
     #[error(transparent)]
@@ -289,11 +291,21 @@ impl Dictionary {
         Ok(self.entries[&key].rescaled(m as Real))
     }
 
-    /// Write the dictionary (little-endian binary: magic, cells, count, entries).
+    /// What the stored values depend on besides their keys (see [`super::dictfile`]).
+    pub fn file_params(cells: usize) -> Params {
+        vec![
+            ("revision", Value::Int(REVISION)),
+            ("cells", Value::Int(cells as u64)),
+            ("gauss_points", Value::Int(GAUSS as u64)),
+            ("offset_bits", Value::Int(OFFSET_BITS as u64)),
+        ]
+    }
+
+    /// Write the dictionary in the format of [`super::dictfile`] (dimension 2); the payload
+    /// is the entry count (u64) and per entry, in key order, k_i, k_j (4 × u32), the offset
+    /// (2 × i64) and (BᵀB, t_x, t_y, r) (4 × f64): 64 bytes.
     pub fn save(&self, w: &mut impl Write) -> Result<(), DictionaryError> {
-        let mut buf = Vec::with_capacity(24 + self.entries.len() * 64);
-        buf.extend_from_slice(MAGIC);
-        buf.extend_from_slice(&(self.cells as u64).to_le_bytes());
+        let mut buf = Vec::with_capacity(8 + self.entries.len() * 64);
         buf.extend_from_slice(&(self.entries.len() as u64).to_le_bytes());
         for (k, c) in &self.entries {
             for v in k.ki.iter().chain(&k.kj) {
@@ -306,60 +318,48 @@ impl Dictionary {
                 buf.extend_from_slice(&v.to_le_bytes());
             }
         }
-        w.write_all(&buf)?;
+        dictfile::write(w, 2, &Self::file_params(self.cells), &buf)?;
         Ok(())
     }
 
-    /// Read a dictionary written by [`Dictionary::save`]; its cells must equal `cells`.
+    /// Read a dictionary written by [`Dictionary::save`] for templates of `cells` cells; a
+    /// file of other parameters, a truncated or corrupt one is an error, never a panic.
     pub fn load(r: &mut impl Read, cells: usize) -> Result<Dictionary, DictionaryError> {
-        let mut head = [0u8; 24];
-        r.read_exact(&mut head)
-            .map_err(|e| DictionaryError::Format(format!("truncated header ({e})")))?;
-        if &head[..8] != MAGIC {
-            return Err(DictionaryError::Format("bad magic".into()));
+        let p = dictfile::read(r, 2, &Self::file_params(cells))?;
+        let bad = |m: String| DictionaryError::File(FileError::Corrupt(m));
+        if p.len() < 8 {
+            return Err(bad("no entry count".into()));
         }
-        let file_cells = u64::from_le_bytes(head[8..16].try_into().unwrap_or([0; 8]));
-        let n = u64::from_le_bytes(head[16..24].try_into().unwrap_or([0; 8]));
-        if file_cells != cells as u64 {
-            return Err(DictionaryError::CellsMismatch {
-                file: file_cells as usize,
-                run: cells,
-            });
-        }
-        if n > MAX_ENTRIES {
-            return Err(DictionaryError::Format(format!(
-                "entry count {n} too large"
-            )));
+        let n = dictfile::u64_at(&p, 0);
+        if n > MAX_ENTRIES || (p.len() as u64 - 8) != n * 64 {
+            return Err(bad(format!("{n} entries in {} payload bytes", p.len())));
         }
         let mut d = Dictionary::new(cells);
-        let mut rec = [0u8; 64];
-        for e in 0..n {
-            r.read_exact(&mut rec)
-                .map_err(|err| DictionaryError::Format(format!("entry {e}: {err}")))?;
+        for (e, rec) in p[8..].chunks_exact(64).enumerate() {
             let u = |o: usize| u32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]);
-            let b8 = |o: usize| -> [u8; 8] { std::array::from_fn(|i| rec[o + i]) };
             let key = Key {
                 ki: [u(0), u(4)],
                 kj: [u(8), u(12)],
-                offset: [i64::from_le_bytes(b8(16)), i64::from_le_bytes(b8(24))],
+                offset: [
+                    dictfile::u64_at(rec, 16) as i64,
+                    dictfile::u64_at(rec, 24) as i64,
+                ],
             };
             if key.ki.contains(&0) || key.kj.contains(&0) {
-                return Err(DictionaryError::Format(format!(
-                    "entry {e}: zero frequency"
-                )));
+                return Err(bad(format!("entry {e}: zero frequency")));
             }
-            let f = |o: usize| f64::from_le_bytes(b8(o));
+            let f = |o: usize| f64::from_bits(dictfile::u64_at(rec, o));
             let c = Coeffs {
                 gram: f(32),
                 t: [f(40), f(48)],
                 r: f(56),
             };
             if ![c.gram, c.t[0], c.t[1], c.r].iter().all(|v| v.is_finite()) {
-                return Err(DictionaryError::Format(format!(
-                    "entry {e}: non-finite value"
-                )));
+                return Err(bad(format!("entry {e}: non-finite value")));
             }
-            d.entries.insert(key, c);
+            if d.entries.insert(key, c).is_some() {
+                return Err(bad(format!("entry {e}: duplicate key")));
+            }
         }
         Ok(d)
     }

@@ -16,17 +16,25 @@
 //! non-separable weight 1/‖x − c_i‖²: it is a 3D product Gauss rule on the support
 //! intersection, split at c_i, with the basis evaluated separably on the product grid.
 //!
+//! The normalised values are the [`Dictionary3`], keyed by (e, ρ, D) and computed lazily
+//! per layer difference e; it depends only on φ, the layer offsets, the basis expansion
+//! and the quadrature rules, so one saved dictionary ([`super::dictfile`]) serves any
+//! domain, coarsest frequency and level count, and [`Stencils::from_dictionary`] rescales
+//! it for a lattice.
+//!
 //! t_ij and r_ij depend on the alignment of b_j only (S_i is a cube whatever b_i's axis).
 //! Same-layer same-colour Gram entries (exact orthogonality, [`Lattice3::colour_of`]) are
 //! checked to be below 1e-10 and stored as structural zeros; other entries below 1e-13
 //! (zeros by the odd/even symmetry of the templates) are dropped.
 
 use super::basis::{Axis, Tiling};
+use super::dictfile::{self, FileError, Params, Value};
 use super::lattice3::{Atoms, Expansion, Lattice3, Layer3};
 use super::template::gauss_legendre;
 use crate::math::Real;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
+use std::io::{Read, Write};
 
 /// Gram entries below this are dropped (symmetry zeros up to rounding).
 pub const DROP: Real = 1e-13;
@@ -122,7 +130,7 @@ fn axis_integrals(
     if up <= lo {
         return (m, j);
     }
-    for (x, w) in nodes(lo, up, 0.25 / mi.max(mj), &[], gl) {
+    for (x, w) in nodes(lo, up, PIECE / mi.max(mj), &[], gl) {
         let a = Atoms::at(mi * x);
         let b = Atoms::at(mj * (x - delta));
         for g in 0..7 {
@@ -149,7 +157,7 @@ pub struct PairValues {
 /// offset by δ = c_j − c_i. Used both for the normalised stencil values and, in tests, for
 /// pairs at their own scale (Table 3.2 check).
 pub fn pair_values(e: &Expansion, mi: Real, mj: Real, delta: [Real; 3]) -> PairValues {
-    let gl12 = gauss_legendre(12);
+    let gl12 = gauss_legendre(GAUSS_SEP);
     let ax: Vec<_> = (0..3)
         .map(|a| axis_integrals(mi, mj, delta[a], &gl12))
         .collect();
@@ -179,7 +187,7 @@ pub fn pair_values(e: &Expansion, mi: Real, mj: Real, delta: [Real; 3]) -> PairV
         }
     }
     // r_ij = ∫_{S_i} (x − c_i) × b_j / ‖x − c_i‖² / |S_i| (Eq. 3.24).
-    let gl6 = gauss_legendre(6);
+    let gl6 = gauss_legendre(GAUSS_R);
     let (hi, hj) = (0.5 / mi, 0.5 / mj);
     let mut nd: Vec<Vec<(Real, Real)>> = Vec::with_capacity(3);
     for &d in &delta {
@@ -188,7 +196,7 @@ pub fn pair_values(e: &Expansion, mi: Real, mj: Real, delta: [Real; 3]) -> PairV
         if up <= lo {
             return out;
         }
-        nd.push(nodes(lo, up, 0.25 / mi.max(mj), &[0.0], &gl6));
+        nd.push(nodes(lo, up, PIECE / mi.max(mj), &[0.0], &gl6));
     }
     let atoms: Vec<Vec<Atoms>> = (0..3)
         .map(|a| {
@@ -371,6 +379,8 @@ pub enum StencilError {
         d: [i64; 3],
         v: Real,
     },
+    #[error("{0}")]
+    Dictionary(String),
 }
 
 /// All stencils of a lattice: `pairs[li · L + lj]`, plus (BᵀB)_ii per layer and axis.
@@ -379,7 +389,8 @@ pub struct Stencils {
     pub layers: usize,
     pub pairs: Vec<PairStencil>,
     pub diag: Vec<[Real; 3]>,
-    /// Distinct normalised positions computed.
+    /// Distinct normalised positions computed for this build (0 when every value came
+    /// from a [`Dictionary3`]).
     pub computed: usize,
 }
 
@@ -442,14 +453,110 @@ pub fn same_colour(tiling: Tiling, a: usize, d: [i64; 3]) -> bool {
     }
 }
 
-impl Stencils {
-    pub fn build(lat: &Lattice3) -> Result<Stencils, StencilError> {
-        let nl = lat.layers().len();
+/// Bump when the quadrature or the basis evaluation change the stored values.
+pub const REVISION: u64 = 1;
+/// Gauss–Legendre points per piece of the separable integrals (BᵀB, t) and of r.
+const GAUSS_SEP: usize = 12;
+const GAUSS_R: usize = 6;
+/// Longest quadrature piece, in units of the finer support.
+const PIECE: Real = 0.25;
+/// Bytes of one stored position: ρ, D (6 × i64) and 27 values (f64).
+const RECORD: usize = 48 + 27 * 8;
+
+/// Problems of a 3D dictionary.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Dictionary3Error {
+    #[error("dictionary is for {file}, the lattice uses {run}")]
+    Lattice { file: String, run: String },
+    #[error("dictionary lacks layer difference {0} (fill it for this lattice first)")]
+    Missing(i32),
+    #[error(transparent)]
+    File(#[from] FileError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+/// The 3D interaction dictionary (§3.5.4): the normalised values of every relative position
+/// (ρ, D) of every layer difference e = l_j − l_i, computed lazily per e. The values depend
+/// on φ, the layer offsets (Eq. 3.28) and the basis expansion only, so one dictionary
+/// serves every domain, coarsest frequency and level count of those; [`Stencils`] rescale
+/// them by Table 3.2 for a given lattice.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dictionary3 {
+    tiling: Tiling,
+    offset: bool,
+    expansion: u64,
+    by_e: BTreeMap<i32, Vec<Valued>>,
+}
+
+fn tiling_name(t: Tiling, offset: bool) -> String {
+    format!(
+        "phi = {}{}",
+        t.phi(),
+        if offset {
+            " with offsets"
+        } else {
+            " without offsets"
+        }
+    )
+}
+
+fn expansion_hash(e: &Expansion) -> u64 {
+    dictfile::hash_reals(e.alpha0.iter().chain(&e.alpha1).flatten().copied())
+}
+
+impl Dictionary3 {
+    /// An empty dictionary for the tiling, offsets and expansion of `lat`.
+    pub fn for_lattice(lat: &Lattice3) -> Dictionary3 {
+        Dictionary3 {
+            tiling: lat.spec().tiling,
+            offset: lat.spec().offset,
+            expansion: expansion_hash(lat.expansion()),
+            by_e: BTreeMap::new(),
+        }
+    }
+
+    /// Layer differences present.
+    pub fn differences(&self) -> impl Iterator<Item = i32> + '_ {
+        self.by_e.keys().copied()
+    }
+    /// Number of stored positions.
+    pub fn len(&self) -> usize {
+        self.by_e.values().map(Vec::len).sum()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.by_e.is_empty()
+    }
+
+    fn check(&self, lat: &Lattice3) -> Result<(), Dictionary3Error> {
         let spec = lat.spec();
-        let mut by_e: BTreeMap<i32, (i64, i64, Vec<Valued>)> = BTreeMap::new();
+        if spec.tiling != self.tiling || spec.offset != self.offset {
+            return Err(Dictionary3Error::Lattice {
+                file: tiling_name(self.tiling, self.offset),
+                run: tiling_name(spec.tiling, spec.offset),
+            });
+        }
+        if expansion_hash(lat.expansion()) != self.expansion {
+            return Err(Dictionary3Error::Lattice {
+                file: format!("basis expansion {:016x}", self.expansion),
+                run: format!("{:016x}", expansion_hash(lat.expansion())),
+            });
+        }
+        Ok(())
+    }
+
+    /// Compute the layer differences `lat` needs that are missing; returns the number of
+    /// positions computed (0: every lookup answered from the dictionary).
+    pub fn fill(&mut self, lat: &Lattice3) -> Result<usize, Dictionary3Error> {
+        self.check(lat)?;
+        let nl = lat.layers().len() as i32;
         let mut computed = 0;
-        for e in -(nl as i32 - 1)..=(nl as i32 - 1) {
-            let (down, up, pos) = positions(spec.tiling, spec.offset, e);
+        for e in -(nl - 1)..=(nl - 1) {
+            if self.by_e.contains_key(&e) {
+                continue;
+            }
+            let (_, _, pos) = positions(self.tiling, self.offset, e);
             let mi = (1i64 << (-e).max(0)) as Real;
             let mj = (1i64 << e.max(0)) as Real;
             let ex = lat.expansion();
@@ -458,17 +565,158 @@ impl Stencils {
                 .map(|&(_, _, delta)| pair_values(ex, mi, mj, delta))
                 .collect();
             computed += pos.len();
-            by_e.insert(
+            self.by_e.insert(
                 e,
-                (
-                    down,
-                    up,
-                    pos.into_iter()
-                        .zip(vals)
-                        .map(|((r, d, _), v)| (r, d, v))
-                        .collect(),
-                ),
+                pos.into_iter()
+                    .zip(vals)
+                    .map(|((r, d, _), v)| (r, d, v))
+                    .collect(),
             );
+        }
+        Ok(computed)
+    }
+
+    fn params(&self) -> Params {
+        vec![
+            ("revision", Value::Int(REVISION)),
+            ("phi", Value::Real(self.tiling.phi())),
+            ("offset", Value::Bool(self.offset)),
+            ("expansion", Value::Hash(self.expansion)),
+            ("gauss_separable", Value::Int(GAUSS_SEP as u64)),
+            ("gauss_rotation", Value::Int(GAUSS_R as u64)),
+            ("piece", Value::Real(PIECE)),
+        ]
+    }
+
+    /// Write in the format of [`super::dictfile`] (dimension 3). Payload: the number of
+    /// layer differences (u32), then per difference e (ascending) e (i32), the position
+    /// count (u64) and per position ρ, D (6 × i64) and the normalised values BᵀB[a_i][a_j],
+    /// t[a_j][·], r[a_j][·] (27 × f64, row-major): 264 bytes.
+    pub fn save(&self, w: &mut impl Write) -> Result<(), Dictionary3Error> {
+        let mut buf = Vec::with_capacity(4 + self.len() * RECORD + 12 * self.by_e.len());
+        buf.extend_from_slice(&(self.by_e.len() as u32).to_le_bytes());
+        for (e, vals) in &self.by_e {
+            buf.extend_from_slice(&e.to_le_bytes());
+            buf.extend_from_slice(&(vals.len() as u64).to_le_bytes());
+            for (rho, d, v) in vals {
+                for x in rho.iter().chain(d) {
+                    buf.extend_from_slice(&x.to_le_bytes());
+                }
+                for x in v.gram.iter().chain(&v.t).chain(&v.r).flatten() {
+                    buf.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+        }
+        dictfile::write(w, 3, &self.params(), &buf)?;
+        Ok(())
+    }
+
+    /// Read a dictionary written by [`Dictionary3::save`] that must fit `lat` (same φ,
+    /// offsets, expansion and quadrature). Every position list is checked against the one
+    /// this build enumerates; other parameters, truncation and corruption are errors.
+    pub fn load(r: &mut impl Read, lat: &Lattice3) -> Result<Dictionary3, Dictionary3Error> {
+        let mut d = Dictionary3::for_lattice(lat);
+        let p = dictfile::read(r, 3, &d.params())?;
+        let bad = |m: String| Dictionary3Error::File(FileError::Corrupt(m));
+        let short = || bad("payload shorter than its counts".into());
+        if p.len() < 4 {
+            return Err(short());
+        }
+        let ne = u32::from_le_bytes([p[0], p[1], p[2], p[3]]);
+        let max_e = super::lattice3::MAX_LEVELS3 as i32 - 1;
+        if ne > 2 * max_e as u32 + 1 {
+            return Err(bad(format!("{ne} layer differences")));
+        }
+        let mut at = 4usize;
+        for _ in 0..ne {
+            if p.len() < at + 12 {
+                return Err(short());
+            }
+            let e = i32::from_le_bytes([p[at], p[at + 1], p[at + 2], p[at + 3]]);
+            let n = dictfile::u64_at(&p, at + 4);
+            at += 12;
+            if e.abs() > max_e || d.by_e.contains_key(&e) {
+                return Err(bad(format!("layer difference {e}")));
+            }
+            // The expected positions bound the count before anything is allocated for it.
+            let (_, _, want) = positions(d.tiling, d.offset, e);
+            if n != want.len() as u64 {
+                return Err(bad(format!(
+                    "layer difference {e}: {n} positions, expected {}",
+                    want.len()
+                )));
+            }
+            if ((p.len() - at) as u64) < n * RECORD as u64 {
+                return Err(short());
+            }
+            let mut vals = Vec::with_capacity(want.len());
+            for (k, &(wr, wd, _)) in want.iter().enumerate() {
+                let rec = &p[at..at + RECORD];
+                at += RECORD;
+                let i = |o: usize| dictfile::u64_at(rec, 8 * o) as i64;
+                let (rho, dd) = ([i(0), i(1), i(2)], [i(3), i(4), i(5)]);
+                if rho != wr || dd != wd {
+                    return Err(bad(format!(
+                        "layer difference {e}, position {k}: offset {rho:?}/{dd:?}, expected {wr:?}/{wd:?}"
+                    )));
+                }
+                let f = |o: usize| f64::from_bits(dictfile::u64_at(rec, 48 + 8 * o));
+                let m = |o: usize| -> [[Real; 3]; 3] {
+                    std::array::from_fn(|a| std::array::from_fn(|b| f(o + 3 * a + b)))
+                };
+                let v = PairValues {
+                    gram: m(0),
+                    t: m(9),
+                    r: m(18),
+                };
+                if !v
+                    .gram
+                    .iter()
+                    .chain(&v.t)
+                    .chain(&v.r)
+                    .flatten()
+                    .all(|x| x.is_finite())
+                {
+                    return Err(bad(format!(
+                        "layer difference {e}, position {k}: non-finite value"
+                    )));
+                }
+                vals.push((rho, dd, v));
+            }
+            d.by_e.insert(e, vals);
+        }
+        if at != p.len() {
+            return Err(bad("bytes after the last position".into()));
+        }
+        Ok(d)
+    }
+}
+
+impl Stencils {
+    /// The stencils of `lat` from a fresh dictionary.
+    pub fn build(lat: &Lattice3) -> Result<Stencils, StencilError> {
+        let mut dict = Dictionary3::for_lattice(lat);
+        let computed = dict
+            .fill(lat)
+            .map_err(|e| StencilError::Dictionary(e.to_string()))?;
+        let mut st = Stencils::from_dictionary(lat, &dict)?;
+        st.computed = computed;
+        Ok(st)
+    }
+
+    /// The stencils of `lat` from the normalised values of `dict` (which must hold every
+    /// layer difference of `lat`, see [`Dictionary3::fill`]), rescaled by Table 3.2.
+    pub fn from_dictionary(lat: &Lattice3, dict: &Dictionary3) -> Result<Stencils, StencilError> {
+        dict.check(lat)
+            .map_err(|e| StencilError::Dictionary(e.to_string()))?;
+        let nl = lat.layers().len();
+        let spec = lat.spec();
+        let mut by_e: BTreeMap<i32, (i64, i64, &[Valued])> = BTreeMap::new();
+        for e in -(nl as i32 - 1)..=(nl as i32 - 1) {
+            let vals = dict.by_e.get(&e).ok_or_else(|| {
+                StencilError::Dictionary(Dictionary3Error::Missing(e).to_string())
+            })?;
+            by_e.insert(e, (1i64 << (-e).max(0), 1i64 << e.max(0), vals.as_slice()));
         }
         let layers = lat.layers();
         let mut pairs = Vec::with_capacity(nl * nl);
@@ -477,6 +725,7 @@ impl Stencils {
             for lj in 0..nl {
                 let e = lj as i32 - li as i32;
                 let (down, up, vals) = &by_e[&e];
+                let vals = *vals;
                 let m = layers[li].k.min(layers[lj].k) as Real;
                 let (st, sr) = (m.powf(ALPHA_T), m.powf(ALPHA_R));
                 let sg = m.powf(ALPHA_GRAM);
@@ -542,7 +791,7 @@ impl Stencils {
             layers: nl,
             pairs,
             diag,
-            computed,
+            computed: 0,
         })
     }
 

@@ -4,7 +4,8 @@
 //! scaling ([`basis`]), the tabulated templates with fast C¹ evaluation and quadrature
 //! ([`template`]), and the measured properties that `iterfx smoke basis` prints
 //! ([`measure`]). The 2D dynamics of §3.5 build on them: the basis lattice ([`lattice`]),
-//! the interaction dictionary and per-basis cache ([`dictionary`]), force projection by
+//! the interaction dictionary and per-basis cache ([`dictionary`]; 3D: [`interact3`]; the
+//! file format of both: [`dictfile`]), force projection by
 //! multicolour Gauss–Seidel ([`project`]), rigid transport ([`transport`]) and the energy
 //! cascade ([`cascade`]). Read `notes/smoke-basis.md` for the errata of the text applied
 //! here.
@@ -14,6 +15,7 @@ pub mod build;
 pub mod cascade;
 pub mod constraints;
 pub mod coupling;
+pub mod dictfile;
 pub mod dictionary;
 pub mod homotopy;
 pub mod interact3;

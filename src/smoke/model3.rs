@@ -23,7 +23,7 @@
 
 use super::basis::Axis;
 use super::cascade::CascadeParams;
-use super::interact3::Stencils;
+use super::interact3::{Dictionary3, Stencils};
 use super::lattice3::{Lattice3, Lattice3Spec};
 use super::model::{ForceSample, Model, ModelError, TransportReport, Warp};
 use super::project::{GsParams, GsReport, Stop};
@@ -189,8 +189,23 @@ impl Model3 {
     /// naming the layer.
     pub fn new(spec: Lattice3Spec, cascade: CascadeParams) -> Result<Model3, ModelError> {
         let lat = Lattice3::new(spec).map_err(|e| ModelError(e.to_string()))?;
+        let mut dict = Dictionary3::for_lattice(&lat);
+        Model3::from_lattice(lat, cascade, &mut dict)
+    }
+
+    /// [`Model3::new`] on a built lattice with the interaction values of `dict` (§3.5.4):
+    /// missing layer differences are computed and added to it (`stencils().computed` counts
+    /// them), so a loaded dictionary gives the same model as a fresh one, bit for bit.
+    pub fn from_lattice(
+        lat: Lattice3,
+        cascade: CascadeParams,
+        dict: &mut Dictionary3,
+    ) -> Result<Model3, ModelError> {
         let tau = rates(&lat, cascade)?;
-        let st = Stencils::build(&lat).map_err(|e| ModelError(e.to_string()))?;
+        let computed = dict.fill(&lat).map_err(|e| ModelError(e.to_string()))?;
+        let mut st =
+            Stencils::from_dictionary(&lat, dict).map_err(|e| ModelError(e.to_string()))?;
+        st.computed = computed;
         let n = lat.len();
         let groups = lat.colour_groups(|_| true);
         let warps = Warps::new(n, lat.spec().lo, lat.spec().hi);
