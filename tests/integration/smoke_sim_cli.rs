@@ -108,6 +108,72 @@ fn bad_scenes_are_one_line_usage_errors_without_outputs() {
 }
 
 #[test]
+fn a_scene_without_particles_runs_and_writes_empty_caches() {
+    // No sources at all, once with bases everywhere and once with bases only around
+    // particles (so none at all): the run completes, each frame's cache is a valid PLY with
+    // zero vertices, and no velocity appears from nothing.
+    let d = tempfile::tempdir().unwrap();
+    for strategy in ["regular", "particles"] {
+        let s = write(
+            d.path(),
+            &format!("empty_{strategy}.json"),
+            &format!(
+                r#"{{"dimension": 2, "domain": {{"min": [0, 0], "max": [1, 1]}}, "frames": 3,
+                    "layers": {{"levels": 2}}, "coverage": {{"strategy": "{strategy}"}}, "sources": []}}"#
+            ),
+        );
+        let out = d.path().join(format!("out_{strategy}"));
+        let r = run(bin()
+            .args(["smoke", "-q", "--scene"])
+            .arg(&s)
+            .arg("--output")
+            .arg(&out)
+            .args(["--velocity-grid", "4"]));
+        assert_eq!(r.code, 0, "{strategy}: {}", r.stderr);
+        for f in 1..=3 {
+            let ply = fs::read(out.join(format!("particles_{f:04}.ply"))).unwrap();
+            let text = String::from_utf8_lossy(&ply);
+            assert!(
+                text.starts_with("ply\n"),
+                "{strategy}: frame {f} is not a PLY"
+            );
+            assert!(
+                text.contains("element vertex 0\n"),
+                "{strategy}: frame {f}: {text}"
+            );
+        }
+        let rep: Value =
+            serde_json::from_slice(&fs::read(out.join("report.json")).unwrap()).unwrap();
+        let frames = rep["frames"].as_array().unwrap();
+        assert_eq!(frames.len(), 3);
+        for fr in frames {
+            assert_eq!(fr["particles"].as_u64(), Some(0), "{strategy}: {fr}");
+        }
+        // The sampled velocity grid (binary big-endian float32 after the VECTORS line) is
+        // exactly zero.
+        let vtk = fs::read(out.join("velocity_0003.vtk")).unwrap();
+        let at = vtk
+            .windows(8)
+            .position(|w| w == b"VECTORS ")
+            .expect("VECTORS section");
+        let start = at + vtk[at..].iter().position(|&b| b == b'\n').unwrap() + 1;
+        let values: Vec<f32> = vtk[start..]
+            .chunks_exact(4)
+            .map(|b| f32::from_be_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        assert!(
+            values.len() >= 3 * 16,
+            "{strategy}: {} values",
+            values.len()
+        );
+        assert!(
+            values.iter().all(|&v| v == 0.0),
+            "{strategy}: velocity from nothing"
+        );
+    }
+}
+
+#[test]
 fn an_open_mesh_obstacle_warns_once_and_the_run_goes_on() {
     let d = tempfile::tempdir().unwrap();
     // A unit cube around (0.5, 0.6) with its top face missing: open.
