@@ -173,39 +173,17 @@ impl Grid {
                 (hi as usize).min(max),
             );
         }
-        // Visit only the cells the ball can reach: per (y, z) row, the x range shrinks to
-        // the chord of the ball at that row's nearest y and z.
-        let gap = |c: usize, a: usize| {
-            let lo = self.origin[a] + c as Real * self.cell;
-            (lo - p[a]).max(p[a] - lo - self.cell).max(0.0)
-        };
-        let max_x = self.dims[0] - 1;
+        // Every cell of the query's bounding box, one contiguous span of `sorted` per
+        // (y, z) row. (Trimming each row to the ball's chord would test fewer points
+        // but cost a square root and the cell-gap arithmetic per row; at the radii used
+        // here, one to two cells, the plain box is faster: docs/BENCHMARKS.md.) The points
+        // found and their order are the same.
+        let (nx, ny) = (self.dims[0], self.dims[1]);
         for cz in range[2].0..=range[2].1 {
-            let dz = gap(cz, 2);
-            let rz2 = r2 - dz * dz;
-            if rz2 < 0.0 {
-                continue;
-            }
             for cy in range[1].0..=range[1].1 {
-                let dy = gap(cy, 1);
-                let ryz2 = rz2 - dy * dy;
-                if ryz2 < 0.0 {
-                    continue;
-                }
-                let rx = ryz2.sqrt();
-                let lo = (p[0] - rx - self.origin[0]) * inv;
-                let hi = (p[0] + rx - self.origin[0]) * inv;
-                if hi < 0.0 {
-                    continue;
-                }
-                let x0 = if lo < 0.0 { 0 } else { lo as usize };
-                let x1 = (hi as usize).min(max_x);
-                if x1 < x0 {
-                    continue;
-                }
-                let row = (cz * self.dims[1] + cy) * self.dims[0];
-                let a = self.cell_start[row + x0] as usize;
-                let b = self.cell_start[row + x1 + 1] as usize;
+                let row = (cz * ny + cy) * nx;
+                let a = self.cell_start[row + range[0].0] as usize;
+                let b = self.cell_start[row + range[0].1 + 1] as usize;
                 for k in a..b {
                     let d2 = (self.sorted[k] - p).norm2();
                     if d2 < r2 && f(k, d2) {

@@ -79,8 +79,9 @@ pub fn surface_weights(grid: &Grid, delta: Real) -> Neighbours {
 }
 
 /// Rows of the first `rows` points of the grid over all its points (self excluded), in one
-/// grid traversal: the kernel values of every point's neighbourhood are gathered once, give
-/// the densities of Eq. 2.2, and are then normalised into Eq. 2.3 for the requested rows.
+/// grid traversal: the kernel values of each requested point's neighbourhood are gathered
+/// once, give its density of Eq. 2.2 (the other points' densities are computed only for
+/// those some requested row contains), and are then normalised into Eq. 2.3.
 /// Equal to [`weights`] with [`densities`] (tested).
 pub fn surface_weights_first(grid: &Grid, delta: Real, rows: usize) -> Neighbours {
     surface_weights_capped(grid, delta, rows, None)
@@ -102,40 +103,70 @@ pub fn surface_weights_capped(
     const CHUNK: usize = 256;
     let pts = grid.points();
     let n = pts.len();
-    let n_chunks = n.div_ceil(CHUNK);
+    let rows = rows.min(n);
+    // Rows are gathered for the requested points only; the points beyond them (ghosts)
+    // enter only through their densities, which are computed below just for those that
+    // appear in a requested row (a ghost deeper than δ behind its wall never does).
+    let n_chunks = rows.div_ceil(CHUNK);
     // Per chunk: neighbour count of each point, then all (index, kernel value) entries.
     type Chunk = (Vec<u32>, Vec<(u32, Real)>);
+    let gather = |i: usize, entries: &mut Vec<(u32, Real)>| {
+        let at = entries.len();
+        grid.for_each_within(pts[i], delta, |j, d2| {
+            if j != i {
+                let k = tri(d2.sqrt(), delta);
+                if k > 0.0 {
+                    entries.push((j as u32, k));
+                }
+            }
+        });
+        entries[at..].sort_unstable_by_key(|e| e.0);
+        entries.len() - at
+    };
     let mut chunks: Vec<Chunk> = (0..n_chunks)
         .into_par_iter()
         .map(|c| {
-            let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+            let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(rows));
             let mut counts = Vec::with_capacity(hi - lo);
             let mut entries: Vec<(u32, Real)> = Vec::with_capacity((hi - lo) * 16);
             for i in lo..hi {
-                let at = entries.len();
-                grid.for_each_within(pts[i], delta, |j, d2| {
-                    if j != i {
-                        let k = tri(d2.sqrt(), delta);
-                        if k > 0.0 {
-                            entries.push((j as u32, k));
-                        }
-                    }
-                });
-                entries[at..].sort_unstable_by_key(|e| e.0);
-                counts.push((entries.len() - at) as u32);
+                counts.push(gather(i, &mut entries) as u32);
             }
             (counts, entries)
         })
         .collect();
-    // Densities of Eq. 2.2 (self included).
+    // Densities of Eq. 2.2 (self included), summed over the index-sorted neighbourhood.
+    let density = |entries: &[(u32, Real)]| 1.0 + entries.iter().map(|e| e.1).sum::<Real>();
     let mut rho = Vec::with_capacity(n);
     for (counts, entries) in &chunks {
         let mut at = 0;
         for &c in counts {
             let c = c as usize;
-            rho.push(1.0 + entries[at..at + c].iter().map(|e| e.1).sum::<Real>());
+            rho.push(density(&entries[at..at + c]));
             at += c;
         }
+    }
+    if rows < n {
+        let mut needed = vec![false; n - rows];
+        for (_, entries) in &chunks {
+            for e in entries {
+                if let Some(k) = (e.0 as usize).checked_sub(rows) {
+                    needed[k] = true;
+                }
+            }
+        }
+        let ghost_rho: Vec<Real> = (rows..n)
+            .into_par_iter()
+            .map_init(Vec::new, |buf, g| {
+                if !needed[g - rows] {
+                    return Real::NAN;
+                }
+                buf.clear();
+                gather(g, buf);
+                density(buf)
+            })
+            .collect();
+        rho.extend(ghost_rho);
     }
     // Eq. 2.3 for the requested rows, in place.
     let keep_chunks = rows.div_ceil(CHUNK);
