@@ -266,11 +266,11 @@ pub struct Args {
     )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub alpha_laplacian: Option<Real>,
-    /// Stop a frame's iteration when no height changes more than this, × λf per iteration; lower is closer to the balance and slower [default: 1e-4].
+    /// Stop a frame's iteration when no height's residual (its change per iteration at relaxation 1) exceeds this, × λf; lower is closer to the balance and slower [default: 1e-4].
     #[arg(long, value_name = "T", help_heading = "Wrinkles")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wrinkle_tolerance: Option<Real>,
-    /// Iteration cap per frame (the iteration slows but never fully stops, §2.C.2) [default: 100].
+    /// Iteration cap per frame; the demo reaches the default tolerance in 150–350 [default: 1000].
     #[arg(long, value_name = "N", help_heading = "Wrinkles")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wrinkle_max_iterations: Option<usize>,
@@ -278,6 +278,10 @@ pub struct Args {
     #[arg(long, value_name = "N", help_heading = "Wrinkles")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wrinkle_seed: Option<u64>,
+    /// Under-relaxation ω of the wrinkle iteration, in (0, 1]: each iteration moves the heights ω of the way to the update; lower damps the oscillations some irregular points fall into at 1, but needs about 1/ω times the iterations (the balance itself does not depend on ω) [default: 0.8].
+    #[arg(long, value_name = "W", help_heading = "Wrinkles")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrinkle_relaxation: Option<Real>,
 
     /// Output directory (surface_NNNN.ply, displaced_NNNN.ply, …) [default: iterfx-out/upres].
     #[arg(short, long, value_name = "DIR", help_heading = "Output")]

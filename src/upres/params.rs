@@ -91,6 +91,7 @@ pub struct Params {
     pub wrinkle_tolerance: Real,
     pub wrinkle_max_iterations: usize,
     pub wrinkle_seed: u64,
+    pub wrinkle_relaxation: Real,
 }
 
 impl Default for Params {
@@ -148,8 +149,9 @@ impl Default for Params {
             alpha_h: 0.02,
             alpha_laplacian: 0.1,
             wrinkle_tolerance: 1e-4,
-            wrinkle_max_iterations: 100,
+            wrinkle_max_iterations: 1000,
             wrinkle_seed: 1,
+            wrinkle_relaxation: 0.8,
         }
     }
 }
@@ -219,6 +221,7 @@ impl Params {
             self.alpha_laplacian,
             self.wrinkle_tolerance,
             self.wrinkle_max_iterations,
+            self.wrinkle_relaxation,
         ));
         p
     }

@@ -248,6 +248,7 @@ impl Upres {
                 tolerance: self.params.wrinkle_tolerance * self.lengths.lambda_f,
                 max_iterations: self.params.wrinkle_max_iterations,
                 seed: self.params.wrinkle_seed,
+                relaxation: self.params.wrinkle_relaxation,
                 max_height: self.wave_params.max_amplitude,
             };
             let salt = self.time.to_bits();

@@ -2,8 +2,8 @@
 //! thick viscous layer over the (static, per frame) surface, displaced along the normals by
 //! heights `h_i` and only advected with the surface (no wave propagation).
 //!
-//! One frame ([`step`]) iterates, until the largest per-iteration change of `h` is below
-//! the tolerance or the iteration cap is reached:
+//! One frame ([`step`]) iterates `h ← h + ω·(S(F(h)) − h)`, until the largest residual
+//! `|S(F(h)) − h|` is below the tolerance or the iteration cap is reached, where `F` is:
 //! 1. fit a plane `h ≈ p_i + ∇h_i·(x − x_i)` through the neighbours' heights (weighted least
 //!    squares in the tangent plane, the `W^{2λf}` rows of [`super::kernel`]);
 //! 2. the local stretching coefficient of Eq. 2.27, `A^{(t−1)} = (1 + c_i)·A^{(t)}`, with
@@ -16,7 +16,33 @@
 //! 4. the stretching step (Eq. 2.28): every point `j` moves to the average over its
 //!    neighbours `i` of their stretched planes, `h_j ← Σ_i W_ji (p_i + ∇'h_i·(x_j − x_i))`;
 //! 5. the elastic and bending forces: `h ← h − α_h·h + α_Δ·Δh` with the affine Laplacian of
-//!    Eq. 2.15 ([`super::laplacian`]), one unit step per iteration.
+//!    Eq. 2.15 ([`super::laplacian`]), one unit step per iteration;
+//!
+//! `S` saturates smoothly to `±max_height` ([`saturate`]) and ω ∈ (0, 1] under-relaxes.
+//!
+//! Convergence (issue 5). On the viscous-pour demo the plain iteration (ω = 1, hard clamp,
+//! a fresh random gradient every iteration) reached the tolerance on 3 of 16 frames with
+//! the cap of 100. Three separate causes, each measured by switching it alone:
+//! * the footnote-1 gradients were redrawn every iteration, so `F` was a random map with
+//!   no fixed point (at ω = 0.7 and 3000 iterations 11 of 16 frames still stalled at
+//!   4e-4…1e-2λf); they are now drawn
+//!   once per point and frame;
+//! * a few irregular points (few or lopsided neighbours) sit in a period-2 cycle: an
+//!   eigenvalue of the linearised update below −1 (demo frame 7: one point swinging
+//!   between +0.45λf and −0.63λf for 3000 iterations, 17–20 points flipping sign each
+//!   iteration). Under-relaxation maps an eigenvalue λ to `1 + ω(λ − 1)`, so `λ = −1 − ε`
+//!   becomes contractive for `ω < 2/(2 + ε)` (0.85 sufficed on the demo, 1 did not) while
+//!   the growing (wrinkling) modes keep growing and the fixed points `S(F(h)) = h` are
+//!   unchanged; it costs about `1/ω` times the iterations, since the slowest mode contracts
+//!   like `1 − ω·α_h` per iteration;
+//! * with a hard clamp at `±max_height` about 30 points of frame 12 wandered in a slow
+//!   cycle of hundreds of iterations at large heights (not cured by any ω, nor by a C¹
+//!   knee that is the identity below 0.5 or 0.7·max_height); `max_height·tanh(h/max_height)`
+//!   removes it — it acts as an extra restoring force `≈ h³/(3·max_height²)`, so it also
+//!   lowers the heights (RMS over the demo 0.19λf instead of 0.35λf before).
+//!
+//! The residual, not `ω·r`, is compared with the tolerance, so a smaller ω cannot stop a
+//! frame early while wrinkles are still starting to grow from tiny heights.
 //!
 //! Interpretations of the text (it gives no pseudocode):
 //! * `J_i` (the "change of local area between frames measured in λf neighbourhoods") is the
@@ -46,7 +72,7 @@
 //!   near a wall, would otherwise make it unstable). `α_Δ` is per iteration in length²
 //!   (the caller gives `alpha_laplacian·λf²`; ≤ 0.35λf² on regular points). Over a
 //!   sequence the heights also accumulate (each frame compresses what the last left), so
-//!   they are clamped to `±max_height` (the `upres` run uses `--max-amplitude`, λf).
+//!   they saturate at `±max_height` (the `upres` run uses `--max-amplitude`, λf).
 //!
 //! Heights are bounded by the area balance (step 2): once the membrane has recovered its
 //! previous area, `c̄ ≤ 0` and the stretching flattens. Rows are independent and summed in
@@ -101,14 +127,17 @@ pub struct WrinkleParams {
     pub alpha_h: Real,
     /// Bending coefficient α_Δ (length² per iteration).
     pub alpha_laplacian: Real,
-    /// Stop when the largest change of `h` in an iteration is below this (length).
+    /// Stop when the largest residual `|S(F(h)) − h|` of an iteration (the change of `h`
+    /// at ω = 1) is below this (length).
     pub tolerance: Real,
     /// Iteration cap per frame.
     pub max_iterations: usize,
     /// Seed of the random gradients (footnote 1).
     pub seed: u64,
-    /// Heights are clamped to `±max_height` (length; `INFINITY`: no clamp).
+    /// Heights saturate smoothly to `±max_height` ([`saturate`]; length, `INFINITY`: none).
     pub max_height: Real,
+    /// Under-relaxation ω in (0, 1]: `h ← h + ω·(S(F(h)) − h)`.
+    pub relaxation: Real,
 }
 
 /// Problems with user values (`alpha_laplacian` × λf², `tolerance` × λf).
@@ -117,6 +146,7 @@ pub fn problems(
     alpha_laplacian: Real,
     tolerance: Real,
     max_iter: usize,
+    relaxation: Real,
 ) -> Vec<String> {
     let mut p = Vec::new();
     if !(0.0..1.0).contains(&alpha_h) {
@@ -130,6 +160,11 @@ pub fn problems(
     if !(tolerance > 0.0 && tolerance.is_finite()) {
         p.push(format!(
             "wrinkle_tolerance must be positive (got {tolerance})"
+        ));
+    }
+    if !(relaxation > 0.0 && relaxation <= 1.0) {
+        p.push(format!(
+            "wrinkle_relaxation must be in (0, 1] (got {relaxation})"
         ));
     }
     if max_iter == 0 {
@@ -199,8 +234,11 @@ impl Deformation {
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct WrinkleStats {
     pub iterations: usize,
-    /// Largest change of `h` in the last iteration (length).
+    /// Largest residual `|S(F(h)) − h|` of the last iteration (length): the change of `h`
+    /// in that iteration divided by the relaxation ω.
     pub final_change: Real,
+    /// Root-mean-square residual of the last iteration (length).
+    pub rms_change: Real,
     /// Whether the tolerance was reached (else the cap stopped it).
     pub converged: bool,
     /// Mean `c` over the points at the first iteration (before averaging).
@@ -296,6 +334,18 @@ pub fn deformations(
             })
         })
         .collect()
+}
+
+/// Smooth saturation `hm·tanh(x/hm)` (identity for `hm = ∞`). Unlike a hard clamp it
+/// has no kink at the bound and acts as a restoring force that stiffens with the height
+/// (`x − hm·tanh(x/hm) ≈ x³/(3hm²)`), which damps the slow cycles a few points of the
+/// demo fell into at large heights.
+pub fn saturate(x: Real, hm: Real) -> Real {
+    if hm.is_finite() {
+        hm * (x / hm).tanh()
+    } else {
+        x
+    }
 }
 
 /// Affine fit at row `i`: (plane value at x_i, 3D tangent gradient).
@@ -418,7 +468,9 @@ pub fn step(
             .collect();
         // 3. Stretched slopes (random where flat, footnote 1). Ghosts reflect their source's
         // random direction implicitly by drawing with the source's serial in their own frame.
-        let key = p.seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (it as u64).rotate_left(32);
+        // One direction per point and frame (not per iteration): a fresh draw every
+        // iteration makes the update a random map with no fixed point to converge to.
+        let key = p.seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let grads: Vec<V3> = (0..ne)
             .into_par_iter()
             .map(|i| {
@@ -461,21 +513,29 @@ pub fn step(
         // 5. Elastic −α_h h and bending α_Δ Δh (Eq. 2.15).
         let te = ext(&t);
         laplacian(LaplacianKind::Affine, pos, normals, &te, nbrs, &mut lap);
-        let new: Vec<Real> = (0..n)
+        // Residual r = S(F(h)) − h of the unrelaxed update (S: smooth saturation to
+        // ±max_height); the heights move ω·r, so the fixed points do not depend on ω.
+        let res: Vec<Real> = (0..n)
             .into_par_iter()
             .map(|i| {
                 let v = t[i] - p.alpha_h * t[i] + p.alpha_laplacian.min(limit[i]) * lap[i];
-                v.clamp(-p.max_height, p.max_height)
+                saturate(v, p.max_height) - state.h[i]
             })
             .collect();
-        let change = new
+        let new: Vec<Real> = state
+            .h
             .iter()
-            .zip(&state.h)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, Real::max);
+            .zip(&res)
+            .map(|(h, r)| h + p.relaxation * r)
+            .collect();
+        let (change, sq) = res.iter().fold((0.0, 0.0), |(m, s): (Real, Real), r| {
+            (m.max(r.abs()), s + r * r)
+        });
+        let rms = if n > 0 { (sq / n as Real).sqrt() } else { 0.0 };
         state.h = new;
         st.iterations = it + 1;
         st.final_change = change;
+        st.rms_change = rms;
         if change < p.tolerance {
             st.converged = true;
             break;
@@ -549,6 +609,7 @@ mod tests {
             max_iterations: iters,
             seed: 7,
             max_height: Real::INFINITY,
+            relaxation: 0.8,
         }
     }
 
@@ -653,7 +714,9 @@ mod tests {
         let s = sheet(lx, ly);
         let mut rows = Vec::new();
         for (alpha_h, alpha_lap) in [(0.02, 0.05), (0.02, 0.1), (0.02, 0.15), (0.005, 0.15)] {
-            let (st, stats) = run(&s, 1.25, &params(alpha_h, alpha_lap, 400));
+            // 500 iterations at the default ω = 0.8: the 400 unit steps of the table in
+            // docs/wrinkles.md.
+            let (st, stats) = run(&s, 1.25, &params(alpha_h, alpha_lap, 500));
             let (dom, cen, ex, ey) = spectrum(&s, &st.h, lx, ly);
             eprintln!(
                 "α_h/α_Δ = {:.2}: dominant λ = {dom:.2}, centroid λ = {cen:.2}, x/y power {:.1e}, max|h| = {:.3}, c0 = {:.3}",
@@ -702,5 +765,94 @@ mod tests {
             .zip(&b.h)
             .all(|(x, y)| x.to_bits() == y.to_bits()));
         assert!(a.h.iter().any(|&h| h != 0.0));
+    }
+
+    #[test]
+    fn saturation_is_smooth_odd_and_bounded() {
+        assert_eq!(saturate(3.0, Real::INFINITY), 3.0);
+        for x in [-50.0, -1.0, -0.3, 0.0, 0.2, 0.9, 7.0] {
+            let y = saturate(x, 1.0);
+            assert!(
+                y.abs() <= 1.0 && y.abs() <= x.abs() && y * x >= 0.0,
+                "{x} → {y}"
+            );
+            assert_eq!(saturate(-x, 1.0), -y);
+        }
+        // Slope 1 at 0 (small heights follow the model), no kink anywhere.
+        assert!((saturate(1e-6, 1.0) / 1e-6 - 1.0).abs() < 1e-9);
+    }
+
+    /// The demo's conditions on the sheet: heights saturating at λf (= 1 here), the default
+    /// tolerance, relaxation and forces. The residual must fall geometrically to the
+    /// tolerance within the cap, after wrinkles have grown.
+    #[test]
+    fn compressed_sheet_reaches_the_tolerance_with_a_geometrically_falling_residual() {
+        let s = sheet(32, 8);
+        let p = |iters| WrinkleParams {
+            tolerance: 1e-4,
+            max_height: 1.0,
+            ..params(0.02, 0.1, iters)
+        };
+        let (st, stats) = run(&s, 1.25, &p(2000));
+        eprintln!("{stats:?}");
+        assert!(stats.converged, "{stats:?}");
+        assert!(stats.iterations < 1000, "{stats:?}");
+        assert!(stats.final_change < 1e-4 && stats.rms_change <= stats.final_change);
+        assert!(
+            stats.max_abs_height > 0.1 && stats.max_abs_height < 1.0,
+            "{stats:?}"
+        );
+        assert!(st.h.iter().all(|h| h.abs() < 1.0));
+        // The same trajectory stopped earlier (the iteration is deterministic): the
+        // residual falls at a steady rate < 1 per iteration over the second half.
+        let k = stats.iterations;
+        let r: Vec<Real> = [k / 2, 3 * k / 4, k]
+            .iter()
+            .map(|&m| run(&s, 1.25, &p(m)).1.final_change)
+            .collect();
+        eprintln!("residual at {}, {}, {k}: {r:?}", k / 2, 3 * k / 4);
+        let rate = |a: Real, b: Real| (b / a).powf(4.0 / k as Real);
+        let (q1, q2) = (rate(r[0], r[1]), rate(r[1], r[2]));
+        assert!(q1 < 1.0 && q2 < 1.0, "{r:?}");
+        assert!(
+            (q1.ln() / q2.ln() - 1.0).abs() < 0.5,
+            "not geometric: {q1} {q2}"
+        );
+    }
+
+    /// At ω = 1 the same frame keeps a point in a period-2 cycle (the demo's frame 7 did:
+    /// ±0.5λf for 3000 iterations); ω < 1 maps such an eigenvalue −1 − ε of the update to
+    /// 1 − ω(2 + ε) and converges. Here: the relaxed iteration converges, slower for the
+    /// smaller ω, to the same balance for ω ∈ {0.8, 0.6} (to the distance the tolerance
+    /// allows; another pattern would differ by the wrinkle amplitude, ~0.37).
+    #[test]
+    fn relaxation_changes_the_path_not_the_balance() {
+        let s = sheet(32, 8);
+        let go = |omega| {
+            run(
+                &s,
+                1.25,
+                &WrinkleParams {
+                    tolerance: 1e-5,
+                    max_height: 1.0,
+                    relaxation: omega,
+                    ..params(0.02, 0.1, 4000)
+                },
+            )
+        };
+        let (a, sa) = go(0.8);
+        let (b, sb) = go(0.6);
+        eprintln!("{sa:?}\n{sb:?}");
+        assert!(sa.converged && sb.converged);
+        assert!(sb.iterations > sa.iterations);
+        // Both are fixed points of the same map S(F(h)) = h (to the tolerance).
+        let d =
+            a.h.iter()
+                .zip(&b.h)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, Real::max);
+        eprintln!("max difference {d}");
+        // Distance to the fixed point ≲ tolerance/(1 − rate) ≈ 1e-5/0.015 (measured 5e-6).
+        assert!(d < 1e-3, "{d}");
     }
 }

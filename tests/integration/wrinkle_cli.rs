@@ -39,7 +39,7 @@ fn wrinkles_run_writes_frames_and_reports_iterations() {
         let it = w["iterations"].as_u64().unwrap();
         assert!((1..=30).contains(&it), "{w}");
         assert!(w["final_change"].as_f64().unwrap().is_finite(), "{w}");
-        // Clamped to --max-amplitude (default λf = π·0.075/12 ≈ 0.0196).
+        // Saturated below --max-amplitude (default λf = π·0.075/12 ≈ 0.0196).
         assert!(w["max_abs_height"].as_f64().unwrap() <= 0.0197, "{w}");
     }
 }
@@ -58,4 +58,58 @@ fn bad_wrinkle_values_are_one_line_usage_errors() {
             .arg(d.path()));
         assert_one_line_error(&r, 2, needle);
     }
+}
+
+#[test]
+fn a_wrinkles_run_stopped_after_a_frame_and_resumed_writes_identical_files() {
+    let full = tempfile::tempdir().unwrap();
+    let part = tempfile::tempdir().unwrap();
+    let pat = pattern();
+    let args = [
+        "-q",
+        "upres",
+        "--model",
+        "wrinkles",
+        "--input",
+        &pat,
+        "--lambda-c",
+        "0.05",
+        "--density",
+        "12",
+        "--walls=-1,-1,0,1,1,2",
+    ];
+    let go = |threads: &str, frames: &str, resume: bool, dir: &std::path::Path| {
+        let mut c = bin();
+        c.env("RAYON_NUM_THREADS", threads)
+            .args(args)
+            .args(["--frames", frames]);
+        if resume {
+            c.arg("--resume");
+        }
+        let r = run(c.arg("-o").arg(dir));
+        assert_eq!(r.code, 0, "{}", r.stderr);
+    };
+    // Uninterrupted on 1 thread; stopped after frame 4 on 2 threads, resumed on 3.
+    go("1", "2-6", false, full.path());
+    go("2", "2-4", false, part.path());
+    assert!(!part.path().join("surface_0005.ply").exists());
+    go("3", "2-6", true, part.path());
+    for f in 2..=6 {
+        for kind in ["surface", "displaced"] {
+            let name = format!("{kind}_{f:04}.ply");
+            assert_eq!(
+                fs::read(full.path().join(&name)).unwrap(),
+                fs::read(part.path().join(&name)).unwrap(),
+                "{name}"
+            );
+        }
+    }
+    // The resumed frames ran the wrinkle iteration from the restored heights.
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(part.path().join("report.json")).unwrap())
+            .unwrap();
+    let frames = report["frames"].as_array().unwrap();
+    let last = &frames[frames.len() - 1]["stats"]["wrinkles"];
+    assert!(last["max_abs_height"].as_f64().unwrap() > 0.0, "{last}");
+    assert!(last["rms_change"].as_f64().unwrap() <= last["final_change"].as_f64().unwrap());
 }
