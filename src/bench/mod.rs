@@ -4,6 +4,7 @@
 //! flags and prints.
 
 pub mod decompose;
+pub mod smoke;
 pub mod upres;
 
 use serde::Serialize;

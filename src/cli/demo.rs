@@ -82,7 +82,7 @@ pub struct BenchArgs {
     /// Small and fast (for smoke tests).
     #[arg(long)]
     pub quick: bool,
-    /// Timed repeats per measurement (medians are reported) [default: 5 for decompose, 3 for upres].
+    /// Timed repeats per measurement (medians are reported) [default: 5 for decompose, 3 for upres and smoke].
     #[arg(long, value_name = "N")]
     pub repeats: Option<usize>,
     /// Frames of the speed–accuracy sweep and the neighbour test (upres) [default: 0-20].
@@ -102,6 +102,8 @@ pub enum BenchWhat {
     Decompose,
     /// Surface turbulence on double_drop: stages, speed–accuracy, grid vs kd-tree (issue 3).
     Upres,
+    /// 2D smoke plume: Gauss–Seidel sweeps vs residual, φ and levels vs time and velocity error (issue 4).
+    Smoke,
 }
 
 fn range(s: &Option<String>, default: (i64, i64), flag: &str) -> Result<(i64, i64)> {
@@ -142,6 +144,17 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
             };
             let report = upres::run(&opts)?;
             println!("{}", upres::markdown(&report));
+            println!("wrote {}", a.output.display());
+        }
+        BenchWhat::Smoke => {
+            use crate::bench::smoke;
+            let opts = smoke::BenchOptions {
+                out_dir: a.output.clone(),
+                quick: a.quick,
+                repeats: a.repeats.unwrap_or(smoke::BenchOptions::default().repeats),
+            };
+            let report = smoke::run(&opts)?;
+            println!("{}", smoke::markdown(&report));
             println!("wrote {}", a.output.display());
         }
     }

@@ -122,3 +122,36 @@ fn bench_upres_reports_a_missing_data_dir_on_one_line() {
     );
     crate::util::assert_one_line_error(&r, 1, "nowhere");
 }
+
+/// `iterfx bench smoke --quick`: the 2D speed–accuracy harness writes its three CSVs (with
+/// rows for both tilings and the reference), both plots and the summary.
+#[test]
+fn bench_smoke_quick_writes_csv_json_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("bench");
+    let r = crate::util::run(
+        crate::util::bin()
+            .args(["bench", "smoke", "--quick", "-o"])
+            .arg(&out),
+    );
+    assert_eq!(r.code, 0, "stderr: {}", r.stderr);
+    assert!(r.stdout.contains("Gauss–Seidel sweeps vs residual"));
+    for (name, col, rows) in [
+        ("smoke_gs_sweeps.csv", "velocity_error", 16),
+        ("smoke_projection.csv", "converged_error", 3),
+        ("smoke_runs.csv", "seconds_per_frame", 3),
+    ] {
+        let text = std::fs::read_to_string(out.join(name)).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert!(header.contains(&col), "{name} lacks {col}");
+        assert_eq!(lines.count(), rows, "{name}");
+    }
+    for png in ["smoke_error_vs_time.png", "smoke_gs_sweeps.png"] {
+        assert!(std::fs::metadata(out.join(png)).unwrap().len() > 1000);
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("smoke_summary.json")).unwrap()).unwrap();
+    assert_eq!(v["config"]["reference_levels"], 2);
+    assert_eq!(v["runs"].as_array().unwrap().len(), 3);
+}
