@@ -71,13 +71,21 @@ where
         env!("CARGO_PKG_VERSION"),
         env!("ITERFX_GIT_HASH")
     );
-    let result = match cli.command {
+    let dispatch = move || match cli.command {
         Command::Decompose(a) => decompose::run(&a),
         Command::Upres(a) => upres::run(&a),
         Command::Smoke(a) => smoke::run(a),
         Command::FocalStack(a) => focal_stack::run(&a),
         Command::Demo(a) => demo::run(&a),
         Command::Bench(a) => demo::bench(&a),
+    };
+    // Every command runs on a pool worker (RAYON_NUM_THREADS or all cores): parallel loops
+    // called from the main thread would each be injected into the pool while the main
+    // thread sleeps, two context switches per loop — hundreds per upres frame, 28k context
+    // switches and +45 % wall time on a 1-thread double_drop run. Output is the same.
+    let result = match rayon::ThreadPoolBuilder::new().build() {
+        Ok(pool) => pool.install(dispatch),
+        Err(e) => Err(anyhow::anyhow!("thread pool: {e}")),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

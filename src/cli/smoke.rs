@@ -478,16 +478,14 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
         );
         Ok(())
     };
-    // Always on a pool worker (default size without --threads): parallel loops called
-    // from the main thread would each be injected into the pool and wait for it, two
-    // context switches per loop (see `upres`).
-    let mut pool = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = a.threads {
-        pool = pool.num_threads(n);
+    match a.threads {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| anyhow::anyhow!("thread pool: {e}"))?
+            .install(go),
+        None => go(), // already on a pool worker (cli::main)
     }
-    pool.build()
-        .map_err(|e| anyhow::anyhow!("thread pool: {e}"))?
-        .install(go)
 }
 
 /// The model with its interaction dictionary kept in `path`; logs what happened.

@@ -341,15 +341,7 @@ pub fn run(args: &Args) -> Result<()> {
         );
         return Ok(());
     }
-    // Run on a pool worker: parallel loops called from a worker thread run in place,
-    // while those called from the main thread are injected into the pool and the main
-    // thread sleeps until they end — two context switches per loop, hundreds per frame
-    // (≈ 7 % of the CPU time measured in the kernel at one thread). Same output either way.
-    rayon::ThreadPoolBuilder::new()
-        .build()
-        .map_err(|e| anyhow!("thread pool: {e}"))?
-        .install(|| run_params(&p))
-        .map(|_| ())
+    run_params(&p).map(|_| ())
 }
 
 enum Source {
