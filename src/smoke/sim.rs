@@ -310,17 +310,14 @@ impl Sim {
         let mut samples = Vec::new();
         let n = self.model.len();
         let mut band = vec![false; n];
-        let (centres, halves): (Vec<V3>, Vec<V3>) = (0..n)
-            .map(|i| {
-                let h = self.model.support_half(i);
-                let h = if dim == 2 {
-                    V3::new(h[0], h[1], 0.0)
-                } else {
-                    h
-                };
-                (self.model.centre(i), h)
-            })
-            .unzip();
+        let half = |i: usize| {
+            let h = self.model.support_half(i);
+            if dim == 2 {
+                V3::new(h[0], h[1], 0.0)
+            } else {
+                h
+            }
+        };
         for o in moving {
             let (prev, cur) = (o.at(t0), o.at(t1));
             if o.offset_at(t0) == o.offset_at(t1) {
@@ -335,11 +332,20 @@ impl Sim {
             // §3.6.2: "we then project this normal flow onto only the bases that fall
             // within a neighborhood band of width σ around the boundary, including bases
             // that intersect the interior of the obstacle".
-            for (b, m) in band
-                .iter_mut()
-                .zip(band_mask(&centres, &halves, &cur, sigma))
-            {
-                *b |= m;
+            // Only supports that meet the band's bounding box can meet the band: the
+            // subdivision test runs on those alone, not on every basis each substep.
+            let near: Vec<usize> = (0..n)
+                .filter(|&i| {
+                    let (c, h) = (self.model.centre(i), half(i));
+                    (0..dim).all(|a| c[a] + h[a] >= region.min[a] && c[a] - h[a] <= region.max[a])
+                })
+                .collect();
+            let (centres, halves): (Vec<V3>, Vec<V3>) = near
+                .iter()
+                .map(|&i| (self.model.centre(i), half(i)))
+                .unzip();
+            for (&i, m) in near.iter().zip(band_mask(&centres, &halves, &cur, sigma)) {
+                band[i] |= m;
             }
         }
         st.boundary_samples += samples.len();

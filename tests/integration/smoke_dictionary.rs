@@ -4,7 +4,7 @@
 //! `iterfx smoke --dictionary FILE` builds, then loads, with outputs byte-identical to a
 //! run without it.
 
-use crate::util::{bin, run};
+use crate::util::{bin, run, write};
 use iterfx::geom::vec3::V3;
 use iterfx::math::Real;
 use iterfx::smoke::basis::Tiling;
@@ -265,12 +265,6 @@ fn smoke2_dictionary_file_round_trips_and_refuses_other_cells_and_broken_files()
         .unwrap_err()
         .to_string();
     assert!(e.contains("entries"), "{e}");
-}
-
-fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
-    let p = dir.join(name);
-    fs::write(&p, text).unwrap();
-    p
 }
 
 /// Runs the scene into `out` (with `extra` flags); returns stderr.

@@ -3,16 +3,10 @@
 //! `configs/smoke-plume.json`; a valid scene either runs (once a model is wired) or fails
 //! cleanly with the not-wired message.
 
-use crate::util::{assert_one_line_error, bin, run};
+use crate::util::{assert_one_line_error, bin, run, write};
 use serde_json::Value;
 use std::fs;
 use std::path::Path;
-
-fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
-    let p = dir.join(name);
-    fs::write(&p, text).unwrap();
-    p
-}
 
 /// Runs `smoke --scene FILE --output DIR/out` and checks a one-line exit-2 error naming
 /// `needle` and that nothing was written.

@@ -64,3 +64,10 @@ pub fn assert_one_line_error(r: &Run, code: i32, needle: &str) {
         needle
     );
 }
+
+/// Writes `text` to `dir/name` and returns the path.
+pub fn write(dir: &std::path::Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
