@@ -52,6 +52,22 @@ pub enum Command {
 }
 
 /// Parse, run, and map the result to an exit code.
+/// Keeps freed heap memory in the process instead of returning it to the kernel after
+/// every large free (glibc's defaults trim the heap top beyond 128 KiB and map blocks of
+/// 128 KiB or more separately). The solvers allocate and free per-iteration buffers of a
+/// few hundred KiB thousands of times; with the defaults each one came back as fresh,
+/// zero-filled pages (page faults were most of upres's system time). Only the allocator's
+/// policy changes, never a result.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator tuning parameters; called before any thread
+    // other than the main one exists.
+    unsafe {
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+    }
+}
+
 pub fn main<I, T>(args: I) -> ExitCode
 where
     I: IntoIterator<Item = T>,
@@ -66,6 +82,7 @@ where
         }
     };
     progress::init_logging(cli.quiet, cli.verbose);
+    keep_freed_memory();
     log::debug!(
         "iterfx {} ({})",
         env!("CARGO_PKG_VERSION"),

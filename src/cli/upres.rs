@@ -144,6 +144,10 @@ pub struct Args {
     #[arg(long, value_name = "F", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub advect_radius: Option<Real>,
+    /// Density-normalised advection weights (Eqs. 2.2–2.4); false = the reference's plain triangular weights [default: true].
+    #[arg(long, value_name = "BOOL", help_heading = "Surface")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub advect_density: Option<bool>,
     /// Normal and normal-regularisation radius, × λc [default: 1; reference 0.75].
     #[arg(long, value_name = "F", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -523,26 +527,61 @@ pub fn run_params(p: &Params) -> Result<Report> {
     }
 
     let bar = progress::frame_bar((frames.len() - start) as u64, "upres");
-    let result: Result<()> = (|| {
+    // Frame outputs, the checkpoint and the report are written on a separate thread, in
+    // order, while the next frame is computed; the next input frame is read while the
+    // current one is computed. Neither changes any result (the writer gets its own copy
+    // of the state), only what overlaps.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Out>(2);
+    let ctx = OutContext {
+        out: out.clone(),
+        ck_path: ck_path.clone(),
+        fingerprint: fp,
+        params: p.clone(),
+        walls,
+        t_run,
+    };
+    let writer = std::thread::Builder::new()
+        .name("upres-out".into())
+        .spawn(move || output_thread(rx, report, ctx))
+        .context("start the output thread")?;
+    let result: Result<()> = std::thread::scope(|scope| {
+        let mut next: Option<std::thread::ScopedJoinHandle<(Result<ParticleFrame>, Real)>> = None;
         for (k, &frame) in frames.iter().enumerate().skip(start) {
             let t0 = Instant::now();
-            let coarse = if k == 0 {
-                first_frame.clone()
-            } else {
-                match load(&src, frame) {
-                    Ok(f) => f,
-                    Err(e) if p.skip_missing && is_missing(&e) => {
-                        report.warn(format!(
-                            "frame {frame}: skipped, input missing: {}",
-                            super::one_line(&e)
-                        ));
-                        bar.inc(1);
-                        continue;
-                    }
-                    Err(e) => return Err(e),
+            let (loaded, mut t_io) = match next.take() {
+                Some(h) => h.join().expect("reader thread"),
+                None if k == 0 => (Ok(first_frame.clone()), 0.0),
+                None => {
+                    let t = Instant::now();
+                    (load(&src, frame), t.elapsed().as_secs_f64())
                 }
             };
-            let t_io = t0.elapsed().as_secs_f64();
+            let t_wait = t0.elapsed().as_secs_f64();
+            if let Some(&f) = frames.get(k + 1) {
+                let src = &src;
+                next = Some(scope.spawn(move || {
+                    let t = Instant::now();
+                    let r = load(src, f);
+                    (r, t.elapsed().as_secs_f64())
+                }));
+            }
+            let coarse = match loaded {
+                Ok(f) => f,
+                Err(e) if p.skip_missing && is_missing(&e) => {
+                    let msg = format!(
+                        "frame {frame}: skipped, input missing: {}",
+                        super::one_line(&e)
+                    );
+                    if tx.send(Out::Warn(msg)).is_err() {
+                        break;
+                    }
+                    bar.inc(1);
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            // Reading overlapped the previous frame; what was still left of it is `t_wait`.
+            t_io = t_io.max(t_wait);
             if sim.surface.is_empty() && !coarse.is_empty() {
                 // (Re-)initialisation: refuse before allocating a surface that is too large.
                 let est = estimate_points(&coarse, &sim);
@@ -558,42 +597,130 @@ pub fn run_params(p: &Params) -> Result<Report> {
                 Source::Pattern(pat) => pat.path(frame).display().to_string(),
                 Source::Embedded => format!("embedded frame {frame}"),
             };
-            let obstacles = obstacles_at(&p.obstacles, frame, &mut meshes, &mut report)?;
+            let mut warnings = Vec::new();
+            let obstacles = obstacles_at(&p.obstacles, frame, &mut meshes, &mut warnings)?;
+            for w in warnings {
+                if tx.send(Out::Warn(w)).is_err() {
+                    break;
+                }
+            }
             let mut bounds: Vec<&dyn Mirror> = walls.iter().map(|w| w as &dyn Mirror).collect();
             bounds.extend(obstacles.iter().map(|o| o as &dyn Mirror));
             let st = sim
                 .step(&coarse, &bounds)
                 .map_err(|e| anyhow!("frame {frame} ({path_in}): {e}"))?;
-            let t_w = Instant::now();
-            write_frame(&out, frame, &sim, p)?;
-            if p.preview {
-                write_preview(&out, frame, &sim, &coarse, p, walls.as_ref())?;
+            let job = FrameJob {
+                frame,
+                sim: sim.clone(),
+                coarse,
+                entry: json!({
+                    "frame": frame,
+                    "input": path_in,
+                    "stats": st,
+                }),
+                read_s: t_io,
+                compute_s: t0.elapsed().as_secs_f64(),
+            };
+            if tx.send(Out::Frame(Box::new(job))).is_err() {
+                break; // the output thread stopped on an error: reported below
             }
-            let t_out = t_w.elapsed().as_secs_f64();
-            if p.checkpoint {
-                let mut ck = sim.to_checkpoint();
-                ck.ints.insert("fingerprint".into(), vec![fp]);
-                ck.ints.insert("frame".into(), vec![frame as u64]);
-                ck.write(&ck_path)?;
-            }
-            report.frames.push(json!({
-                "frame": frame,
-                "input": path_in,
-                "stats": st,
-                "disk_io_s": t_io + t_out,
-                "total_s": t0.elapsed().as_secs_f64(),
-            }));
-            report.total_s = t_run.elapsed().as_secs_f64();
-            report.save()?;
             bar.inc(1);
         }
+        if let Some(h) = next {
+            let _ = h.join();
+        }
         Ok(())
-    })();
+    });
+    drop(tx);
+    let (mut report, written) = writer.join().expect("output thread");
     progress::finish(&bar);
     report.total_s = t_run.elapsed().as_secs_f64();
     report.save()?;
     result?;
+    written?;
     Ok(report)
+}
+
+/// What the output thread is asked to do, in order.
+enum Out {
+    Frame(Box<FrameJob>),
+    Warn(String),
+}
+
+/// One finished frame: a copy of the state to write from, and its report entry.
+struct FrameJob {
+    frame: i64,
+    sim: Upres,
+    coarse: ParticleFrame,
+    entry: serde_json::Value,
+    read_s: Real,
+    compute_s: Real,
+}
+
+/// What the output thread needs besides the jobs.
+struct OutContext {
+    out: PathBuf,
+    ck_path: PathBuf,
+    fingerprint: u64,
+    params: Params,
+    walls: Option<Walls>,
+    t_run: Instant,
+}
+
+/// Writes each frame's outputs, then its checkpoint, then the report, so a checkpoint never
+/// names a frame whose files are not all in place. Stops at the first error and returns it
+/// with the report as far as it got.
+fn output_thread(
+    rx: std::sync::mpsc::Receiver<Out>,
+    mut report: Report,
+    c: OutContext,
+) -> (Report, Result<()>) {
+    let p = &c.params;
+    for msg in rx {
+        let job = match msg {
+            Out::Warn(w) => {
+                report.warn(w);
+                continue;
+            }
+            Out::Frame(job) => job,
+        };
+        let t_w = Instant::now();
+        let written = (|| -> Result<()> {
+            write_frame(&c.out, job.frame, &job.sim, p)?;
+            if p.preview {
+                write_preview(
+                    &c.out,
+                    job.frame,
+                    &job.sim,
+                    &job.coarse,
+                    p,
+                    c.walls.as_ref(),
+                )?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = written {
+            return (report, Err(e));
+        }
+        let t_out = t_w.elapsed().as_secs_f64();
+        if p.checkpoint {
+            let mut ck = job.sim.to_checkpoint();
+            ck.ints.insert("fingerprint".into(), vec![c.fingerprint]);
+            ck.ints.insert("frame".into(), vec![job.frame as u64]);
+            if let Err(e) = ck.write(&c.ck_path) {
+                return (report, Err(e.into()));
+            }
+        }
+        let mut entry = job.entry;
+        entry["disk_io_s"] = json!(job.read_s + t_out);
+        entry["total_s"] = json!(job.compute_s + t_out);
+        report.frames.push(entry);
+        report.total_s = c.t_run.elapsed().as_secs_f64();
+        if let Err(e) = report.save() {
+            return (report, Err(e.into()));
+        }
+    }
+    (report, Ok(()))
 }
 
 /// Meshes read so far, by path (a static mesh is read once).
@@ -608,7 +735,7 @@ fn obstacles_at(
     specs: &[ObstacleSpec],
     frame: i64,
     cache: &mut MeshCache,
-    report: &mut Report,
+    warnings: &mut Vec<String>,
 ) -> Result<Vec<PlacedShape>> {
     let mut out = Vec::new();
     for (k, spec) in specs.iter().enumerate() {
@@ -644,7 +771,7 @@ fn obstacles_at(
                         let m = read_mesh(&path)
                             .map_err(|e| anyhow!("frame {frame}: obstacle mesh: {e}"))?;
                         if !m.is_closed() {
-                            report.warn(format!(
+                            warnings.push(format!(
                                 "frame {frame}: obstacle mesh {} is not closed: inside/outside is only defined near its surface",
                                 path.display()
                             ));

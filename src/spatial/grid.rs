@@ -37,12 +37,13 @@ impl Grid {
             cell > 0.0 && cell.is_finite(),
             "grid cell size must be positive"
         );
-        let mut lo = V3::new(Real::MAX, Real::MAX, Real::MAX);
-        let mut hi = -lo;
-        for &p in points.iter().filter(|p| p.is_finite()) {
-            lo = lo.min(p);
-            hi = hi.max(p);
-        }
+        // Bounding box of the finite points (min/max are exact in any order).
+        let far = V3::new(Real::MAX, Real::MAX, Real::MAX);
+        let (mut lo, mut hi) = points
+            .par_iter()
+            .filter(|p| p.is_finite())
+            .fold(|| (far, -far), |(l, h), &p| (l.min(p), h.max(p)))
+            .reduce(|| (far, -far), |a, b| (a.0.min(b.0), a.1.max(b.1)));
         if lo.x() > hi.x() {
             lo = V3::ZERO;
             hi = V3::ZERO;
@@ -58,30 +59,43 @@ impl Grid {
             cell *= 1.5;
         };
         let ncell = dims[0] * dims[1] * dims[2];
-        let key = |p: V3| -> Option<usize> {
+        assert!(
+            ncell < u32::MAX as usize && points.len() < u32::MAX as usize,
+            "grid too large"
+        );
+        let key = |p: V3| -> u32 {
             if !p.is_finite() {
-                return None;
+                return u32::MAX;
             }
             let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
-            Some((c[2] * dims[1] + c[1]) * dims[0] + c[0])
+            ((c[2] * dims[1] + c[1]) * dims[0] + c[0]) as u32
         };
-        let keys: Vec<Option<usize>> = points.par_iter().map(|&p| key(p)).collect();
-        let mut counts = vec![0u32; ncell + 1];
-        for k in keys.iter().flatten() {
-            counts[k + 1] += 1;
-        }
-        for c in 0..ncell {
-            counts[c + 1] += counts[c];
-        }
-        let mut fill = counts.clone();
-        let mut order = vec![0u32; counts[ncell] as usize];
-        for (i, k) in keys.iter().enumerate() {
-            if let Some(k) = *k {
-                order[fill[k] as usize] = i as u32;
-                fill[k] += 1;
+        let keys: Vec<u32> = points.par_iter().map(|&p| key(p)).collect();
+        // Counting sort in one array: histogram at k + 2, running sum (so `starts[k + 1]`
+        // is where cell k begins), then the scatter advances `starts[k + 1]` to the end of
+        // cell k, which leaves `starts[0..=ncell]` as the cell offsets.
+        let mut starts = vec![0u32; ncell + 2];
+        for &k in &keys {
+            if k != u32::MAX {
+                starts[k as usize + 2] += 1;
             }
         }
-        let sorted = order.iter().map(|&i| points[i as usize]).collect();
+        let mut acc = 0u32;
+        for c in starts.iter_mut() {
+            acc += *c;
+            *c = acc;
+        }
+        let mut order = vec![0u32; acc as usize];
+        for (i, &k) in keys.iter().enumerate() {
+            if k != u32::MAX {
+                let at = &mut starts[k as usize + 1];
+                order[*at as usize] = i as u32;
+                *at += 1;
+            }
+        }
+        starts.truncate(ncell + 1);
+        let counts = starts;
+        let sorted = order.par_iter().map(|&i| points[i as usize]).collect();
         Grid {
             origin: lo,
             cell,

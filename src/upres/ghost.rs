@@ -121,16 +121,36 @@ impl Extended {
         if bounds.is_empty() {
             return ext;
         }
-        let mut planes = Vec::new();
-        for (i, &p) in pos.iter().enumerate() {
-            planes.clear();
-            for b in bounds {
-                b.planes(p, reach, &mut planes);
-            }
-            for pl in &planes {
-                ext.pos.push(pl.reflect_point(p));
-                ext.src.push(i as u32);
-                ext.planes.push(*pl);
+        // Ghosts per fixed chunk of points, in parallel, concatenated in point order (the
+        // same list for any thread count).
+        use rayon::prelude::*;
+        const CHUNK: usize = 512;
+        let parts: Vec<Vec<(u32, Plane)>> = pos
+            .par_chunks(CHUNK)
+            .enumerate()
+            .map(|(c, chunk)| {
+                let mut out = Vec::new();
+                let mut planes = Vec::new();
+                for (k, &p) in chunk.iter().enumerate() {
+                    planes.clear();
+                    for b in bounds {
+                        b.planes(p, reach, &mut planes);
+                    }
+                    let i = (c * CHUNK + k) as u32;
+                    out.extend(planes.iter().map(|&pl| (i, pl)));
+                }
+                out
+            })
+            .collect();
+        let total: usize = parts.iter().map(Vec::len).sum();
+        ext.pos.reserve(total);
+        ext.src.reserve(total);
+        ext.planes.reserve(total);
+        for part in parts {
+            for (i, pl) in part {
+                ext.pos.push(pl.reflect_point(pos[i as usize]));
+                ext.src.push(i);
+                ext.planes.push(pl);
             }
         }
         ext

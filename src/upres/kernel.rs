@@ -108,8 +108,9 @@ pub fn surface_weights_capped(
     // enter only through their densities, which are computed below just for those that
     // appear in a requested row (a ghost deeper than δ behind its wall never does).
     let n_chunks = rows.div_ceil(CHUNK);
-    // Per chunk: neighbour count of each point, then all (index, kernel value) entries.
-    type Chunk = (Vec<u32>, Vec<(u32, Real)>);
+    // Per chunk: neighbour count of each point, all (index, kernel value) entries, and the
+    // densities of its points.
+    type Chunk = (Vec<u32>, Vec<(u32, Real)>, Vec<Real>);
     let gather = |i: usize, entries: &mut Vec<(u32, Real)>| {
         let at = entries.len();
         grid.for_each_within(pts[i], delta, |j, d2| {
@@ -123,42 +124,44 @@ pub fn surface_weights_capped(
         entries[at..].sort_unstable_by_key(|e| e.0);
         entries.len() - at
     };
+    // Densities of Eq. 2.2 (self included), summed over the index-sorted neighbourhood.
+    let density = |entries: &[(u32, Real)]| 1.0 + entries.iter().map(|e| e.1).sum::<Real>();
+    // Every step below is a parallel loop over chunks or points (on two threads the
+    // serial remainder of this function was a fifth of a maintenance iteration).
     let mut chunks: Vec<Chunk> = (0..n_chunks)
         .into_par_iter()
         .map(|c| {
             let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(rows));
             let mut counts = Vec::with_capacity(hi - lo);
             let mut entries: Vec<(u32, Real)> = Vec::with_capacity((hi - lo) * 16);
+            let mut rho = Vec::with_capacity(hi - lo);
             for i in lo..hi {
-                counts.push(gather(i, &mut entries) as u32);
+                let at = entries.len();
+                let m = gather(i, &mut entries);
+                counts.push(m as u32);
+                rho.push(density(&entries[at..at + m]));
             }
-            (counts, entries)
+            (counts, entries, rho)
         })
         .collect();
-    // Densities of Eq. 2.2 (self included), summed over the index-sorted neighbourhood.
-    let density = |entries: &[(u32, Real)]| 1.0 + entries.iter().map(|e| e.1).sum::<Real>();
     let mut rho = Vec::with_capacity(n);
-    for (counts, entries) in &chunks {
-        let mut at = 0;
-        for &c in counts {
-            let c = c as usize;
-            rho.push(density(&entries[at..at + c]));
-            at += c;
-        }
+    for c in &chunks {
+        rho.extend_from_slice(&c.2);
     }
     if rows < n {
-        let mut needed = vec![false; n - rows];
-        for (_, entries) in &chunks {
+        use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
+        let needed: Vec<AtomicBool> = (rows..n).map(|_| AtomicBool::new(false)).collect();
+        chunks.par_iter().for_each(|(_, entries, _)| {
             for e in entries {
                 if let Some(k) = (e.0 as usize).checked_sub(rows) {
-                    needed[k] = true;
+                    needed[k].store(true, Relaxed);
                 }
             }
-        }
+        });
         let ghost_rho: Vec<Real> = (rows..n)
             .into_par_iter()
             .map_init(Vec::new, |buf, g| {
-                if !needed[g - rows] {
+                if !needed[g - rows].load(Relaxed) {
                     return Real::NAN;
                 }
                 buf.clear();
@@ -169,65 +172,77 @@ pub fn surface_weights_capped(
         rho.extend(ghost_rho);
     }
     // Eq. 2.3 for the requested rows, in place.
-    let keep_chunks = rows.div_ceil(CHUNK);
-    chunks.truncate(keep_chunks);
-    chunks
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(c, (counts, entries))| {
-            let lo = c * CHUNK;
-            let valid = rows.saturating_sub(lo).min(counts.len());
-            counts.truncate(valid);
-            let used: usize = counts.iter().map(|&c| c as usize).sum();
-            entries.truncate(used);
-            let mut at = 0;
-            let mut kept = 0;
-            for cnt in counts.iter_mut() {
-                let n = *cnt as usize;
-                if let Some(k) = cap {
-                    // Compact the subset to the front of what is left of the buffer.
-                    let stride = n.div_ceil(k.max(1)).max(1);
-                    let mut m = 0;
-                    for q in (at..at + n).step_by(stride) {
-                        entries[kept + m] = entries[q];
-                        m += 1;
-                    }
-                    *cnt = m as u32;
-                } else {
-                    debug_assert_eq!(kept, at);
-                }
-                let row = &mut entries[kept..kept + *cnt as usize];
-                let mut s = 0.0;
-                for e in row.iter_mut() {
-                    e.1 /= rho[e.0 as usize];
-                    s += e.1;
-                }
-                if s > 0.0 {
-                    for e in row.iter_mut() {
-                        e.1 /= s;
-                    }
-                }
-                at += n;
-                kept += *cnt as usize;
-            }
-            entries.truncate(kept);
-        });
-    let total: usize = chunks.iter().map(|c| c.1.len()).sum();
-    let mut start = Vec::with_capacity(rows + 1);
-    let mut index = Vec::with_capacity(total);
-    let mut weight = Vec::with_capacity(total);
-    start.push(0);
-    for (counts, entries) in chunks {
+    chunks.par_iter_mut().for_each(|(counts, entries, _)| {
         let mut at = 0;
-        for c in counts {
-            for &(j, w) in &entries[at..at + c as usize] {
-                index.push(j);
-                weight.push(w);
+        let mut kept = 0;
+        for cnt in counts.iter_mut() {
+            let n = *cnt as usize;
+            if let Some(k) = cap {
+                // Compact the subset to the front of what is left of the buffer.
+                let stride = n.div_ceil(k.max(1)).max(1);
+                let mut m = 0;
+                for q in (at..at + n).step_by(stride) {
+                    entries[kept + m] = entries[q];
+                    m += 1;
+                }
+                *cnt = m as u32;
+            } else {
+                debug_assert_eq!(kept, at);
             }
-            at += c as usize;
-            start.push(index.len());
+            let row = &mut entries[kept..kept + *cnt as usize];
+            let mut s = 0.0;
+            for e in row.iter_mut() {
+                e.1 /= rho[e.0 as usize];
+                s += e.1;
+            }
+            if s > 0.0 {
+                for e in row.iter_mut() {
+                    e.1 /= s;
+                }
+            }
+            at += n;
+            kept += *cnt as usize;
+        }
+        entries.truncate(kept);
+    });
+    // Compressed rows: each chunk fills its own slices of `start`, `index` and `weight`.
+    let mut offsets = Vec::with_capacity(chunks.len());
+    let mut total = 0;
+    for c in &chunks {
+        offsets.push(total);
+        total += c.1.len();
+    }
+    let mut start = vec![0usize; rows + 1];
+    let mut index = vec![0u32; total];
+    let mut weight = vec![0.0; total];
+    let mut parts = Vec::with_capacity(chunks.len());
+    {
+        let (mut st, mut ix, mut wt) = (&mut start[1..], &mut index[..], &mut weight[..]);
+        for c in &chunks {
+            let (a, rest) = std::mem::take(&mut st).split_at_mut(c.0.len());
+            st = rest;
+            let (b, rest) = std::mem::take(&mut ix).split_at_mut(c.1.len());
+            ix = rest;
+            let (d, rest) = std::mem::take(&mut wt).split_at_mut(c.1.len());
+            wt = rest;
+            parts.push((a, b, d));
         }
     }
+    parts
+        .into_par_iter()
+        .zip(chunks.par_iter())
+        .zip(offsets.par_iter())
+        .for_each(|(((st, ix, wt), (counts, entries, _)), &off)| {
+            let mut end = off;
+            for (s, &c) in st.iter_mut().zip(counts) {
+                end += c as usize;
+                *s = end;
+            }
+            for ((i, w), e) in ix.iter_mut().zip(wt.iter_mut()).zip(entries) {
+                *i = e.0;
+                *w = e.1;
+            }
+        });
     Neighbours {
         start,
         index,

@@ -48,6 +48,7 @@ pub struct Params {
     pub band_psi: bool,
     pub band_radius: Real,
     pub advect_radius: Real,
+    pub advect_density: bool,
     pub normal_radius: Real,
     pub tangent_radius: Real,
     pub laplacian_radius: Real,
@@ -108,6 +109,7 @@ impl Default for Params {
             band_psi: true,
             band_radius: 2.0,
             advect_radius: 2.0,
+            advect_density: true,
             normal_radius: 1.0,
             tangent_radius: 1.0,
             laplacian_radius: 2.0,
@@ -258,6 +260,7 @@ impl Params {
         SurfaceParams {
             lambda_f: l.lambda_f,
             advect_radius: self.advect_radius * l.lambda_c,
+            advect_density: self.advect_density,
             normal_radius: self.normal_radius * l.lambda_c,
             tangent_radius: self.tangent_radius * l.lambda_f,
             delete_dist: self.delete_distance * l.lambda_f,

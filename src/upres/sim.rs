@@ -157,8 +157,7 @@ impl Upres {
                     0.5 * self.surface_params.advect_radius,
                 );
                 let before = wrinkles.then(|| self.surface.pos.clone());
-                self.surface
-                    .advect(&grid, &disp, self.surface_params.advect_radius);
+                self.surface.advect(&grid, &disp, &self.surface_params);
                 if let Some(before) = before {
                     deform = wrinkle::deformations(
                         &before,

@@ -27,6 +27,9 @@ pub struct SurfaceParams {
     pub lambda_f: Real,
     /// Advection kernel radius (paper 2λc).
     pub advect_radius: Real,
+    /// Divide each coarse particle's advection weight by its density (Eqs. 2.2–2.3, paper);
+    /// false = the reference implementation's plain triangular weights.
+    pub advect_density: bool,
     /// Normal/normal-regularisation radius (paper λc; reference 0.75λc).
     pub normal_radius: Real,
     /// Tangent regularisation radius (paper λf; reference 2.1λf).
@@ -96,7 +99,7 @@ impl PartialEq for Surface {
 const NEAR_MARGIN: Real = 0.15;
 
 /// `out[k] = v[src[k]]`.
-pub fn remap<T: Copy>(v: &[T], src: &[u32]) -> Vec<T> {
+pub fn remap<T: Copy + Send + Sync>(v: &[T], src: &[u32]) -> Vec<T> {
     src.iter().map(|&s| v[s as usize]).collect()
 }
 
@@ -161,8 +164,14 @@ impl Surface {
     }
 
     /// Eq. 2.4 with the previous frame's coarse particles and their displacements.
-    pub fn advect(&mut self, coarse_prev: &Grid, disp: &[Option<V3>], radius: Real) {
-        advect::advect(&mut self.pos, coarse_prev, disp, radius);
+    pub fn advect(&mut self, coarse_prev: &Grid, disp: &[Option<V3>], p: &SurfaceParams) {
+        advect::advect(
+            &mut self.pos,
+            coarse_prev,
+            disp,
+            p.advect_radius,
+            p.advect_density,
+        );
     }
 
     fn keep(&mut self, src: &[u32]) {
@@ -256,6 +265,7 @@ impl Surface {
                 .map(|(&x, c)| band.level_and_direction_near(x, c, margin))
                 .collect();
             let keep: Vec<u32> = (0..self.len() as u32)
+                .into_par_iter()
                 .filter(|&i| {
                     let (l, _) = eval[i as usize];
                     l >= lo && l <= hi && !bounds.iter().any(|b| b.excludes(self.pos[i as usize]))
@@ -312,7 +322,11 @@ impl Surface {
             let push = remap(&push, &keep);
             let ext = Extended::build(&self.pos, bounds, reach);
             let grid = Grid::build(&ext.pos, p.lambda_f);
-            let fallback: Vec<V3> = self.normal.iter().map(|n| n.tangent_frame().0).collect();
+            let fallback: Vec<V3> = self
+                .normal
+                .par_iter()
+                .map(|n| n.tangent_frame().0)
+                .collect();
             let new = maintain::insertions(&grid, ext.n_real, &push, &fallback, p.lambda_f);
             let new: Vec<(u32, V3)> = new
                 .into_iter()
@@ -339,6 +353,7 @@ impl Surface {
             .map(|(&x, c)| band.level_and_direction_near(x, c, margin))
             .collect();
         let keep: Vec<u32> = (0..self.len() as u32)
+            .into_par_iter()
             .filter(|&i| {
                 let (l, g) = eval[i as usize];
                 l >= lo

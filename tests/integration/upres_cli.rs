@@ -200,6 +200,68 @@ fn a_resumed_run_writes_identical_files_at_any_thread_count() {
 }
 
 #[test]
+fn a_failed_write_stops_the_run_with_the_checkpoint_at_the_last_complete_frame() {
+    // Outputs are written on a background thread while the next frame is computed: when
+    // frame 6's surface cannot be written (a directory is in the way), the run must stop
+    // with a one-line error naming that file, the checkpoint must name frame 5 (every file
+    // of 4 and 5 in place), no temporary file may be left, and resuming once the obstacle
+    // is gone must give the files of an uninterrupted run.
+    let full = tempfile::tempdir().unwrap();
+    let part = tempfile::tempdir().unwrap();
+    let args = [
+        "--input",
+        &fixture_pattern(),
+        "--lambda-c",
+        "0.03125",
+        "--frames",
+        "4-7",
+    ];
+    assert_eq!(upres(full.path(), &args).code, 0);
+    let blocker = part.path().join("surface_0006.ply");
+    fs::create_dir_all(blocker.join("x")).unwrap();
+    let r = upres(part.path(), &args);
+    assert_one_line_error(&r, 1, "surface_0006.ply");
+    for f in [4, 5] {
+        assert!(part.path().join(format!("displaced_{f:04}.ply")).is_file());
+    }
+    assert!(!part.path().join("displaced_0006.ply").exists());
+    assert!(!part.path().join("surface_0007.ply").exists());
+    let names: Vec<String> = fs::read_dir(part.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.ends_with(".tmp")),
+        "temporary files left: {names:?}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(part.path().join("report.json")).unwrap())
+            .unwrap();
+    let done: Vec<i64> = report["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["frame"].as_i64().unwrap())
+        .collect();
+    assert_eq!(done, [4, 5]);
+    fs::remove_dir_all(&blocker).unwrap();
+    let mut resumed = args.to_vec();
+    resumed.push("--resume");
+    let r = upres(part.path(), &resumed);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    for f in 4..=7 {
+        for kind in ["surface", "displaced"] {
+            let name = format!("{kind}_{f:04}.ply");
+            assert_eq!(
+                fs::read(full.path().join(&name)).unwrap(),
+                fs::read(part.path().join(&name)).unwrap(),
+                "{name}"
+            );
+        }
+    }
+}
+
+#[test]
 fn lambda_c_is_inferred_with_a_warning() {
     let d = tempfile::tempdir().unwrap();
     let r = upres(
