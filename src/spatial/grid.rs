@@ -14,6 +14,11 @@ use crate::math::Real;
 /// Most cells a grid allocates per point (plus a constant), bounding memory for sparse sets.
 const MAX_CELLS_PER_POINT: usize = 8;
 
+/// Points per parallel piece of a build: smaller sets are bucketed on the calling thread
+/// (a parallel loop of a few thousand cheap items costs more in waking a worker than it
+/// saves; upres builds four grids of ~6k points per maintenance iteration).
+const PAR_MIN: usize = 16 * 1024;
+
 /// A uniform grid over a fixed point set.
 #[derive(Clone, Debug)]
 pub struct Grid {
@@ -41,6 +46,7 @@ impl Grid {
         let far = V3::new(Real::MAX, Real::MAX, Real::MAX);
         let (mut lo, mut hi) = points
             .par_iter()
+            .with_min_len(PAR_MIN)
             .filter(|p| p.is_finite())
             .fold(|| (far, -far), |(l, h), &p| (l.min(p), h.max(p)))
             .reduce(|| (far, -far), |a, b| (a.0.min(b.0), a.1.max(b.1)));
@@ -70,7 +76,11 @@ impl Grid {
             let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
             ((c[2] * dims[1] + c[1]) * dims[0] + c[0]) as u32
         };
-        let keys: Vec<u32> = points.par_iter().map(|&p| key(p)).collect();
+        let keys: Vec<u32> = points
+            .par_iter()
+            .with_min_len(PAR_MIN)
+            .map(|&p| key(p))
+            .collect();
         // Counting sort in one array: histogram at k + 2, running sum (so `starts[k + 1]`
         // is where cell k begins), then the scatter advances `starts[k + 1]` to the end of
         // cell k, which leaves `starts[0..=ncell]` as the cell offsets.
@@ -95,7 +105,11 @@ impl Grid {
         }
         starts.truncate(ncell + 1);
         let counts = starts;
-        let sorted = order.par_iter().map(|&i| points[i as usize]).collect();
+        let sorted = order
+            .par_iter()
+            .with_min_len(PAR_MIN)
+            .map(|&i| points[i as usize])
+            .collect();
         Grid {
             origin: lo,
             cell,

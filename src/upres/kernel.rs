@@ -105,11 +105,12 @@ pub fn surface_weights_capped(
     let n = pts.len();
     let rows = rows.min(n);
     // Rows are gathered for the requested points only; the points beyond them (ghosts)
-    // enter only through their densities, which are computed below just for those that
-    // appear in a requested row (a ghost deeper than δ behind its wall never does).
-    let n_chunks = rows.div_ceil(CHUNK);
-    // Per chunk: neighbour count of each point, all (index, kernel value) entries, and the
-    // densities of its points.
+    // enter only through their densities, computed only for a ghost with a requested point
+    // within δ (a ghost deeper than δ behind its wall is in no row).
+    let row_chunks = rows.div_ceil(CHUNK);
+    let n_chunks = row_chunks + (n - rows).div_ceil(CHUNK);
+    // Per chunk: neighbour count of each row, all (index, kernel value) entries, and the
+    // densities of its points (rows, or ghosts: NaN where unused).
     type Chunk = (Vec<u32>, Vec<(u32, Real)>, Vec<Real>);
     let gather = |i: usize, entries: &mut Vec<(u32, Real)>| {
         let at = entries.len();
@@ -126,11 +127,27 @@ pub fn surface_weights_capped(
     };
     // Densities of Eq. 2.2 (self included), summed over the index-sorted neighbourhood.
     let density = |entries: &[(u32, Real)]| 1.0 + entries.iter().map(|e| e.1).sum::<Real>();
-    // Every step below is a parallel loop over chunks or points (on two threads the
-    // serial remainder of this function was a fifth of a maintenance iteration).
-    let mut chunks: Vec<Chunk> = (0..n_chunks)
+    // Two parallel loops in all (rows and densities; then Eq. 2.3 written in place): on two
+    // threads every extra loop costs a worker wake-up, more than the small steps it runs.
+    let chunks: Vec<Chunk> = (0..n_chunks)
         .into_par_iter()
         .map(|c| {
+            if c >= row_chunks {
+                let lo = rows + (c - row_chunks) * CHUNK;
+                let hi = (lo + CHUNK).min(n);
+                let mut buf = Vec::new();
+                let rho = (lo..hi)
+                    .map(|g| {
+                        if !grid.any_within(pts[g], delta, |j, _| j < rows) {
+                            return Real::NAN;
+                        }
+                        buf.clear();
+                        gather(g, &mut buf);
+                        density(&buf)
+                    })
+                    .collect();
+                return (Vec::new(), Vec::new(), rho);
+            }
             let (lo, hi) = (c * CHUNK, ((c + 1) * CHUNK).min(rows));
             let mut counts = Vec::with_capacity(hi - lo);
             let mut entries: Vec<(u32, Real)> = Vec::with_capacity((hi - lo) * 16);
@@ -148,69 +165,21 @@ pub fn surface_weights_capped(
     for c in &chunks {
         rho.extend_from_slice(&c.2);
     }
-    if rows < n {
-        use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
-        let needed: Vec<AtomicBool> = (rows..n).map(|_| AtomicBool::new(false)).collect();
-        chunks.par_iter().for_each(|(_, entries, _)| {
-            for e in entries {
-                if let Some(k) = (e.0 as usize).checked_sub(rows) {
-                    needed[k].store(true, Relaxed);
-                }
-            }
-        });
-        let ghost_rho: Vec<Real> = (rows..n)
-            .into_par_iter()
-            .map_init(Vec::new, |buf, g| {
-                if !needed[g - rows].load(Relaxed) {
-                    return Real::NAN;
-                }
-                buf.clear();
-                gather(g, buf);
-                density(buf)
-            })
-            .collect();
-        rho.extend(ghost_rho);
-    }
-    // Eq. 2.3 for the requested rows, in place.
-    chunks.par_iter_mut().for_each(|(counts, entries, _)| {
-        let mut at = 0;
-        let mut kept = 0;
-        for cnt in counts.iter_mut() {
-            let n = *cnt as usize;
-            if let Some(k) = cap {
-                // Compact the subset to the front of what is left of the buffer.
-                let stride = n.div_ceil(k.max(1)).max(1);
-                let mut m = 0;
-                for q in (at..at + n).step_by(stride) {
-                    entries[kept + m] = entries[q];
-                    m += 1;
-                }
-                *cnt = m as u32;
-            } else {
-                debug_assert_eq!(kept, at);
-            }
-            let row = &mut entries[kept..kept + *cnt as usize];
-            let mut s = 0.0;
-            for e in row.iter_mut() {
-                e.1 /= rho[e.0 as usize];
-                s += e.1;
-            }
-            if s > 0.0 {
-                for e in row.iter_mut() {
-                    e.1 /= s;
-                }
-            }
-            at += n;
-            kept += *cnt as usize;
-        }
-        entries.truncate(kept);
-    });
-    // Compressed rows: each chunk fills its own slices of `start`, `index` and `weight`.
+    let chunks = &chunks[..row_chunks];
+    // The representative subset of row length n: every ⌈n/cap⌉-th entry.
+    let stride = |n: usize| match cap {
+        Some(k) => n.div_ceil(k.max(1)).max(1),
+        None => 1,
+    };
+    // Output offsets of each chunk, from the kept lengths.
     let mut offsets = Vec::with_capacity(chunks.len());
     let mut total = 0;
-    for c in &chunks {
+    for c in chunks {
         offsets.push(total);
-        total += c.1.len();
+        total +=
+            c.0.iter()
+                .map(|&m| (m as usize).div_ceil(stride(m as usize)))
+                .sum::<usize>();
     }
     let mut start = vec![0usize; rows + 1];
     let mut index = vec![0u32; total];
@@ -218,29 +187,47 @@ pub fn surface_weights_capped(
     let mut parts = Vec::with_capacity(chunks.len());
     {
         let (mut st, mut ix, mut wt) = (&mut start[1..], &mut index[..], &mut weight[..]);
-        for c in &chunks {
+        for (k, c) in chunks.iter().enumerate() {
+            let len = offsets.get(k + 1).copied().unwrap_or(total) - offsets[k];
             let (a, rest) = std::mem::take(&mut st).split_at_mut(c.0.len());
             st = rest;
-            let (b, rest) = std::mem::take(&mut ix).split_at_mut(c.1.len());
+            let (b, rest) = std::mem::take(&mut ix).split_at_mut(len);
             ix = rest;
-            let (d, rest) = std::mem::take(&mut wt).split_at_mut(c.1.len());
+            let (d, rest) = std::mem::take(&mut wt).split_at_mut(len);
             wt = rest;
             parts.push((a, b, d));
         }
     }
+    // Eq. 2.3 for the requested rows, written straight into the compressed rows.
     parts
         .into_par_iter()
         .zip(chunks.par_iter())
         .zip(offsets.par_iter())
         .for_each(|(((st, ix, wt), (counts, entries, _)), &off)| {
-            let mut end = off;
-            for (s, &c) in st.iter_mut().zip(counts) {
-                end += c as usize;
-                *s = end;
-            }
-            for ((i, w), e) in ix.iter_mut().zip(wt.iter_mut()).zip(entries) {
-                *i = e.0;
-                *w = e.1;
+            let (mut at, mut out) = (0, 0);
+            for (s, &cnt) in st.iter_mut().zip(counts) {
+                let m = cnt as usize;
+                let row = &entries[at..at + m];
+                let kept = m.div_ceil(stride(m));
+                let (ri, rw) = (&mut ix[out..out + kept], &mut wt[out..out + kept]);
+                let mut sum = 0.0;
+                for ((i, w), e) in ri
+                    .iter_mut()
+                    .zip(rw.iter_mut())
+                    .zip(row.iter().step_by(stride(m)))
+                {
+                    *i = e.0;
+                    *w = e.1 / rho[e.0 as usize];
+                    sum += *w;
+                }
+                if sum > 0.0 {
+                    for w in rw.iter_mut() {
+                        *w /= sum;
+                    }
+                }
+                at += m;
+                out += kept;
+                *s = off + out;
             }
         });
     Neighbours {

@@ -53,19 +53,39 @@ pub fn insertions(
     fallback: &[V3],
     lambda_f: Real,
 ) -> Vec<(u32, V3)> {
+    let parents: Vec<u32> = (0..n_real as u32).collect();
+    insertions_among(grid, &parents, None, push, |i| fallback[i], lambda_f)
+}
+
+/// [`insertions`] on a grid built before some points were deleted: `parents[k]` is the
+/// grid index of the k-th current real point (increasing), `alive[j]` whether grid entry
+/// `j` (real or ghost) still exists (`None`: all do), `push[k]` and `fallback(k)` are
+/// indexed by current point. Gives exactly what [`insertions`] gives on a grid rebuilt
+/// from the current points (the test "is any other point within λf" sees the same points
+/// at the same positions), with parents as current indices.
+pub fn insertions_among(
+    grid: &Grid,
+    parents: &[u32],
+    alive: Option<&[bool]>,
+    push: &[V3],
+    fallback: impl Fn(usize) -> V3 + Sync,
+    lambda_f: Real,
+) -> Vec<(u32, V3)> {
     use rayon::prelude::*;
     let pos = grid.points();
-    let cand: Vec<(u32, V3)> = (0..n_real)
+    let cand: Vec<(u32, V3)> = (0..parents.len())
         .into_par_iter()
-        .filter_map(|i| {
-            let d = push[i].normalized();
-            let d = if d == V3::ZERO { fallback[i] } else { d };
+        .filter_map(|k| {
+            let i = parents[k] as usize;
+            let d = push[k].normalized();
+            let d = if d == V3::ZERO { fallback(k) } else { d };
             if d == V3::ZERO {
                 return None;
             }
             let c = pos[i] + d * lambda_f;
-            let occupied = grid.any_within(c, lambda_f, |j, _| j != i);
-            (!occupied).then_some((i as u32, c))
+            let occupied =
+                grid.any_within(c, lambda_f, |j, _| j != i && alive.is_none_or(|a| a[j]));
+            (!occupied).then_some((k as u32, c))
         })
         .collect();
     if cand.is_empty() {

@@ -41,35 +41,41 @@ pub fn circle_projection(xi: V3, ni: V3, xj: V3, nj: V3) -> V3 {
     ni * (s.dot(e) / den)
 }
 
-/// Displacements of the real points for the normal step (Eq. 2.11, before the factor);
+/// Displacement of real point `i` for the normal step (Eq. 2.11, before the factor);
 /// `pos`/`normals` are the extended set, `nbrs` rows of radius λc.
+pub fn normal_displacement(i: usize, pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> V3 {
+    let mut d = V3::ZERO;
+    for (j, w) in nbrs.row(i) {
+        d += circle_projection(pos[i], normals[i], pos[j], normals[j]) * w;
+    }
+    d
+}
+
+/// [`normal_displacement`] of every real point.
 pub fn normal_displacements(pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> Vec<V3> {
     (0..nbrs.len())
         .into_par_iter()
-        .map(|i| {
-            let mut d = V3::ZERO;
-            for (j, w) in nbrs.row(i) {
-                d += circle_projection(pos[i], normals[i], pos[j], normals[j]) * w;
-            }
-            d
-        })
+        .map(|i| normal_displacement(i, pos, normals, nbrs))
         .collect()
 }
 
-/// The weighted sum `Σ_j W_i(x_j) TN_i(x_i − x_j)` of Eq. 2.12 for each real point: the
+/// The weighted sum `Σ_j W_i(x_j) TN_i(x_i − x_j)` of Eq. 2.12 for real point `i`: the
 /// direction away from the neighbours, of length ≤ 1 (zero without neighbours).
+pub fn tangent_push_at(i: usize, pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> V3 {
+    let n = normals[i];
+    let mut d = V3::ZERO;
+    for (j, w) in nbrs.row(i) {
+        let e = pos[i] - pos[j];
+        d += (e - n * e.dot(n)).normalized() * w;
+    }
+    d
+}
+
+/// [`tangent_push_at`] of every real point.
 pub fn tangent_push(pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> Vec<V3> {
     (0..nbrs.len())
         .into_par_iter()
-        .map(|i| {
-            let n = normals[i];
-            let mut d = V3::ZERO;
-            for (j, w) in nbrs.row(i) {
-                let e = pos[i] - pos[j];
-                d += (e - n * e.dot(n)).normalized() * w;
-            }
-            d
-        })
+        .map(|i| tangent_push_at(i, pos, normals, nbrs))
         .collect()
 }
 

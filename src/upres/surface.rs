@@ -258,61 +258,83 @@ impl Surface {
             // One band evaluation per iteration: cull points whose level left the allowed
             // range (or with no coarse particle in reach, level +∞) or that left the domain,
             // project the rest (Eq. 2.9), and keep the gradient as Algorithm 2.1's start.
-            let eval: Vec<(Real, V3)> = self
+            // One parallel loop: level, direction, the projected position, and whether
+            // the point left the domain.
+            let eval: Vec<(Real, V3, V3, bool)> = self
                 .pos
                 .par_iter()
                 .zip(near.par_iter_mut())
-                .map(|(&x, c)| band.level_and_direction_near(x, c, margin))
+                .map(|(&x, c)| {
+                    let (l, g) = band.level_and_direction_near(x, c, margin);
+                    let y = if l < 0.0 {
+                        x - g * (w * l)
+                    } else if l > 1.0 {
+                        x - g * (w * (l - 1.0))
+                    } else {
+                        x
+                    };
+                    (l, g, y, bounds.iter().any(|b| b.excludes(x)))
+                })
                 .collect();
             let keep: Vec<u32> = (0..self.len() as u32)
-                .into_par_iter()
                 .filter(|&i| {
-                    let (l, _) = eval[i as usize];
-                    l >= lo && l <= hi && !bounds.iter().any(|b| b.excludes(self.pos[i as usize]))
+                    let (l, _, _, out) = eval[i as usize];
+                    l >= lo && l <= hi && !out
                 })
                 .collect();
             stats.deleted += self.len() - keep.len();
             self.keep(&keep);
             near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
-            let eval = remap(&eval, &keep);
-            let init: Vec<V3> = eval.iter().map(|e| e.1).collect();
-            self.pos.par_iter_mut().zip(&eval).for_each(|(x, &(l, g))| {
-                if l < 0.0 {
-                    *x -= g * (w * l);
-                } else if l > 1.0 {
-                    *x -= g * (w * (l - 1.0));
-                }
-            });
+            let init: Vec<V3> = keep.iter().map(|&k| eval[k as usize].1).collect();
+            self.pos = keep.iter().map(|&k| eval[k as usize].2).collect();
             lap(0, &mut stats);
             // Normals (Algorithm 2.1) and the normal step (Eqs. 2.10–2.11).
             let (frame, nb_c) = self.normals_from(&init, bounds, p);
             self.normal = frame.normals[..self.len()].to_vec();
             stats.ghosts = frame.ext.pos.len() - frame.ext.n_real;
             lap(1, &mut stats);
-            let d = regularise::normal_displacements(&frame.ext.pos, &frame.normals, &nb_c);
+            self.pos.par_iter_mut().enumerate().for_each(|(i, x)| {
+                let d = regularise::normal_displacement(i, &frame.ext.pos, &frame.normals, &nb_c);
+                *x += d * p.normal_factor;
+            });
             drop(nb_c);
-            self.pos
-                .par_iter_mut()
-                .zip(&d)
-                .for_each(|(x, d)| *x += *d * p.normal_factor);
             lap(2, &mut stats);
             // Tangent step (Eq. 2.12).
             let ext = Extended::build(&self.pos, bounds, reach);
             let (_, nb_f) = rows(&ext, p.tangent_radius, None);
-            let push = regularise::tangent_push(&ext.pos, &self.normal, &nb_f);
             let step = p.tangent_factor * p.lambda_f;
-            self.pos
+            let push: Vec<V3> = self
+                .pos
                 .par_iter_mut()
-                .zip(&push)
-                .for_each(|(x, d)| *x += *d * step);
+                .enumerate()
+                .map(|(i, x)| {
+                    let d = regularise::tangent_push_at(i, &ext.pos, &self.normal, &nb_f);
+                    *x += d * step;
+                    d
+                })
+                .collect();
             lap(3, &mut stats);
             // Deletion of the newer of two close points.
             let ext = Extended::build(&self.pos, bounds, reach);
             let grid = Grid::build(&ext.pos, p.delete_dist.max(p.lambda_f));
             let cull = vec![false; self.len()];
             let keep = maintain::survivors(&grid, ext.n_real, &self.serial, &cull, p.delete_dist);
-            stats.deleted += self.len() - keep.len();
+            let deleted = self.len() - keep.len();
+            stats.deleted += deleted;
+            // Entries of this grid that survive (reals, and the ghosts of surviving reals):
+            // insertion below searches it instead of a grid rebuilt from the survivors
+            // (the same points at the same positions, so the same answers).
+            let alive = (deleted > 0).then(|| {
+                let mut alive = vec![false; ext.pos.len()];
+                for &k in &keep {
+                    alive[k as usize] = true;
+                }
+                for g in ext.n_real..ext.pos.len() {
+                    alive[g] = alive[ext.src[g] as usize];
+                }
+                alive
+            });
             self.keep(&keep);
             near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
@@ -320,14 +342,15 @@ impl Surface {
             // Insertion along the tangent push of the tangent step (the paper: "as it was
             // computed in the previous tangent regularization step"), for the survivors.
             let push = remap(&push, &keep);
-            let ext = Extended::build(&self.pos, bounds, reach);
-            let grid = Grid::build(&ext.pos, p.lambda_f);
-            let fallback: Vec<V3> = self
-                .normal
-                .par_iter()
-                .map(|n| n.tangent_frame().0)
-                .collect();
-            let new = maintain::insertions(&grid, ext.n_real, &push, &fallback, p.lambda_f);
+            let normal = &self.normal;
+            let new = maintain::insertions_among(
+                &grid,
+                &keep,
+                alive.as_deref(),
+                &push,
+                |k| normal[k].tangent_frame().0,
+                p.lambda_f,
+            );
             let new: Vec<(u32, V3)> = new
                 .into_iter()
                 .filter(|(_, c)| !bounds.iter().any(|b| b.excludes(*c)))
