@@ -16,8 +16,8 @@ use crate::math::Real;
 
 /// Neighbour lists of a point set in compressed-row form: the neighbours of point `i` are
 /// `index[start[i]..start[i + 1]]`, each with its `weight` (meaning set by the builder).
-/// Within a row, neighbours are in increasing index order, so results never depend on
-/// how the rows were computed.
+/// The order within a row is fixed by the builder (increasing index, or the visiting order
+/// of a grid over the same points), never by how the work was split between threads.
 #[derive(Clone, Debug, Default)]
 pub struct Neighbours {
     /// Row offsets, `len() == points + 1`.

@@ -122,7 +122,12 @@ pub fn surface_weights_capped(
                 }
             }
         });
-        entries[at..].sort_unstable_by_key(|e| e.0);
+        // Rows stay in the grid's visiting order (cell by cell, a fixed function of the
+        // positions, so results do not depend on threads); only the representative subset
+        // needs the index order it is defined on.
+        if cap.is_some() {
+            entries[at..].sort_unstable_by_key(|e| e.0);
+        }
         entries.len() - at
     };
     // Densities of Eq. 2.2 (self included), summed over the index-sorted neighbourhood.
@@ -278,10 +283,17 @@ mod tests {
         let a = surface_weights_first(&g, 0.3, 150);
         let rho = densities(&g, 0.3);
         let b = weights(&pts[..150], &g, &rho, 0.3, true);
+        // The same rows; the one-pass rows are in the grid's visiting order.
         assert_eq!(a.start, b.start);
-        assert_eq!(a.index, b.index);
-        for (x, y) in a.weight.iter().zip(&b.weight) {
-            assert!((x - y).abs() < 1e-14);
+        for i in 0..150 {
+            let mut ra: Vec<(usize, Real)> = a.row(i).collect();
+            ra.sort_by_key(|e| e.0);
+            let rb: Vec<(usize, Real)> = b.row(i).collect();
+            assert_eq!(ra.len(), rb.len());
+            for (x, y) in ra.iter().zip(&rb) {
+                assert_eq!(x.0, y.0);
+                assert!((x.1 - y.1).abs() < 1e-14);
+            }
         }
     }
 

@@ -110,8 +110,8 @@ fn rows(ext: &Extended, radius: Real, cap: Option<usize>) -> (Grid, Neighbours) 
     (grid, nb)
 }
 
-/// A representative subset of at most `k` neighbours per row: every ⌈n/k⌉-th entry (rows
-/// are sorted by index, which follows creation order and is spatially uncorrelated), with
+/// A representative subset of at most `k` neighbours per row: every ⌈n/k⌉-th entry of the
+/// row sorted by index (which follows creation order and is spatially uncorrelated), with
 /// the weights renormalised. §2.5 names the λc neighbourhoods as the bottleneck. The
 /// maintenance loop takes the same subset inside the row pass
 /// ([`super::kernel::surface_weights_capped`]); this two-pass form is its reference.
@@ -122,11 +122,9 @@ pub fn subset(nb: &Neighbours, k: usize) -> Neighbours {
         .map(|i| {
             let n = nb.count(i);
             let stride = n.div_ceil(k).max(1);
-            let mut row: Vec<(u32, Real)> = nb
-                .row(i)
-                .step_by(stride)
-                .map(|(j, w)| (j as u32, w))
-                .collect();
+            let mut full: Vec<(u32, Real)> = nb.row(i).map(|(j, w)| (j as u32, w)).collect();
+            full.sort_unstable_by_key(|e| e.0);
+            let mut row: Vec<(u32, Real)> = full.into_iter().step_by(stride).collect();
             let s: Real = row.iter().map(|e| e.1).sum();
             if s > 0.0 {
                 row.iter_mut().for_each(|e| e.1 /= s);
