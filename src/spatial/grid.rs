@@ -152,10 +152,28 @@ impl Grid {
     /// points within `r` of `p`, in increasing order: a candidate list for
     /// [`Grid::for_each_listed`] at any `q` with `|q − p| + r' ≤ r`.
     pub fn sorted_within(&self, p: V3, r: Real, out: &mut Vec<u32>) {
-        self.visit_sorted(p, r, |k, _| {
-            out.push(k as u32);
-            false
-        });
+        let Some(range) = self.cell_range(p, r) else {
+            return;
+        };
+        let r2 = r * r;
+        let (nx, ny) = (self.dims[0], self.dims[1]);
+        for cz in range[2].0..=range[2].1 {
+            for cy in range[1].0..=range[1].1 {
+                let row = (cz * ny + cy) * nx;
+                let a = self.cell_start[row + range[0].0] as usize;
+                let b = self.cell_start[row + range[0].1 + 1] as usize;
+                // Branch-free, as in `collect_within`.
+                let start = out.len();
+                out.resize(start + (b - a), 0);
+                let buf = &mut out[start..];
+                let mut m = 0;
+                for (k, &q) in (a..b).zip(&self.sorted[a..b]) {
+                    buf[m] = k as u32;
+                    m += ((q - p).norm2() < r2) as usize;
+                }
+                out.truncate(start + m);
+            }
+        }
     }
 
     /// [`Grid::for_each_within`]`(p, r, f)` over a candidate list from
@@ -167,13 +185,77 @@ impl Grid {
             return;
         }
         let r2 = r * r;
-        for &k in list {
-            let k = k as usize;
-            let d2 = (self.sorted[k] - p).norm2();
-            if d2 < r2 {
-                f(self.order[k] as usize, d2);
+        // Branch-free filtering in blocks (see [`Grid::collect_within`]), then `f` on the
+        // points inside, in list order.
+        let mut hit = [(0u32, 0.0); 64];
+        for block in list.chunks(64) {
+            let mut m = 0;
+            for &k in block {
+                let k = k as usize;
+                let d2 = (self.sorted[k] - p).norm2();
+                hit[m] = (self.order[k], d2);
+                m += (d2 < r2) as usize;
+            }
+            for &(j, d2) in &hit[..m] {
+                f(j as usize, d2);
             }
         }
+    }
+
+    /// Appends `(j, |p − x_j|²)` for every point `j` within `r` of `p` to `out`, in the
+    /// visiting order of [`Grid::for_each_within`]. The distance test is branch-free (each
+    /// candidate is written, and kept by advancing the end past it only if it is inside),
+    /// which avoids a mispredicted branch on every second or third candidate of the cell
+    /// walk; the hot loop of row building.
+    pub fn collect_within(&self, p: V3, r: Real, out: &mut Vec<(u32, Real)>) {
+        let Some(range) = self.cell_range(p, r) else {
+            return;
+        };
+        let r2 = r * r;
+        let (nx, ny) = (self.dims[0], self.dims[1]);
+        for cz in range[2].0..=range[2].1 {
+            for cy in range[1].0..=range[1].1 {
+                let row = (cz * ny + cy) * nx;
+                let a = self.cell_start[row + range[0].0] as usize;
+                let b = self.cell_start[row + range[0].1 + 1] as usize;
+                let start = out.len();
+                out.resize(start + (b - a), (0, 0.0));
+                let buf = &mut out[start..];
+                let mut m = 0;
+                for (&q, &j) in self.sorted[a..b].iter().zip(&self.order[a..b]) {
+                    let d2 = (q - p).norm2();
+                    buf[m] = (j, d2);
+                    m += (d2 < r2) as usize;
+                }
+                out.truncate(start + m);
+            }
+        }
+    }
+
+    /// The cell coordinate ranges of the query box of `(p, r)`, `None` when it misses the
+    /// grid (or `p` is not finite).
+    #[inline]
+    fn cell_range(&self, p: V3, r: Real) -> Option<[(usize, usize); 3]> {
+        if self.order.is_empty() || !p.is_finite() {
+            return None;
+        }
+        // Cell coordinates by truncation of non-negative values (`floor` is a library call
+        // on the baseline x86-64 target, and this is the innermost setup of every query).
+        let inv = 1.0 / self.cell;
+        let mut range = [(0usize, 0usize); 3];
+        for a in 0..3 {
+            let lo = (p[a] - r - self.origin[a]) * inv;
+            let hi = (p[a] + r - self.origin[a]) * inv;
+            let max = self.dims[a] - 1;
+            if hi < 0.0 || lo >= (max + 1) as Real {
+                return None;
+            }
+            range[a] = (
+                if lo < 0.0 { 0 } else { lo as usize },
+                (hi as usize).min(max),
+            );
+        }
+        Some(range)
     }
 
     /// The cell walk of [`Grid::for_each_within`], calling `f(k, d²)` with `k` the position
@@ -181,26 +263,10 @@ impl Grid {
     /// returns true; returns whether it did.
     #[inline]
     fn visit_sorted(&self, p: V3, r: Real, mut f: impl FnMut(usize, Real) -> bool) -> bool {
-        if self.order.is_empty() || !p.is_finite() {
+        let Some(range) = self.cell_range(p, r) else {
             return false;
-        }
+        };
         let r2 = r * r;
-        let inv = 1.0 / self.cell;
-        // Cell coordinates by truncation of non-negative values (`floor` is a library call
-        // on the baseline x86-64 target, and this is the innermost setup of every query).
-        let mut range = [(0usize, 0usize); 3];
-        for a in 0..3 {
-            let lo = (p[a] - r - self.origin[a]) * inv;
-            let hi = (p[a] + r - self.origin[a]) * inv;
-            let max = self.dims[a] - 1;
-            if hi < 0.0 || lo >= (max + 1) as Real {
-                return false;
-            }
-            range[a] = (
-                if lo < 0.0 { 0 } else { lo as usize },
-                (hi as usize).min(max),
-            );
-        }
         // Every cell of the query's bounding box, one contiguous span of `sorted` per
         // (y, z) row. (Trimming each row to the ball's chord would test fewer points
         // but cost a square root and the cell-gap arithmetic per row; at the radii used
@@ -306,6 +372,26 @@ mod tests {
                 g.for_each_within(q, 0.08, |j, d2| x.push((j, d2.to_bits())));
                 g.for_each_listed(q, 0.08, &list, |j, d2| y.push((j, d2.to_bits())));
                 assert_eq!(x, y);
+            }
+        }
+    }
+
+    #[test]
+    fn collected_neighbours_equal_the_visited_ones_in_order() {
+        let pts = lcg_points(3000, 9, 1.0);
+        for cell in [0.03, 0.2] {
+            let g = Grid::build(&pts, cell);
+            let mut got = Vec::new();
+            for &q in pts.iter().step_by(29) {
+                for r in [0.02, 0.07] {
+                    let mut want = Vec::new();
+                    g.for_each_within(q, r, |j, d2| want.push((j as u32, d2)));
+                    got.clear();
+                    got.push((7, 7.0)); // appends after what is there
+                    g.collect_within(q, r, &mut got);
+                    assert_eq!(got[0], (7, 7.0));
+                    assert_eq!(&got[1..], &want[..], "cell {cell} r {r}");
+                }
             }
         }
     }

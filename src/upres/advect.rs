@@ -41,16 +41,19 @@ pub fn advect(
             s
         })
     };
-    points.par_iter_mut().for_each(|x| {
+    points.par_iter_mut().for_each_init(Vec::new, |near, x| {
         let mut sw = 0.0;
         let mut d = V3::ZERO;
-        coarse_prev.for_each_within(*x, radius, |k, d2| {
+        near.clear();
+        coarse_prev.collect_within(*x, radius, near);
+        for &(k, d2) in near.iter() {
+            let k = k as usize;
             if let Some(dk) = disp[k] {
                 let w = tri(d2.sqrt(), radius) / density(k);
                 sw += w;
                 d += dk * w;
             }
-        });
+        }
         if sw > 0.0 {
             *x += d * (1.0 / sw);
         }

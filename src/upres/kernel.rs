@@ -114,14 +114,21 @@ pub fn surface_weights_capped(
     type Chunk = (Vec<u32>, Vec<(u32, Real)>, Vec<Real>);
     let gather = |i: usize, entries: &mut Vec<(u32, Real)>| {
         let at = entries.len();
-        grid.for_each_within(pts[i], delta, |j, d2| {
-            if j != i {
+        // (j, d²) of the neighbours, then turned into (j, K) in place, dropping the point
+        // itself and zero weights (same entries, same order as a visiting closure).
+        grid.collect_within(pts[i], delta, entries);
+        let mut m = at;
+        for q in at..entries.len() {
+            let (j, d2) = entries[q];
+            if j as usize != i {
                 let k = tri(d2.sqrt(), delta);
                 if k > 0.0 {
-                    entries.push((j as u32, k));
+                    entries[m] = (j, k);
+                    m += 1;
                 }
             }
-        });
+        }
+        entries.truncate(m);
         // Rows stay in the grid's visiting order (cell by cell, a fixed function of the
         // positions, so results do not depend on threads); only the representative subset
         // needs the index order it is defined on.
