@@ -421,14 +421,15 @@ fn fingerprint(p: &Params, lambda_c: Real) -> u64 {
     h
 }
 
-/// Bytes per surface point at these lengths (state, neighbour rows of the λc and 2λf
-/// neighbourhoods, scratch), for the memory estimate of a refusal.
+/// Bytes per surface point at these lengths (state, the output thread's copy of it,
+/// neighbour rows of the λc and 2λf neighbourhoods, scratch), for the memory estimate of a
+/// refusal.
 fn bytes_per_point(u: &Upres, p: &Params) -> Real {
     let l = &u.lengths;
     let area = 3f64.sqrt() * 0.5 * l.lambda_f * l.lambda_f;
     let k_c = std::f64::consts::PI * (p.normal_radius * l.lambda_c).powi(2) / area;
     let k_l = std::f64::consts::PI * (p.laplacian_radius * l.lambda_f).powi(2) / area;
-    400.0 + 24.0 * (k_c + k_l)
+    600.0 + 24.0 * (k_c + k_l)
 }
 
 /// Run with resolved parameters; returns the report.
@@ -531,7 +532,9 @@ pub fn run_params(p: &Params) -> Result<Report> {
     // order, while the next frame is computed; the next input frame is read while the
     // current one is computed. Neither changes any result (the writer gets its own copy
     // of the state), only what overlaps.
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Out>(2);
+    // A rendezvous channel: at most one copy of the state is being written while the
+    // next frame is computed (the writer needs a few ms of the ~50 ms of a frame).
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Out>(0);
     let ctx = OutContext {
         out: out.clone(),
         ck_path: ck_path.clone(),
