@@ -156,24 +156,19 @@ impl Grid {
             return;
         };
         let r2 = r * r;
-        let (nx, ny) = (self.dims[0], self.dims[1]);
-        for cz in range[2].0..=range[2].1 {
-            for cy in range[1].0..=range[1].1 {
-                let row = (cz * ny + cy) * nx;
-                let a = self.cell_start[row + range[0].0] as usize;
-                let b = self.cell_start[row + range[0].1 + 1] as usize;
-                // Branch-free, as in `collect_within`.
-                let start = out.len();
-                out.resize(start + (b - a), 0);
-                let buf = &mut out[start..];
-                let mut m = 0;
-                for (k, &q) in (a..b).zip(&self.sorted[a..b]) {
-                    buf[m] = k as u32;
-                    m += ((q - p).norm2() < r2) as usize;
-                }
-                out.truncate(start + m);
+        self.for_spans(range, |a, b| {
+            // Branch-free, as in `collect_within`.
+            let start = out.len();
+            out.resize(start + (b - a), 0);
+            let buf = &mut out[start..];
+            let mut m = 0;
+            for (k, &q) in (a..b).zip(&self.sorted[a..b]) {
+                buf[m] = k as u32;
+                m += ((q - p).norm2() < r2) as usize;
             }
-        }
+            out.truncate(start + m);
+            false
+        });
     }
 
     /// [`Grid::for_each_within`]`(p, r, f)` over a candidate list from
@@ -212,24 +207,43 @@ impl Grid {
             return;
         };
         let r2 = r * r;
+        self.for_spans(range, |a, b| {
+            let start = out.len();
+            out.resize(start + (b - a), (0, 0.0));
+            let buf = &mut out[start..];
+            let mut m = 0;
+            for (&q, &j) in self.sorted[a..b].iter().zip(&self.order[a..b]) {
+                let d2 = (q - p).norm2();
+                buf[m] = (j, d2);
+                m += (d2 < r2) as usize;
+            }
+            out.truncate(start + m);
+            false
+        });
+    }
+
+    /// Calls `f(a, b)` for the spans `a..b` of `sorted`/`order` covering the cells of
+    /// `range`, one per (y, z) row of cells, in storage order, until `f` returns true;
+    /// returns whether it did. (Nested loops with the body inlined: an iterator of spans
+    /// measured 4–5 % slower on upres.)
+    #[inline(always)]
+    fn for_spans(
+        &self,
+        range: [(usize, usize); 3],
+        mut f: impl FnMut(usize, usize) -> bool,
+    ) -> bool {
         let (nx, ny) = (self.dims[0], self.dims[1]);
         for cz in range[2].0..=range[2].1 {
             for cy in range[1].0..=range[1].1 {
                 let row = (cz * ny + cy) * nx;
                 let a = self.cell_start[row + range[0].0] as usize;
                 let b = self.cell_start[row + range[0].1 + 1] as usize;
-                let start = out.len();
-                out.resize(start + (b - a), (0, 0.0));
-                let buf = &mut out[start..];
-                let mut m = 0;
-                for (&q, &j) in self.sorted[a..b].iter().zip(&self.order[a..b]) {
-                    let d2 = (q - p).norm2();
-                    buf[m] = (j, d2);
-                    m += (d2 < r2) as usize;
+                if f(a, b) {
+                    return true;
                 }
-                out.truncate(start + m);
             }
         }
+        false
     }
 
     /// The cell coordinate ranges of the query box of `(p, r)`, `None` when it misses the
@@ -272,21 +286,15 @@ impl Grid {
         // but cost a square root and the cell-gap arithmetic per row; at the radii used
         // here, one to two cells, the plain box is faster: docs/BENCHMARKS.md.) The points
         // found and their order are the same.
-        let (nx, ny) = (self.dims[0], self.dims[1]);
-        for cz in range[2].0..=range[2].1 {
-            for cy in range[1].0..=range[1].1 {
-                let row = (cz * ny + cy) * nx;
-                let a = self.cell_start[row + range[0].0] as usize;
-                let b = self.cell_start[row + range[0].1 + 1] as usize;
-                for k in a..b {
-                    let d2 = (self.sorted[k] - p).norm2();
-                    if d2 < r2 && f(k, d2) {
-                        return true;
-                    }
+        self.for_spans(range, |a, b| {
+            for k in a..b {
+                let d2 = (self.sorted[k] - p).norm2();
+                if d2 < r2 && f(k, d2) {
+                    return true;
                 }
             }
-        }
-        false
+            false
+        })
     }
 
     /// Indices of the points within `r` of `p`, sorted by index.

@@ -187,16 +187,7 @@ fn a_resumed_run_writes_identical_files_at_any_thread_count() {
         .arg(part.path());
     let r = run(&mut c);
     assert_eq!(r.code, 0, "{}", r.stderr);
-    for f in 4..=7 {
-        for kind in ["surface", "displaced"] {
-            let name = format!("{kind}_{f:04}.ply");
-            assert_eq!(
-                fs::read(full.path().join(&name)).unwrap(),
-                fs::read(part.path().join(&name)).unwrap(),
-                "{name}"
-            );
-        }
-    }
+    crate::util::assert_same_upres_outputs(full.path(), part.path(), 4..=7);
 }
 
 #[test]
@@ -249,16 +240,7 @@ fn a_failed_write_stops_the_run_with_the_checkpoint_at_the_last_complete_frame()
     resumed.push("--resume");
     let r = upres(part.path(), &resumed);
     assert_eq!(r.code, 0, "{}", r.stderr);
-    for f in 4..=7 {
-        for kind in ["surface", "displaced"] {
-            let name = format!("{kind}_{f:04}.ply");
-            assert_eq!(
-                fs::read(full.path().join(&name)).unwrap(),
-                fs::read(part.path().join(&name)).unwrap(),
-                "{name}"
-            );
-        }
-    }
+    crate::util::assert_same_upres_outputs(full.path(), part.path(), 4..=7);
 }
 
 #[test]

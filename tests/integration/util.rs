@@ -71,3 +71,22 @@ pub fn write(dir: &std::path::Path, name: &str, text: &str) -> PathBuf {
     std::fs::write(&p, text).unwrap();
     p
 }
+
+/// Asserts that `surface_NNNN.ply` and `displaced_NNNN.ply` of every frame in `frames` are
+/// byte-identical in directories `a` and `b`.
+pub fn assert_same_upres_outputs(
+    a: &std::path::Path,
+    b: &std::path::Path,
+    frames: std::ops::RangeInclusive<i64>,
+) {
+    for f in frames {
+        for kind in ["surface", "displaced"] {
+            let name = format!("{kind}_{f:04}.ply");
+            assert_eq!(
+                std::fs::read(a.join(&name)).unwrap(),
+                std::fs::read(b.join(&name)).unwrap(),
+                "{name}"
+            );
+        }
+    }
+}

@@ -94,16 +94,7 @@ fn a_wrinkles_run_stopped_after_a_frame_and_resumed_writes_identical_files() {
     go("2", "2-4", false, part.path());
     assert!(!part.path().join("surface_0005.ply").exists());
     go("3", "2-6", true, part.path());
-    for f in 2..=6 {
-        for kind in ["surface", "displaced"] {
-            let name = format!("{kind}_{f:04}.ply");
-            assert_eq!(
-                fs::read(full.path().join(&name)).unwrap(),
-                fs::read(part.path().join(&name)).unwrap(),
-                "{name}"
-            );
-        }
-    }
+    crate::util::assert_same_upres_outputs(full.path(), part.path(), 2..=6);
     // The resumed frames ran the wrinkle iteration from the restored heights.
     let report: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(part.path().join("report.json")).unwrap())
