@@ -31,8 +31,6 @@ use crate::decompose::scene;
 use crate::decompose::solve::{reconstruct, ConvChoice, Decomposer, SolveParams, SolverKind};
 use crate::decompose::synth;
 use crate::decompose::system::NormalSystem;
-use crate::io::atomic::write_atomic_bytes;
-use crate::io::image::write_png8;
 use crate::math::Real;
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
 use crate::raster::Plane;
@@ -1308,14 +1306,8 @@ fn write_files(
     t_start: Instant,
 ) -> anyhow::Result<()> {
     let dir = &opts.out_dir;
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut files = Vec::new();
-    let mut put = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
-        let p = dir.join(name);
-        write_atomic_bytes(&p, bytes)?;
-        files.push(p);
-        Ok(())
-    };
+    let mut out = super::OutFiles::new(dir)?;
+    let mut put = |name: &str, bytes: &[u8]| out.put(name, bytes);
     let mut csv = String::from("solver,iterations,seconds,rmse\n");
     let l = &report.linear;
     writeln!(
@@ -1372,17 +1364,11 @@ fn write_files(
     }
     put("decompose_admm_sweep.csv", csv.as_bytes())?;
 
-    let img = error_plot(report).render(1200, 800);
-    let png = dir.join("decompose_error_vs_time.png");
-    write_png8(&png, &img)?;
-    files.push(png);
-
-    let json = dir.join("decompose_summary.json");
-    files.push(json.clone());
-    report.files = files;
-    report.total_s = t_start.elapsed().as_secs_f64();
-    write_atomic_bytes(&json, &serde_json::to_vec_pretty(&*report)?)?;
-    Ok(())
+    out.plot("decompose_error_vs_time.png", &error_plot(report))?;
+    out.summary("decompose_summary.json", report, |r, files| {
+        r.files = files;
+        r.total_s = t_start.elapsed().as_secs_f64();
+    })
 }
 
 /// RMSE against time, log-log, one series per solver setting.

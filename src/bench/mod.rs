@@ -7,7 +7,61 @@ pub mod decompose;
 pub mod smoke;
 pub mod upres;
 
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
 use serde::Serialize;
+
+use crate::io::atomic::write_atomic_bytes;
+
+/// The files one benchmark writes into its output directory, each atomically, listed in
+/// the order written (the list goes into the benchmark's summary JSON).
+pub struct OutFiles {
+    dir: PathBuf,
+    pub files: Vec<PathBuf>,
+}
+
+impl OutFiles {
+    /// Creates `dir` if missing.
+    pub fn new(dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        Ok(OutFiles {
+            dir: dir.to_path_buf(),
+            files: Vec::new(),
+        })
+    }
+
+    /// Writes `dir/name`.
+    pub fn put(&mut self, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
+        let p = self.dir.join(name);
+        write_atomic_bytes(&p, bytes)?;
+        self.files.push(p);
+        Ok(())
+    }
+
+    /// Renders `plot` at 1200 × 800 into `dir/name` (PNG).
+    pub fn plot(&mut self, name: &str, plot: &crate::plot::LinePlot) -> anyhow::Result<()> {
+        let p = self.dir.join(name);
+        crate::io::image::write_png8(&p, &plot.render(1200, 800))?;
+        self.files.push(p);
+        Ok(())
+    }
+
+    /// Writes the summary `dir/name` last: `finish` receives the list of every file,
+    /// the summary included, to store in the report before it is serialised.
+    pub fn summary<T: Serialize>(
+        mut self,
+        name: &str,
+        report: &mut T,
+        finish: impl FnOnce(&mut T, Vec<PathBuf>),
+    ) -> anyhow::Result<()> {
+        let json = self.dir.join(name);
+        self.files.push(json.clone());
+        finish(report, self.files);
+        write_atomic_bytes(&json, &serde_json::to_vec_pretty(report)?)?;
+        Ok(())
+    }
+}
 
 /// The machine and commit a benchmark ran on.
 #[derive(Clone, Debug, Serialize)]

@@ -33,8 +33,6 @@
 use super::upres::load_average;
 use super::{median, MachineInfo};
 use crate::geom::V3;
-use crate::io::atomic::write_atomic_bytes;
-use crate::io::image::write_png8;
 use crate::math::Real;
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
 use crate::smoke::basis::Tiling;
@@ -665,14 +663,8 @@ pub const PROJECTION_HEADER: &str = "phi,levels,bases,reference,converged_sweeps
 pub const RUNS_HEADER: &str = "phi,levels,reference,bases,active_mean,particles,velocity_error,u_rms,particle_offset_rms,divergence_relative_max,gs_residual_mean,coverage_s,emit_s,buoyancy_s,basis_advection_s,energy_s,particle_advection_s,seconds_per_frame,build_seconds";
 
 fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut files = Vec::new();
-    let mut put = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
-        let p = dir.join(name);
-        write_atomic_bytes(&p, bytes)?;
-        files.push(p);
-        Ok(())
-    };
+    let mut out = super::OutFiles::new(dir)?;
+    let mut put = |name: &str, bytes: &[u8]| out.put(name, bytes);
     let mut csv = format!("{SWEEPS_HEADER}\n");
     for r in &report.sweeps {
         writeln!(
@@ -737,20 +729,12 @@ fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow
     }
     put("smoke_runs.csv", csv.as_bytes())?;
     let (err, gs) = plots(report);
-    for (name, plot) in [
-        ("smoke_error_vs_time.png", err),
-        ("smoke_gs_sweeps.png", gs),
-    ] {
-        let png = dir.join(name);
-        write_png8(&png, &plot.render(1200, 800))?;
-        files.push(png);
-    }
-    let json = dir.join("smoke_summary.json");
-    files.push(json.clone());
-    report.files = files;
-    report.total_s = t_start.elapsed().as_secs_f64();
-    write_atomic_bytes(&json, &serde_json::to_vec_pretty(&*report)?)?;
-    Ok(())
+    out.plot("smoke_error_vs_time.png", &err)?;
+    out.plot("smoke_gs_sweeps.png", &gs)?;
+    out.summary("smoke_summary.json", report, |r, files| {
+        r.files = files;
+        r.total_s = t_start.elapsed().as_secs_f64();
+    })
 }
 
 fn phi_name(phi: Real) -> &'static str {

@@ -22,8 +22,6 @@
 
 use super::{median, MachineInfo};
 use crate::geom::V3;
-use crate::io::atomic::write_atomic_bytes;
-use crate::io::image::write_png8;
 use crate::io::particles::{read_particles, ParticleFrame};
 use crate::math::Real;
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
@@ -1188,14 +1186,8 @@ fn observations(r: &BenchReport) -> Vec<String> {
 }
 
 fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut files = Vec::new();
-    let mut put = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
-        let p = dir.join(name);
-        write_atomic_bytes(&p, bytes)?;
-        files.push(p);
-        Ok(())
-    };
+    let mut out = super::OutFiles::new(dir)?;
+    let mut put = |name: &str, bytes: &[u8]| out.put(name, bytes);
     let mut csv = String::from(STAGES_HEADER);
     csv.push('\n');
     for s in &report.stages {
@@ -1254,20 +1246,12 @@ fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow
     put("upres_neighbours.csv", csv.as_bytes())?;
 
     let (surface, waves) = error_plots(report);
-    for (name, plot) in [
-        ("upres_error_vs_time.png", surface),
-        ("upres_wave_error_vs_time.png", waves),
-    ] {
-        let png = dir.join(name);
-        write_png8(&png, &plot.render(1200, 800))?;
-        files.push(png);
-    }
-    let json = dir.join("upres_summary.json");
-    files.push(json.clone());
-    report.files = files;
-    report.total_s = t_start.elapsed().as_secs_f64();
-    write_atomic_bytes(&json, &serde_json::to_vec_pretty(&*report)?)?;
-    Ok(())
+    out.plot("upres_error_vs_time.png", &surface)?;
+    out.plot("upres_wave_error_vs_time.png", &waves)?;
+    out.summary("upres_summary.json", report, |r, files| {
+        r.files = files;
+        r.total_s = t_start.elapsed().as_secs_f64();
+    })
 }
 
 /// Columns of `upres_stages.csv`.

@@ -156,6 +156,19 @@ impl Extended {
         ext
     }
 
+    /// Which entries still exist once only the real points `keep` remain: those reals and
+    /// their ghosts.
+    pub fn alive(&self, keep: &[u32]) -> Vec<bool> {
+        let mut alive = vec![false; self.pos.len()];
+        for &k in keep {
+            alive[k as usize] = true;
+        }
+        for g in self.n_real..self.pos.len() {
+            alive[g] = alive[self.src[g] as usize];
+        }
+        alive
+    }
+
     /// Extends a per-real-point direction field to the ghosts (reflected).
     pub fn directions(&self, real: &[V3]) -> Vec<V3> {
         let mut out = real.to_vec();

@@ -43,26 +43,16 @@ pub fn survivors(
         .collect()
 }
 
-/// New points: `(parent, position)` in acceptance order. `grid` is over the extended set
-/// of current points, `push[i]` the tangent push of real point i (zero: use `fallback[i]`,
-/// a unit tangent), `lambda_f` the spacing.
-pub fn insertions(
-    grid: &Grid,
-    n_real: usize,
-    push: &[V3],
-    fallback: &[V3],
-    lambda_f: Real,
-) -> Vec<(u32, V3)> {
-    let parents: Vec<u32> = (0..n_real as u32).collect();
-    insertions_among(grid, &parents, None, push, |i| fallback[i], lambda_f)
-}
-
-/// [`insertions`] on a grid built before some points were deleted: `parents[k]` is the
-/// grid index of the k-th current real point (increasing), `alive[j]` whether grid entry
-/// `j` (real or ghost) still exists (`None`: all do), `push[k]` and `fallback(k)` are
-/// indexed by current point. Gives exactly what [`insertions`] gives on a grid rebuilt
-/// from the current points (the test "is any other point within λf" sees the same points
-/// at the same positions), with parents as current indices.
+/// New points: `(parent, position)` in acceptance order. Each current real point `k`
+/// proposes `x + λf·d` with `d` its normalised tangent push `push[k]` (zero: `fallback(k)`,
+/// a unit tangent); a candidate with no other point within λf is kept, then candidates are
+/// accepted in order against each other.
+///
+/// `grid` is over an extended set (reals, then ghosts) that may still hold points deleted
+/// since it was built: `parents[k]` is the grid index of current point `k` (increasing),
+/// `alive[j]` whether grid entry `j` still exists (`None`: all do). The answers are those of
+/// a grid rebuilt from the current points, the same points at the same positions (tested),
+/// with parents as current indices.
 pub fn insertions_among(
     grid: &Grid,
     parents: &[u32],
@@ -127,9 +117,50 @@ mod tests {
         let pos = [V3::ZERO, V3::new(0.3, 0.0, 0.0)];
         let g = Grid::build(&pos, lf);
         let push = [V3::new(1.0, 0.0, 0.0), V3::new(-1.0, 0.0, 0.0)];
-        let ins = insertions(&g, 2, &push, &[V3::ZERO; 2], lf);
+        let ins = insertions_among(&g, &[0, 1], None, &push, |_| V3::ZERO, lf);
         assert_eq!(ins.len(), 1);
         assert_eq!(ins[0].0, 0);
         assert!((ins[0].1 - V3::new(0.1, 0.0, 0.0)).norm() < 1e-15);
+    }
+
+    #[test]
+    fn a_masked_grid_answers_as_a_grid_rebuilt_from_the_survivors() {
+        // A jittered sheet with ghosts mirrored across z = 0: delete every third point,
+        // then compare insertion on the old grid through the survivor mask with insertion
+        // on the survivors' own extended set.
+        use crate::upres::ghost::{Extended, Walls};
+        let lf = 0.1;
+        let pos: Vec<V3> = (0..400)
+            .map(|i| {
+                let (a, b) = ((i % 20) as Real, (i / 20) as Real);
+                let j = ((i * 37 % 11) as Real - 5.0) * 0.004;
+                V3::new(
+                    a * lf * 1.1 + j,
+                    b * lf * 0.9 - j,
+                    0.03 + 0.02 * (a * 0.7).sin(),
+                )
+            })
+            .collect();
+        let push: Vec<V3> = (0..400)
+            .map(|i| V3::new((i as Real * 0.3).cos(), (i as Real * 0.3).sin(), 0.0))
+            .collect();
+        let walls = Walls {
+            min: [-1.0, -1.0, 0.0],
+            max: [10.0, 10.0, 10.0],
+        };
+        let ext = Extended::build(&pos, &[&walls], 2.0 * lf);
+        assert!(ext.pos.len() > ext.n_real, "the case needs ghosts");
+        let keep: Vec<u32> = (0..400u32).filter(|i| i % 3 != 1).collect();
+        let alive = ext.alive(&keep);
+        let kept_push: Vec<V3> = keep.iter().map(|&k| push[k as usize]).collect();
+        let grid = Grid::build(&ext.pos, lf);
+        let masked = insertions_among(&grid, &keep, Some(&alive), &kept_push, |_| V3::ZERO, lf);
+        let survivors: Vec<V3> = keep.iter().map(|&k| pos[k as usize]).collect();
+        let ext2 = Extended::build(&survivors, &[&walls], 2.0 * lf);
+        let grid2 = Grid::build(&ext2.pos, lf);
+        let all: Vec<u32> = (0..survivors.len() as u32).collect();
+        let rebuilt = insertions_among(&grid2, &all, None, &kept_push, |_| V3::ZERO, lf);
+        assert!(!rebuilt.is_empty() && rebuilt.len() < survivors.len());
+        assert_eq!(masked, rebuilt);
     }
 }

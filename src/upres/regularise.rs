@@ -17,8 +17,6 @@
 //! Both steps are Jacobi-style: every displacement is computed from the same positions,
 //! then applied, so the result does not depend on evaluation order or thread count.
 
-use rayon::prelude::*;
-
 use crate::geom::V3;
 use crate::spatial::Neighbours;
 
@@ -51,14 +49,6 @@ pub fn normal_displacement(i: usize, pos: &[V3], normals: &[V3], nbrs: &Neighbou
     d
 }
 
-/// [`normal_displacement`] of every real point.
-pub fn normal_displacements(pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> Vec<V3> {
-    (0..nbrs.len())
-        .into_par_iter()
-        .map(|i| normal_displacement(i, pos, normals, nbrs))
-        .collect()
-}
-
 /// The weighted sum `Σ_j W_i(x_j) TN_i(x_i − x_j)` of Eq. 2.12 for real point `i`: the
 /// direction away from the neighbours, of length ≤ 1 (zero without neighbours).
 pub fn tangent_push_at(i: usize, pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> V3 {
@@ -69,14 +59,6 @@ pub fn tangent_push_at(i: usize, pos: &[V3], normals: &[V3], nbrs: &Neighbours) 
         d += (e - n * e.dot(n)).normalized() * w;
     }
     d
-}
-
-/// [`tangent_push_at`] of every real point.
-pub fn tangent_push(pos: &[V3], normals: &[V3], nbrs: &Neighbours) -> Vec<V3> {
-    (0..nbrs.len())
-        .into_par_iter()
-        .map(|i| tangent_push_at(i, pos, normals, nbrs))
-        .collect()
 }
 
 #[cfg(test)]
@@ -111,7 +93,7 @@ mod tests {
         let pos = [V3::ZERO, V3::new(0.1, 0.0, 0.03), V3::new(0.1, 0.05, -0.02)];
         let normals = [V3::new(0.0, 0.0, 1.0); 3];
         let nb = Neighbours::from_rows(vec![vec![(1, 0.5), (2, 0.5)]]);
-        let t = tangent_push(&pos, &normals, &nb);
+        let t = [tangent_push_at(0, &pos, &normals, &nb)];
         assert!(t[0].x() < -0.9 && t[0].z() == 0.0 && t[0].norm() <= 1.0);
     }
 }

@@ -323,16 +323,7 @@ impl Surface {
             // Entries of this grid that survive (reals, and the ghosts of surviving reals):
             // insertion below searches it instead of a grid rebuilt from the survivors
             // (the same points at the same positions, so the same answers).
-            let alive = (deleted > 0).then(|| {
-                let mut alive = vec![false; ext.pos.len()];
-                for &k in &keep {
-                    alive[k as usize] = true;
-                }
-                for g in ext.n_real..ext.pos.len() {
-                    alive[g] = alive[ext.src[g] as usize];
-                }
-                alive
-            });
+            let alive = (deleted > 0).then(|| ext.alive(&keep));
             self.keep(&keep);
             near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
