@@ -14,6 +14,13 @@ use serde::Serialize;
 
 use crate::io::atomic::write_atomic_bytes;
 
+/// A load average (1 / 5 / 15 min) for the Markdown reports, or "unknown".
+pub fn load_text(l: Option<[f64; 3]>) -> String {
+    l.map_or("unknown".to_string(), |l| {
+        format!("{:.1} / {:.1} / {:.1}", l[0], l[1], l[2])
+    })
+}
+
 /// The files one benchmark writes into its output directory, each atomically, listed in
 /// the order written (the list goes into the benchmark's summary JSON).
 pub struct OutFiles {

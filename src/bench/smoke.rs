@@ -846,11 +846,7 @@ pub fn markdown(r: &BenchReport) -> String {
         if c.quick { " --quick" } else { "" }
     );
     let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
-    let load = |l: Option<[Real; 3]>| {
-        l.map_or("unknown".to_string(), |l| {
-            format!("{:.1} / {:.1} / {:.1}", l[0], l[1], l[2])
-        })
-    };
+    let load = super::load_text;
     let _ = writeln!(
         s,
         "Load average (1 / 5 / 15 min) at the start {}, at the end {}. Timings on {} thread(s). Total {:.0} s.\n",
