@@ -15,13 +15,50 @@ fn merge(base: &mut Value, over: Value) {
     }
 }
 
+/// Resolve the solver parameters `P`, the subcommand's output fields `O` and the shared run
+/// fields from their defaults, an optional config file and the flags (`flags` serialises
+/// only the options that were given). `P` gets every key the other two do not know, so an
+/// unknown key is an error naming it.
+pub fn resolve_split<P, O>(
+    config: Option<&Path>,
+    flags: &impl Serialize,
+) -> anyhow::Result<(P, O, super::run_flags::RunFields)>
+where
+    P: DeserializeOwned + Serialize + Default,
+    O: DeserializeOwned + Serialize + Default,
+{
+    let merged = merged_value(
+        super::run_flags::merged_defaults::<P, O>(),
+        config,
+        flags,
+        |v| super::run_flags::split_config::<P, O>(v).map(|_| ()),
+    )?;
+    super::run_flags::split_config(merged)
+}
+
 /// Resolve parameters of type `P` from defaults, an optional config file and the flags
 /// (`flags` serialises only the options that were given).
 pub fn resolve<P>(config: Option<&Path>, flags: &impl Serialize) -> anyhow::Result<P>
 where
     P: DeserializeOwned + Serialize + Default,
 {
-    let mut merged = serde_json::to_value(P::default()).expect("params serialise");
+    let merged = merged_value(
+        serde_json::to_value(P::default()).expect("params serialise"),
+        config,
+        flags,
+        |v| crate::io::json::from_value::<P>(v).map(|_| ()).map_err(usage),
+    )?;
+    serde_json::from_value(merged).map_err(|e| usage(format!("parameters: {e}")))
+}
+
+/// Defaults, then the config file (checked by `check` with the file's name in the message),
+/// then the flags.
+fn merged_value(
+    mut merged: Value,
+    config: Option<&Path>,
+    flags: &impl Serialize,
+    check: impl Fn(Value) -> anyhow::Result<()>,
+) -> anyhow::Result<Value> {
     if let Some(path) = config {
         let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
             std::io::ErrorKind::NotFound => {
@@ -38,14 +75,23 @@ where
             )));
         }
         // Checks unknown keys and types with the file's own name in the message.
-        let _: P = crate::io::json::from_value(v.clone())
-            .map_err(|e| usage(format!("{}: {e}", path.display())))?;
+        let mut alone = merged.clone();
+        merge(&mut alone, v.clone());
+        check(alone).map_err(|e| {
+            let m = super::one_line(&e);
+            usage(format!(
+                "{}: {}",
+                path.display(),
+                m.strip_prefix("parameters: ").unwrap_or(&m)
+            ))
+        })?;
         merge(&mut merged, v);
     }
     let flags = serde_json::to_value(flags).expect("flags serialise");
     merge(&mut merged, flags);
-    serde_json::from_value(merged).map_err(|e| usage(format!("parameters: {e}")))
+    Ok(merged)
 }
+
 
 /// `--resume`: the checkpoint at `path` and the last frame it holds. One written for other
 /// settings (its fingerprint differs from `fp`) is refused with a usage error.

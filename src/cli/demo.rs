@@ -33,13 +33,11 @@ pub fn run(a: &Args) -> Result<()> {
     println!("  displays and reconstructions: {}", dir.display());
     println!("  report: {}", dir.join("report.json").display());
     let dir = a.output.join("upres");
-    let p = crate::upres::params::Params {
-        output: Some(dir.display().to_string()),
-        preview: true,
-        ..Default::default()
-    };
+    let mut r = super::upres::Resolved::embedded(crate::upres::params::Params::default());
+    r.outputs.output = Some(dir.display().to_string());
+    r.outputs.preview = true;
     let t = std::time::Instant::now();
-    let report = super::upres::run_params(&p)?;
+    let report = super::upres::run_resolved(&r)?;
     let last = report
         .frames
         .last()

@@ -7,6 +7,7 @@ pub mod decompose;
 pub mod demo;
 pub mod focal_stack;
 pub mod progress;
+pub mod run_flags;
 pub mod smoke;
 pub mod upres;
 

@@ -4,7 +4,8 @@
 //! scene: the frame loop, outputs, report and checkpoints around [`crate::smoke::sim::Sim`].
 
 use crate::math::Real;
-use crate::pipeline::usage;
+use super::run_flags::{RunFields, RunFlags};
+use crate::pipeline::{self, usage, FrameContext, FrameRange, RunConfig, Stepped, Stepping};
 use crate::smoke::basis::{Axis, Basis2, Ratio};
 use crate::smoke::constraints::{Solution, FREE, HARMONICS};
 use crate::smoke::measure::{measure_2d, measure_3d, LatticeOverlaps, Properties2, Properties3};
@@ -45,10 +46,6 @@ pub struct SimArgs {
     /// Print the fully resolved scene (JSON, every default filled in) and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Frames to write, A-B or A-B:STEP within 1..=frames; earlier frames are simulated
-    /// but not written [default: all].
-    #[arg(long, value_name = "A-B[:S]")]
-    pub frames: Option<String>,
     /// Keep the interaction dictionary (§3.5.4: the BᵀB, transport and rotation
     /// coefficients by relative scale and offset) in FILE: load it if it exists, compute
     /// what this scene needs that it lacks, and (re)write it atomically. A file built for
@@ -76,16 +73,10 @@ pub struct SimArgs {
     /// Preview size in pixels on the long side [default: 512].
     #[arg(long, value_name = "PX", help_heading = "Output")]
     pub preview_size: Option<usize>,
-    /// Write the run report (JSON) here [default: DIR/report.json].
-    #[arg(long, value_name = "FILE", help_heading = "Output")]
-    pub report: Option<PathBuf>,
-    /// Write DIR/checkpoint.bin every N frames (and after the last; 0: never) [default: 1].
-    #[arg(long, value_name = "N", help_heading = "Output")]
-    pub checkpoint_every: Option<usize>,
-    /// Continue from DIR/checkpoint.bin (same scene required): frames up to the checkpoint
-    /// are skipped, later ones come out bit-identical to an uninterrupted run.
-    #[arg(long, help_heading = "Output")]
-    pub resume: bool,
+
+    /// Frames to write (A-B or A-B:STEP within 1..=frames), resume and hand-over.
+    #[command(flatten)]
+    pub run: RunFlags,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -303,7 +294,7 @@ fn table_text(
 }
 
 // ---------------------------------------------------------------------------------------
-// The simulation driver: scene loading, the frame loop, outputs, report, checkpoints.
+// The simulation as a pipeline job: scene loading, the frame step, outputs.
 
 /// Default output directory of `iterfx smoke`.
 pub const DEFAULT_OUTPUT: &str = "iterfx-out/smoke";
@@ -314,18 +305,13 @@ pub const EMBEDDED_SCENE: &str = include_str!("../../configs/smoke-plume.json");
 /// Largest velocity grid (points) written per frame.
 pub const MAX_GRID_POINTS: usize = 1 << 26;
 
-/// Output settings of a run (what is written, not what is simulated).
+/// What is written per frame (not what is simulated).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Outputs {
     pub dir: PathBuf,
-    pub report: PathBuf,
-    /// Frames to write (sorted, within 1..=frames).
-    pub frames: Vec<u64>,
     pub ascii: bool,
     pub velocity_grid: Option<usize>,
     pub preview: Option<usize>,
-    pub checkpoint_every: usize,
-    pub resume: bool,
 }
 
 /// The scene of the flags: the file (or the embedded plume), `--set` overrides, then
@@ -381,28 +367,41 @@ pub fn load_scene(a: &SimArgs) -> Result<(crate::smoke::scene::Scene, PathBuf)> 
     Ok((scene, base))
 }
 
-/// The outputs of the flags for `scene`, validated (usage errors).
-pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<Outputs> {
+/// The outputs and run settings of the flags for `scene`, validated (usage errors).
+pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<(Outputs, RunConfig)> {
     let dir = a
         .output
         .clone()
         .unwrap_or_else(|| PathBuf::from(DEFAULT_OUTPUT));
-    let report = a.report.clone().unwrap_or_else(|| dir.join("report.json"));
-    let frames: Vec<u64> = match &a.frames {
-        None => (1..=scene.frames as u64).collect(),
-        Some(f) => {
-            let r = crate::pipeline::FrameRange::parse(f).map_err(usage)?;
-            if r.start < 1 || r.end > scene.frames as i64 {
-                return Err(usage(format!(
-                    "--frames {f}: the scene has frames 1-{}",
-                    scene.frames
-                )));
-            }
-            r.frames().into_iter().map(|f| f as u64).collect()
-        }
+    let all = FrameRange {
+        start: 1,
+        end: scene.frames as i64,
+        step: 1,
     };
-    if frames.is_empty() {
-        return Err(usage("--frames selects no frame"));
+    let r = &a.run;
+    if r.skip_missing {
+        return Err(usage("--skip-missing: smoke reads no input frames"));
+    }
+    if r.sequence_start.is_some_and(|s| s != 1) {
+        return Err(usage("--sequence-start: a smoke scene always starts at frame 1"));
+    }
+    let fields = RunFields {
+        frames: r.frames.clone(),
+        skip_missing: false,
+        resume: r.resume,
+        start_from: r.start_from.clone(),
+        simulate_prefix: r.simulate_prefix,
+        sequence_start: Some(1),
+        checkpoint_every: r.checkpoint_every.unwrap_or(1),
+        report: r.report.clone(),
+    };
+    let cfg = fields.config(Some(all), &dir, Some(dir.join("report.json")))?;
+    if cfg.frames.start < 1 || cfg.frames.end > scene.frames as i64 {
+        return Err(usage(format!(
+            "--frames {}: the scene has frames 1-{}",
+            r.frames.as_deref().unwrap_or(""),
+            scene.frames
+        )));
     }
     if let Some(n) = a.velocity_grid {
         if n == 0 {
@@ -431,16 +430,15 @@ pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<Output
     if a.threads == Some(0) {
         return Err(usage("--threads must be at least 1"));
     }
-    Ok(Outputs {
-        dir,
-        report,
-        frames,
-        ascii: a.ascii,
-        velocity_grid: a.velocity_grid,
-        preview,
-        checkpoint_every: a.checkpoint_every.unwrap_or(1),
-        resume: a.resume,
-    })
+    Ok((
+        Outputs {
+            dir,
+            ascii: a.ascii,
+            velocity_grid: a.velocity_grid,
+            preview,
+        },
+        cfg,
+    ))
 }
 
 /// `iterfx smoke`: load and check everything, build the model, run.
@@ -453,7 +451,7 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let out = outputs(a, &scene)?;
+    let (out, cfg) = outputs(a, &scene)?;
     let go = || -> Result<()> {
         let mut warnings = Vec::new();
         let name = a
@@ -466,10 +464,10 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
             None => crate::smoke::build::build_model(&scene).map_err(usage)?,
             Some(p) => cached_model(&scene, p)?,
         };
-        let report = run_sim(&scene, model, obstacles, &out, warnings)?;
+        let report = run_sim(&scene, model, obstacles, &out, &cfg, warnings)?;
         log::info!(
             "smoke: wrote {} frame(s) to {} (report {})",
-            out.frames.len(),
+            report.frames.iter().filter(|f| f["written"] == true).count(),
             out.dir.display(),
             report
                 .path
@@ -522,18 +520,165 @@ fn cached_model(
     Ok(model)
 }
 
-/// FNV-1a of what determines the simulated state: the scene, the mesh files, the basis count.
-pub fn fingerprint(
-    scene: &crate::smoke::scene::Scene,
-    obstacles: &[crate::smoke::scene::SceneObstacle],
-    bases: usize,
-) -> u64 {
-    let mut s = serde_json::to_string(scene).expect("scene serialises");
-    for o in obstacles {
-        s.push_str(&format!("|{:016x}", o.file_hash));
+/// Smoke reads no frames: its input is the scene, whose mesh files are its identity.
+struct NoInput {
+    meshes: Vec<u64>,
+}
+
+impl pipeline::Read for NoInput {
+    type Input = ();
+    fn read(&self, _frame: i64) -> Result<()> {
+        Ok(())
     }
-    s.push_str(&format!("|{bases}"));
-    crate::smoke::scene::fnv1a(s.as_bytes())
+    fn identity(&self, _frame: i64) -> Result<Value> {
+        let h: Vec<String> = self.meshes.iter().map(|h| format!("{h:016x}")).collect();
+        Ok(json!({ "mesh_fnv1a": h }))
+    }
+    fn sequence_start(&self) -> Option<i64> {
+        Some(1)
+    }
+}
+
+/// The smoke simulation and its frame step.
+struct Job {
+    sim: crate::smoke::sim::Sim,
+    record: Value,
+    out: Outputs,
+    /// Frames whose projections stopped at the sweep cap: count, largest final residual,
+    /// first frame (one warning for the run, not one per frame).
+    gs_capped: (usize, Real, Option<u64>),
+}
+
+/// One written frame, computed on the simulation thread (the velocity samples in
+/// parallel) and written on the output thread.
+struct FrameOut {
+    particles: crate::smoke::particles::Particles,
+    time: Real,
+    velocity: Option<(usize, Vec<crate::geom::V3>)>,
+    preview: Option<crate::raster::Image>,
+}
+
+impl pipeline::Job for Job {
+    type Input = ();
+    type Output = Box<FrameOut>;
+
+    fn kind(&self) -> &'static str {
+        "smoke"
+    }
+    fn params(&self) -> Value {
+        self.record.clone()
+    }
+    fn stepping(&self) -> Stepping {
+        Stepping::EveryFrame
+    }
+
+    fn step(&mut self, ctx: FrameContext, _: ()) -> Result<Stepped<Self::Output>> {
+        use std::time::Instant;
+        let sim = &mut self.sim;
+        if sim.frame as i64 + 1 != ctx.frame {
+            return Err(anyhow::anyhow!(
+                "frame {}: the simulation is at frame {}",
+                ctx.frame,
+                sim.frame
+            ));
+        }
+        let t0 = Instant::now();
+        let st = sim
+            .step()
+            .map_err(|e| anyhow::anyhow!("frame {}: {e}", ctx.frame))?;
+        let frame = st.frame;
+        let t_sim = t0.elapsed().as_secs_f64();
+        if st.gs_not_converged > 0 {
+            self.gs_capped.0 += 1;
+            self.gs_capped.1 = self.gs_capped.1.max(st.gs_final_residual);
+            self.gs_capped.2.get_or_insert(frame);
+        }
+        let mut v = serde_json::to_value(&st).expect("stats serialise");
+        if ctx.last {
+            v["measures"] = measures(sim);
+        }
+        v["simulate_s"] = json!(t_sim);
+        let output = ctx.write.then(|| {
+            Box::new(FrameOut {
+                particles: sim.particles.clone(),
+                time: sim.time(),
+                velocity: self.out.velocity_grid.map(|n| (n, velocity_samples(sim, n))),
+                preview: self.out.preview.map(|s| preview(sim, s)),
+            })
+        });
+        Ok(Stepped {
+            output,
+            entry: v,
+            warnings: Vec::new(),
+        })
+    }
+
+    fn save(&self) -> crate::io::checkpoint::Checkpoint {
+        self.sim.to_checkpoint()
+    }
+    fn restore(&mut self, ck: &crate::io::checkpoint::Checkpoint) -> Result<(), String> {
+        self.sim.restore(ck).map_err(|e| e.to_string())
+    }
+    fn finish(&mut self) -> Vec<String> {
+        let s = &self.sim.scene;
+        match self.gs_capped {
+            (n, r, Some(first)) => vec![format!(
+                "{n} frame(s) from frame {first} on: force projections stopped at {} Gauss–Seidel sweeps above tol {:.1e} (largest final residual {r:.2e}; per-frame values in the report)",
+                s.gauss_seidel.sweeps, s.gauss_seidel.tol
+            )],
+            _ => Vec::new(),
+        }
+    }
+}
+
+/// Writes particles_NNNN.ply, velocity_NNNN.vtk and preview_NNNN.png.
+struct Writer {
+    out: Outputs,
+    scene: crate::smoke::scene::Scene,
+}
+
+impl pipeline::Write for Writer {
+    type Output = Box<FrameOut>;
+
+    fn write(&mut self, frame: i64, f: Self::Output) -> Result<Vec<PathBuf>> {
+        let dir = &self.out.dir;
+        let mut files = vec![dir.join(format!("particles_{frame:04}.ply"))];
+        write_particles(
+            &files[0],
+            &f.particles,
+            self.out.ascii,
+            &format!(
+                "iterfx {} smoke frame {frame} t={}",
+                crate::pipeline::report::VERSION,
+                f.time
+            ),
+        )
+        .with_context(|| format!("frame {frame}"))?;
+        if let Some((n, vel)) = &f.velocity {
+            let p = dir.join(format!("velocity_{frame:04}.vtk"));
+            write_velocity_vtk(&p, &self.scene, *n, vel, frame, f.time)
+                .with_context(|| format!("frame {frame}"))?;
+            files.push(p);
+        }
+        if let Some(img) = &f.preview {
+            let p = dir.join(format!("preview_{frame:04}.png"));
+            crate::io::image::write_png8(&p, img).with_context(|| format!("frame {frame}"))?;
+            files.push(p);
+        }
+        Ok(files)
+    }
+    fn frame_dir(&self, _frame: i64) -> PathBuf {
+        self.out.dir.clone()
+    }
+    fn is_output_of(&self, name: &str, frame: i64) -> bool {
+        [
+            format!("particles_{frame:04}.ply"),
+            format!("velocity_{frame:04}.vtk"),
+            format!("preview_{frame:04}.png"),
+        ]
+        .iter()
+        .any(|n| n == name)
+    }
 }
 
 /// Runs a scene with a built model and writes the outputs; returns the report (also saved).
@@ -542,101 +687,38 @@ pub fn run_sim(
     model: Box<dyn crate::smoke::model::Model>,
     obstacles: Vec<crate::smoke::scene::SceneObstacle>,
     out: &Outputs,
+    cfg: &RunConfig,
     warnings: Vec<String>,
 ) -> Result<crate::pipeline::Report> {
     use crate::smoke::sim::Sim;
-    use anyhow::anyhow;
-    use std::time::Instant;
-    let t_run = Instant::now();
-    let fp = fingerprint(scene, &obstacles, model.len());
-    let mut report = crate::pipeline::Report::new(
-        "iterfx smoke",
-        json!({
-            "scene": scene,
-            "outputs": out,
-            "total_bases": model.len(),
-            "layers": (0..model.layers()).map(|l| model.layer_k(l)).collect::<Vec<_>>(),
-            "fingerprint": format!("{fp:016x}"),
-        }),
-        Some(out.report.clone()),
-    );
-    for w in warnings {
-        report.warn(w);
-    }
-    let mut sim = Sim::new(scene, model, obstacles).map_err(|e| usage(e.to_string()))?;
-    let last = *out.frames.last().expect("non-empty frames");
-    let ck_path = out.dir.join("checkpoint.bin");
-    if out.resume && ck_path.is_file() {
-        let (ck, done) = super::config::resume_checkpoint(&ck_path, fp)?;
-        if done <= last {
-            sim.restore(&ck)
-                .map_err(|e| anyhow!("{}: {e}", ck_path.display()))?;
-            log::info!("resuming after frame {done} from {}", ck_path.display());
-        } else {
-            report.warn(format!(
-                "{}: checkpoint after frame {done} is past the last requested frame {last}; simulating from the start",
-                ck_path.display()
-            ));
+    let reader = NoInput {
+        meshes: obstacles.iter().map(|o| o.file_hash).collect(),
+    };
+    let record = json!({
+        "scene": scene,
+        "total_bases": model.len(),
+        "layers": (0..model.layers()).map(|l| model.layer_k(l)).collect::<Vec<_>>(),
+        "outputs": {"ascii": out.ascii},
+    });
+    let sim = Sim::new(scene, model, obstacles).map_err(|e| usage(e.to_string()))?;
+    let job = Job {
+        sim,
+        record,
+        out: out.clone(),
+        gs_capped: (0, 0.0, None),
+    };
+    let writer = Writer {
+        out: out.clone(),
+        scene: scene.clone(),
+    };
+    let bar = super::upres::Bar::new();
+    let mut report = pipeline::run(cfg, "smoke", &reader, job, writer, &bar)?;
+    if !warnings.is_empty() {
+        for w in warnings {
+            report.warn(w)?;
         }
+        report.save()?;
     }
-    let write: std::collections::BTreeSet<u64> = out.frames.iter().copied().collect();
-    let todo = write.iter().filter(|&&f| f > sim.frame).count() as u64;
-    let bar = super::progress::frame_bar(todo, "smoke");
-    // Frames whose projections stopped at the sweep cap: count, largest final residual,
-    // first frame (one warning for the run, not one per frame).
-    let mut gs_capped: (usize, Real, Option<u64>) = (0, 0.0, None);
-    let result: Result<()> = (|| {
-        while sim.frame < last {
-            let t0 = Instant::now();
-            let st = sim
-                .step()
-                .map_err(|e| anyhow!("frame {}: {e}", sim.frame + 1))?;
-            let frame = st.frame;
-            let t_sim = t0.elapsed().as_secs_f64();
-            let written = write.contains(&frame);
-            let t_w = Instant::now();
-            if written {
-                write_frame(&sim, frame, out).with_context(|| format!("frame {frame}"))?;
-            }
-            let every = out.checkpoint_every;
-            if every > 0 && (frame % every as u64 == 0 || frame == last) {
-                let mut ck = sim.to_checkpoint();
-                ck.ints.insert("fingerprint".into(), vec![fp]);
-                ck.ints.insert("frame".into(), vec![frame]);
-                ck.write(&ck_path)?;
-            }
-            if st.gs_not_converged > 0 {
-                gs_capped.0 += 1;
-                gs_capped.1 = gs_capped.1.max(st.gs_final_residual);
-                gs_capped.2.get_or_insert(frame);
-            }
-            let mut v = serde_json::to_value(&st).expect("stats serialise");
-            if frame == last {
-                v["measures"] = measures(&sim);
-            }
-            v["written"] = json!(written);
-            v["simulate_s"] = json!(t_sim);
-            v["disk_io_s"] = json!(t_w.elapsed().as_secs_f64());
-            v["total_s"] = json!(t0.elapsed().as_secs_f64());
-            report.frames.push(v);
-            report.total_s = t_run.elapsed().as_secs_f64();
-            report.save()?;
-            if written {
-                bar.inc(1);
-            }
-        }
-        Ok(())
-    })();
-    super::progress::finish(&bar);
-    if let (n, r, Some(first)) = gs_capped {
-        report.warn(format!(
-            "{n} frame(s) from frame {first} on: force projections stopped at {} Gauss–Seidel sweeps above tol {:.1e} (largest final residual {r:.2e}; per-frame values in the report)",
-            scene.gauss_seidel.sweeps, scene.gauss_seidel.tol
-        ));
-    }
-    report.total_s = t_run.elapsed().as_secs_f64();
-    report.save()?;
-    result?;
     Ok(report)
 }
 
@@ -674,32 +756,6 @@ pub fn grid_dims(scene: &crate::smoke::scene::Scene, n: usize) -> [usize; 3] {
             ((hi[a] - lo[a]) * n as Real + 1e-9).floor() as usize + 1
         }
     })
-}
-
-fn write_frame(sim: &crate::smoke::sim::Sim, frame: u64, out: &Outputs) -> Result<()> {
-    write_particles(
-        &out.dir.join(format!("particles_{frame:04}.ply")),
-        &sim.particles,
-        out.ascii,
-        &format!(
-            "iterfx {} smoke frame {frame} t={}",
-            crate::pipeline::report::VERSION,
-            sim.time()
-        ),
-    )?;
-    if let Some(n) = out.velocity_grid {
-        write_velocity_vtk(
-            &out.dir.join(format!("velocity_{frame:04}.vtk")),
-            sim,
-            n,
-            frame,
-        )?;
-    }
-    if let Some(size) = out.preview {
-        let img = preview(sim, size);
-        crate::io::image::write_png8(&out.dir.join(format!("preview_{frame:04}.png")), &img)?;
-    }
-    Ok(())
 }
 
 /// Writes the particles as PLY: `float x, y, z`, `uint id`, `float age` (atomically).
@@ -750,14 +806,8 @@ pub fn write_particles(
     })
 }
 
-/// Writes the velocity on the grid of [`grid_dims`] as legacy VTK STRUCTURED_POINTS
-/// (binary: big-endian float32 vectors "velocity", x fastest), atomically.
-fn write_velocity_vtk(
-    path: &std::path::Path,
-    sim: &crate::smoke::sim::Sim,
-    n: usize,
-    frame: u64,
-) -> Result<()> {
+/// The velocity (fluid + obstacle coupling) on the grid of [`grid_dims`], x fastest.
+fn velocity_samples(sim: &crate::smoke::sim::Sim, n: usize) -> Vec<crate::geom::V3> {
     use rayon::prelude::*;
     let d = grid_dims(&sim.scene, n);
     let (lo, _) = sim.scene.bounds();
@@ -765,7 +815,7 @@ fn write_velocity_vtk(
     let z0 = if sim.scene.dimension == 2 { 0.0 } else { lo[2] };
     let total = d[0] * d[1] * d[2];
     let c = sim.coupled();
-    let vel: Vec<crate::geom::V3> = (0..total)
+    (0..total)
         .into_par_iter()
         .map(|i| {
             let (x, y, z) = (i % d[0], (i / d[0]) % d[1], i / (d[0] * d[1]));
@@ -776,15 +826,32 @@ fn write_velocity_vtk(
             );
             sim.model.velocity(&c, p)
         })
-        .collect();
+        .collect()
+}
+
+/// Writes velocity samples on the grid of [`grid_dims`] as legacy VTK STRUCTURED_POINTS
+/// (binary: big-endian float32 vectors "velocity", x fastest), atomically.
+fn write_velocity_vtk(
+    path: &std::path::Path,
+    scene: &crate::smoke::scene::Scene,
+    n: usize,
+    vel: &[crate::geom::V3],
+    frame: i64,
+    time: Real,
+) -> Result<()> {
+    let d = grid_dims(scene, n);
+    let (lo, _) = scene.bounds();
+    let h = 1.0 / n as Real;
+    let z0 = if scene.dimension == 2 { 0.0 } else { lo[2] };
+    let total = d[0] * d[1] * d[2];
     crate::io::atomic::write_atomic(path, |w| {
         write!(
             w,
             "# vtk DataFile Version 3.0\niterfx smoke velocity frame {frame} t={}\nBINARY\nDATASET STRUCTURED_POINTS\nDIMENSIONS {} {} {}\nORIGIN {} {} {}\nSPACING {h} {h} {h}\nPOINT_DATA {total}\nVECTORS velocity float\n",
-            sim.time(), d[0], d[1], d[2], lo[0], lo[1], z0
+            time, d[0], d[1], d[2], lo[0], lo[1], z0
         )?;
         let mut buf = Vec::with_capacity(12 * total.min(1 << 16));
-        for v in &vel {
+        for v in vel {
             for a in 0..3 {
                 buf.extend_from_slice(&(v[a] as f32).to_be_bytes());
             }
@@ -858,22 +925,28 @@ mod sim_tests {
         Box::new(Mock::lattice(2, lo, hi, 2, 0.25))
     }
 
-    fn outs(dir: &std::path::Path, args: &[&str]) -> Outputs {
+    fn outs(dir: &std::path::Path, args: &[&str]) -> (Outputs, RunConfig) {
         let mut a = SimArgs {
             output: Some(dir.to_path_buf()),
             ..Default::default()
         };
         for w in args.windows(2) {
             match w[0] {
-                "--frames" => a.frames = Some(w[1].to_string()),
-                "--checkpoint-every" => a.checkpoint_every = Some(w[1].parse().unwrap()),
+                "--frames" => a.run.frames = Some(w[1].to_string()),
+                "--checkpoint-every" => a.run.checkpoint_every = Some(w[1].parse().unwrap()),
                 "--velocity-grid" => a.velocity_grid = Some(w[1].parse().unwrap()),
                 _ => {}
             }
         }
-        a.resume = args.contains(&"--resume");
+        a.run.resume = args.contains(&"--resume");
         a.preview = args.contains(&"--preview");
         outputs(&a, &scene()).unwrap()
+    }
+
+    fn sim(dir: &std::path::Path, args: &[&str]) -> crate::pipeline::Report {
+        let s = scene();
+        let (o, c) = outs(dir, args);
+        run_sim(&s, model(&s), vec![], &o, &c, vec![]).unwrap()
     }
 
     fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
@@ -899,53 +972,33 @@ mod sim_tests {
 
     #[test]
     fn resume_from_a_checkpoint_writes_the_same_bytes_and_outputs_are_well_formed() {
-        let s = scene();
         let full = tempfile::tempdir().unwrap();
-        let rep = run_sim(
-            &s,
-            model(&s),
-            vec![],
-            &outs(full.path(), &["--velocity-grid", "4", "--preview"]),
-            vec![],
-        )
-        .unwrap();
+        let rep = sim(full.path(), &["--velocity-grid", "4", "--preview"]);
         assert_eq!(rep.frames.len(), 6);
         let f_full = files(full.path());
         assert_eq!(f_full.len(), 18);
 
         // A run killed after frame 3 (checkpoint every 3), then resumed.
         let part = tempfile::tempdir().unwrap();
-        run_sim(
-            &s,
-            model(&s),
-            vec![],
-            &outs(
-                part.path(),
-                &[
-                    "--frames",
-                    "1-3",
-                    "--checkpoint-every",
-                    "3",
-                    "--velocity-grid",
-                    "4",
-                    "--preview",
-                ],
-            ),
-            vec![],
-        )
-        .unwrap();
-        let rep = run_sim(
-            &s,
-            model(&s),
-            vec![],
-            &outs(
-                part.path(),
-                &["--resume", "--velocity-grid", "4", "--preview"],
-            ),
-            vec![],
-        )
-        .unwrap();
-        assert_eq!(rep.frames.len(), 3, "resumed after frame 3");
+        sim(
+            part.path(),
+            &[
+                "--frames",
+                "1-3",
+                "--checkpoint-every",
+                "3",
+                "--velocity-grid",
+                "4",
+                "--preview",
+            ],
+        );
+        let rep = sim(
+            part.path(),
+            &["--resume", "--velocity-grid", "4", "--preview"],
+        );
+        // Resumed after frame 3: frames 4-6 simulated, 1-3 kept in the report.
+        assert_eq!(rep.frames.len(), 6);
+        assert_eq!(rep.run["started_after_frame"], 3);
         assert_eq!(files(part.path()), f_full);
 
         // PLY header and body size: 20 bytes per particle.
@@ -997,16 +1050,7 @@ mod sim_tests {
                 .num_threads(t)
                 .build()
                 .unwrap();
-            pool.install(|| {
-                run_sim(
-                    &s,
-                    model(&s),
-                    vec![],
-                    &outs(d.path(), &["--velocity-grid", "4"]),
-                    vec![],
-                )
-                .unwrap()
-            });
+            pool.install(|| sim(d.path(), &["--velocity-grid", "4"]));
         }
         assert_eq!(files(d1.path()), files(d2.path()));
     }

@@ -10,7 +10,9 @@ use crate::io::mesh::read_mesh;
 use crate::io::particles::{read_particles, ParticleFrame};
 use crate::io::ply_out::{write_points, Column};
 use crate::math::Real;
-use crate::pipeline::{usage, FramePattern, FrameRange, Report};
+use super::run_flags::{RunFields, RunFlags};
+use crate::io::hash::hash_file;
+use crate::pipeline::{self, usage, FrameContext, FramePattern, FrameRange, Report, Stepped, Stepping};
 use crate::spatial::Grid;
 use crate::upres::ghost::{Mirror, Walls};
 use crate::upres::laplacian::LaplacianKind;
@@ -21,7 +23,6 @@ use anyhow::{anyhow, Context, Result};
 use serde::Serialize;
 use serde_json::json;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 fn is_false(b: &bool) -> bool {
     !*b
@@ -81,10 +82,6 @@ pub struct Args {
     #[arg(long, value_name = "PATTERN")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub input: Option<String>,
-    /// Inclusive frame range: A-B or A-B:STEP.
-    #[arg(long, value_name = "A-B[:S]")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub frames: Option<String>,
     /// Coarse length λc (e.g. the FLIP cell size) in input units [default: inferred from
     /// the particle spacing of the first frame, with a warning].
     #[arg(long, value_name = "L")]
@@ -103,10 +100,6 @@ pub struct Args {
     )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub walls: Option<Vec<Real>>,
-    /// Skip frames whose input file is missing (warning in the report).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub skip_missing: bool,
 
     /// Fine point spacing λf [default: π(R + r)/density].
     #[arg(long, value_name = "L", help_heading = "Surface")]
@@ -307,19 +300,74 @@ pub struct Args {
     #[arg(long, value_name = "PX", help_heading = "Output")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub preview_size: Option<usize>,
-    /// Continue a killed run from DIR/checkpoint.bin (identical output).
-    #[arg(long, help_heading = "Output")]
-    #[serde(skip_serializing_if = "is_false")]
-    pub resume: bool,
-    /// Write the run report (JSON) here [default: DIR/report.json].
-    #[arg(long, value_name = "FILE", help_heading = "Output")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub report: Option<String>,
+
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub run: RunFlags,
+}
+
+/// What `upres` reads and writes (the solver never sees these).
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Outputs {
+    pub input: Option<String>,
+    pub output: Option<String>,
+    pub ascii: bool,
+    pub extras: bool,
+    pub preview: bool,
+    pub preview_size: usize,
+}
+
+impl Default for Outputs {
+    fn default() -> Self {
+        Outputs {
+            input: None,
+            output: None,
+            ascii: false,
+            extras: false,
+            preview: false,
+            preview_size: 512,
+        }
+    }
+}
+
+/// Everything a run of `upres` is given, resolved.
+#[derive(Clone, Debug)]
+pub struct Resolved {
+    pub params: Params,
+    pub outputs: Outputs,
+    pub run: RunFields,
+}
+
+impl Resolved {
+    /// Parameters as `--print-config` prints them (one object, keys = flag names).
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut v = serde_json::to_value(&self.params).expect("params serialise");
+        for extra in [
+            serde_json::to_value(&self.outputs).expect("serialises"),
+            serde_json::to_value(&self.run).expect("serialises"),
+        ] {
+            if let (serde_json::Value::Object(a), serde_json::Value::Object(b)) = (&mut v, extra) {
+                a.extend(b);
+            }
+        }
+        v
+    }
+
+    /// The embedded default with these solver parameters.
+    pub fn embedded(params: Params) -> Self {
+        Resolved {
+            params,
+            outputs: Outputs::default(),
+            run: RunFields::default(),
+        }
+    }
 }
 
 /// Resolve parameters and report every problem at once.
-pub fn resolve(args: &Args) -> Result<Params> {
-    let mut p: Params = config::resolve(args.config.as_deref(), args)?;
+pub fn resolve(args: &Args) -> Result<Resolved> {
+    let (mut params, outputs, run): (Params, Outputs, RunFields) =
+        config::resolve_split(args.config.as_deref(), args)?;
     if let Some(w) = &args.walls {
         if w.len() != 6 {
             return Err(usage(format!(
@@ -327,48 +375,99 @@ pub fn resolve(args: &Args) -> Result<Params> {
                 w.len()
             )));
         }
-        p.walls = Some([w[0], w[1], w[2], w[3], w[4], w[5]]);
+        params.walls = Some([w[0], w[1], w[2], w[3], w[4], w[5]]);
     }
-    let problems = p.problems();
+    let mut problems = params.problems();
+    if !(16..=8192).contains(&outputs.preview_size) {
+        problems.push(format!(
+            "preview_size must be in 16..=8192 (got {})",
+            outputs.preview_size
+        ));
+    }
     if !problems.is_empty() {
         return Err(usage(problems.join("; ")));
     }
-    Ok(p)
+    Ok(Resolved {
+        params,
+        outputs,
+        run,
+    })
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    let p = resolve(args)?;
+    let r = resolve(args)?;
     if args.print_config {
         println!(
             "{}",
-            serde_json::to_string_pretty(&p).expect("params serialise")
+            serde_json::to_string_pretty(&r.to_json()).expect("params serialise")
         );
         return Ok(());
     }
-    run_params(&p).map(|_| ())
+    run_resolved(&r).map(|_| ())
 }
 
+/// Where coarse frames come from.
 enum Source {
     Pattern(FramePattern),
     Embedded,
 }
 
-fn load(src: &Source, frame: i64) -> Result<ParticleFrame> {
-    match src {
-        Source::Pattern(pat) => {
-            let path = pat.path(frame);
-            read_particles(&path).map_err(|e| anyhow!("frame {frame}: {e}"))
+/// Reads coarse particle frames (the pipeline reads the next one while a frame is computed).
+struct Reader {
+    src: Source,
+}
+
+impl Reader {
+    fn describe(&self, frame: i64) -> String {
+        match &self.src {
+            Source::Pattern(pat) => pat.path(frame).display().to_string(),
+            Source::Embedded => format!("embedded frame {frame}"),
         }
-        Source::Embedded => {
-            let bytes = embedded_frame(frame)
-                .ok_or_else(|| usage(format!("the embedded scene has frames 4-11, not {frame}")))?;
-            let dir = std::env::temp_dir().join(format!("iterfx-embedded-{}", std::process::id()));
-            std::fs::create_dir_all(&dir)?;
-            let path = dir.join(format!("frame_{frame:04}.ply"));
-            std::fs::write(&path, bytes)?;
-            let f = read_particles(&path).map_err(|e| anyhow!("frame {frame}: {e}"));
-            let _ = std::fs::remove_file(&path);
-            f
+    }
+}
+
+impl pipeline::Read for Reader {
+    type Input = (ParticleFrame, String);
+
+    fn read(&self, frame: i64) -> Result<Self::Input> {
+        let f = match &self.src {
+            Source::Pattern(pat) => {
+                let path = pat.path(frame);
+                read_particles(&path).map_err(|e| anyhow!("frame {frame}: {e}"))?
+            }
+            Source::Embedded => {
+                let bytes = embedded_frame(frame).ok_or_else(|| {
+                    usage(format!("the embedded scene has frames 4-11, not {frame}"))
+                })?;
+                let dir = std::env::temp_dir()
+                    .join(format!("iterfx-embedded-{}", std::process::id()));
+                std::fs::create_dir_all(&dir)?;
+                let path = dir.join(format!("frame_{frame:04}.ply"));
+                std::fs::write(&path, bytes)?;
+                let f = read_particles(&path).map_err(|e| anyhow!("frame {frame}: {e}"));
+                let _ = std::fs::remove_file(&path);
+                f?
+            }
+        };
+        Ok((f, self.describe(frame)))
+    }
+
+    fn identity(&self, frame: i64) -> Result<serde_json::Value> {
+        Ok(match &self.src {
+            Source::Pattern(pat) => {
+                let path = pat.path(frame);
+                let (size, hash) =
+                    hash_file(&path).map_err(|e| anyhow!("frame {frame}: {e}"))?;
+                json!({"frame": frame, "size": size, "fnv1a": format!("{hash:016x}")})
+            }
+            Source::Embedded => json!({"embedded": "double_drop", "frame": frame}),
+        })
+    }
+
+    fn sequence_start(&self) -> Option<i64> {
+        match &self.src {
+            Source::Pattern(pat) => pat.first_on_disk(),
+            Source::Embedded => Some(*EMBEDDED_FRAMES.start()),
         }
     }
 }
@@ -402,25 +501,6 @@ pub fn infer_lambda_c(frame: &ParticleFrame) -> Option<Real> {
     Some(2.0 * d.iter().sum::<Real>() / d.len() as Real)
 }
 
-/// FNV-1a of the parameters that change results (a resumed run must use the same ones).
-fn fingerprint(p: &Params, lambda_c: Real) -> u64 {
-    let mut q = p.clone();
-    q.resume = false;
-    q.report = None;
-    q.preview = false;
-    q.frames = None;
-    let s = format!(
-        "{}|{}",
-        serde_json::to_string(&q).expect("params"),
-        lambda_c.to_bits()
-    );
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in s.bytes() {
-        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
-
 /// Bytes per surface point at these lengths (state, the output thread's copy of it,
 /// neighbour rows of the λc and 2λf neighbourhoods, scratch), for the memory estimate of a
 /// refusal.
@@ -432,300 +512,230 @@ fn bytes_per_point(u: &Upres, p: &Params) -> Real {
     600.0 + 24.0 * (k_c + k_l)
 }
 
+/// The upres state and its frame step.
+struct Job {
+    sim: Upres,
+    params: Params,
+    /// What the fingerprint and the report record: the solver parameters, the resolved
+    /// lengths and wave parameters, and the output options that change file bytes.
+    record: serde_json::Value,
+    walls: Option<Walls>,
+    meshes: MeshCache,
+}
+
+/// One finished frame: a copy of the state to write from, and the coarse input (previews).
+struct FrameOut {
+    sim: Upres,
+    coarse: ParticleFrame,
+}
+
+impl pipeline::Job for Job {
+    type Input = (ParticleFrame, String);
+    type Output = Box<FrameOut>;
+
+    fn kind(&self) -> &'static str {
+        "upres"
+    }
+    fn params(&self) -> serde_json::Value {
+        self.record.clone()
+    }
+    fn stepping(&self) -> Stepping {
+        Stepping::Stateful
+    }
+
+    fn step(&mut self, ctx: FrameContext, (coarse, path_in): Self::Input) -> Result<Stepped<Self::Output>> {
+        let (frame, p) = (ctx.frame, &self.params);
+        let sim = &mut self.sim;
+        if sim.surface.is_empty() && !coarse.is_empty() {
+            // (Re-)initialisation: refuse before allocating a surface that is too large.
+            let est = estimate_points(&coarse, sim);
+            if est > p.max_points as Real {
+                let gib = est * bytes_per_point(sim, p) / (1u64 << 30) as Real;
+                return Err(usage(format!(
+                    "frame {frame}: λf = {:.4} (λf/λc = {:.3}) would give about {:.2e} surface points (≈ {gib:.1} GiB), more than --max-points {}; raise --max-points or λf",
+                    sim.lengths.lambda_f, sim.lengths.lambda_f / sim.lengths.lambda_c, est, p.max_points
+                )));
+            }
+        }
+        let mut warnings = Vec::new();
+        let obstacles = obstacles_at(&p.obstacles, frame, &mut self.meshes, &mut warnings)?;
+        let mut bounds: Vec<&dyn Mirror> = self.walls.iter().map(|w| w as &dyn Mirror).collect();
+        bounds.extend(obstacles.iter().map(|o| o as &dyn Mirror));
+        // Velocities carry particles over the real gap between the frames read.
+        let gap = ctx.previous.map_or(1, |q| frame - q) as Real;
+        let st = sim
+            .step_over(&coarse, &bounds, gap)
+            .map_err(|e| anyhow!("frame {frame} ({path_in}): {e}"))?;
+        let output = ctx.write.then(|| {
+            Box::new(FrameOut {
+                sim: sim.clone(),
+                coarse,
+            })
+        });
+        Ok(Stepped {
+            output,
+            entry: json!({"input": path_in, "stats": st}),
+            warnings,
+        })
+    }
+
+    fn save(&self) -> crate::io::checkpoint::Checkpoint {
+        self.sim.to_checkpoint()
+    }
+    fn restore(&mut self, ck: &crate::io::checkpoint::Checkpoint) -> Result<(), String> {
+        self.sim.restore(ck)
+    }
+}
+
+/// Writes surface_NNNN.ply, displaced_NNNN.ply and the previews.
+struct Writer {
+    out: PathBuf,
+    outputs: Outputs,
+    walls: Option<Walls>,
+}
+
+/// The per-frame file names of upres.
+const FILES: [&str; 4] = ["surface_", "displaced_", "preview_", "preview_coarse_"];
+
+impl pipeline::Write for Writer {
+    type Output = Box<FrameOut>;
+
+    fn write(&mut self, frame: i64, f: Self::Output) -> Result<Vec<PathBuf>> {
+        let mut files = write_frame(&self.out, frame, &f.sim, &self.outputs)?;
+        if self.outputs.preview {
+            files.extend(write_preview(
+                &self.out,
+                frame,
+                &f.sim,
+                &f.coarse,
+                &self.outputs,
+                self.walls.as_ref(),
+            )?);
+        }
+        Ok(files)
+    }
+    fn frame_dir(&self, _frame: i64) -> PathBuf {
+        self.out.clone()
+    }
+    fn is_output_of(&self, name: &str, frame: i64) -> bool {
+        FILES.iter().any(|p| {
+            name == format!("{p}{frame:04}.ply") || name == format!("{p}{frame:04}.png")
+        })
+    }
+}
+
+/// The CLI's progress bar as the pipeline's progress.
+pub struct Bar(std::cell::RefCell<Option<indicatif::ProgressBar>>);
+
+impl Bar {
+    pub fn new() -> Self {
+        Bar(std::cell::RefCell::new(None))
+    }
+}
+
+impl Default for Bar {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl pipeline::Progress for Bar {
+    fn start(&self, frames: u64, what: &str) {
+        *self.0.borrow_mut() = Some(progress::frame_bar(frames, what));
+    }
+    fn frame_done(&self) {
+        if let Some(b) = &*self.0.borrow() {
+            b.inc(1);
+        }
+    }
+    fn finish(&self) {
+        if let Some(b) = self.0.borrow_mut().take() {
+            progress::finish(&b);
+        }
+    }
+}
+
 /// Run with resolved parameters; returns the report.
-pub fn run_params(p: &Params) -> Result<Report> {
-    let t_run = Instant::now();
-    let (src, frames) = match &p.input {
+pub fn run_resolved(r: &Resolved) -> Result<Report> {
+    let (p, o) = (&r.params, &r.outputs);
+    let (src, default_frames) = match &o.input {
         Some(s) => {
             let pat = FramePattern::parse(s).map_err(usage)?;
-            let frames = match (&p.frames, pat.is_sequence()) {
-                (Some(f), _) => FrameRange::parse(f).map_err(usage)?.frames(),
-                (None, false) => vec![0],
-                (None, true) => {
-                    return Err(usage(
-                        "--frames A-B is required when --input is a frame pattern",
-                    ))
-                }
-            };
-            (Source::Pattern(pat), frames)
+            let d = (!pat.is_sequence()).then(|| FrameRange::parse("0").expect("static"));
+            (Source::Pattern(pat), d)
         }
-        None => {
-            let frames = match &p.frames {
-                Some(f) => FrameRange::parse(f).map_err(usage)?.frames(),
-                None => EMBEDDED_FRAMES.collect(),
-            };
-            (Source::Embedded, frames)
-        }
+        None => (
+            Source::Embedded,
+            Some(FrameRange {
+                start: *EMBEDDED_FRAMES.start(),
+                end: *EMBEDDED_FRAMES.end(),
+                step: 1,
+            }),
+        ),
     };
     let embedded = matches!(src, Source::Embedded);
-    let out = PathBuf::from(
-        p.output
-            .clone()
-            .unwrap_or_else(|| DEFAULT_OUTPUT.to_string()),
-    );
-    let report_path = p
-        .report
-        .as_ref()
-        .map(PathBuf::from)
-        .unwrap_or_else(|| out.join("report.json"));
-    let mut report = Report::new(
-        "iterfx upres",
-        serde_json::to_value(p).expect("params"),
-        Some(report_path),
-    );
+    let out = PathBuf::from(o.output.clone().unwrap_or_else(|| DEFAULT_OUTPUT.to_string()));
+    let cfg = r.run.config(default_frames, &out, Some(out.join("report.json")))?;
+    let reader = Reader { src };
     let walls = p
         .walls
         .map(|w| Walls {
             min: [w[0], w[1], w[2]],
             max: [w[3], w[4], w[5]],
         })
-        .or(if embedded {
-            Some(Walls {
-                min: [0.0625; 3],
-                max: [0.9375; 3],
-            })
-        } else {
-            None
-        });
-    let mut meshes = MeshCache::default();
+        .or(embedded.then_some(Walls {
+            min: [0.0625; 3],
+            max: [0.9375; 3],
+        }));
 
-    let first = *frames
-        .first()
-        .ok_or_else(|| usage("--frames selects no frame"))?;
-    let first_frame = load(&src, first)?;
+    // λc is inferred from the sequence's first frame, so every chunk of it infers the same.
+    let seq = cfg.sequence_start(&reader);
+    let mut warnings = Vec::new();
     let lambda_c = match (p.lambda_c, embedded) {
         (Some(l), _) => l,
         (None, true) => 1.0 / 32.0,
         (None, false) => {
-            let l = infer_lambda_c(&first_frame).ok_or_else(|| {
-                usage(format!("frame {first}: cannot infer --lambda-c from fewer than 2 particles; pass --lambda-c"))
+            let (first, _) = pipeline::Read::read(&reader, seq)?;
+            let l = infer_lambda_c(&first).ok_or_else(|| {
+                usage(format!("frame {seq}: cannot infer --lambda-c from fewer than 2 particles; pass --lambda-c"))
             })?;
-            report.warn(format!(
-                "--lambda-c not given: inferred {l:.6} from the particle spacing of frame {first} (2 × mean nearest-neighbour distance); pass --lambda-c to set it"
+            warnings.push(format!(
+                "--lambda-c not given: inferred {l:.6} from the particle spacing of frame {seq} (2 × mean nearest-neighbour distance); pass --lambda-c to set it"
             ));
             l
         }
     };
-    let mut sim = Upres::new(p, lambda_c);
-    report.params["resolved_lengths"] = json!(sim.lengths);
-    report.params["wave"] = json!({
+    let sim = Upres::new(p, lambda_c);
+    let mut record = serde_json::to_value(p).expect("params");
+    record["lambda_c"] = json!(lambda_c);
+    record["resolved_lengths"] = json!(sim.lengths);
+    record["wave"] = json!({
         "speed": sim.wave_params.speed, "c_min": sim.wave_params.c_min, "c_max": sim.wave_params.c_max,
         "substeps_per_frame": sim.substeps(),
     });
-    let fp = fingerprint(p, lambda_c);
-    let ck_path = out.join("checkpoint.bin");
-    let mut start = 0usize;
-    if p.resume && ck_path.is_file() {
-        let (ck, done) = super::config::resume_checkpoint(&ck_path, fp)?;
-        let done = done as i64;
-        sim.restore(&ck)
-            .map_err(|e| anyhow!("{}: {e}", ck_path.display()))?;
-        start = frames
-            .iter()
-            .position(|&f| f > done)
-            .unwrap_or(frames.len());
-        log::info!("resuming after frame {done} from {}", ck_path.display());
-    }
-
-    let bar = progress::frame_bar((frames.len() - start) as u64, "upres");
-    // Frame outputs, the checkpoint and the report are written on a separate thread, in
-    // order, while the next frame is computed; the next input frame is read while the
-    // current one is computed. Neither changes any result (the writer gets its own copy
-    // of the state), only what overlaps.
-    // A rendezvous channel: at most one copy of the state is being written while the
-    // next frame is computed (the writer needs a few ms of the ~50 ms of a frame).
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Out>(0);
-    let ctx = OutContext {
-        out: out.clone(),
-        ck_path: ck_path.clone(),
-        fingerprint: fp,
+    record["outputs"] = json!({"ascii": o.ascii, "extras": o.extras});
+    let job = Job {
+        sim,
         params: p.clone(),
+        record,
         walls,
-        t_run,
+        meshes: MeshCache::default(),
     };
-    let writer = std::thread::Builder::new()
-        .name("upres-out".into())
-        .spawn(move || output_thread(rx, report, ctx))
-        .context("start the output thread")?;
-    let result: Result<()> = std::thread::scope(|scope| {
-        let mut next: Option<std::thread::ScopedJoinHandle<(Result<ParticleFrame>, Real)>> = None;
-        for (k, &frame) in frames.iter().enumerate().skip(start) {
-            let t0 = Instant::now();
-            let (loaded, mut t_io) = match next.take() {
-                Some(h) => h.join().expect("reader thread"),
-                None if k == 0 => (Ok(first_frame.clone()), 0.0),
-                None => {
-                    let t = Instant::now();
-                    (load(&src, frame), t.elapsed().as_secs_f64())
-                }
-            };
-            let t_wait = t0.elapsed().as_secs_f64();
-            if let Some(&f) = frames.get(k + 1) {
-                let src = &src;
-                next = Some(scope.spawn(move || {
-                    let t = Instant::now();
-                    let r = load(src, f);
-                    (r, t.elapsed().as_secs_f64())
-                }));
-            }
-            let coarse = match loaded {
-                Ok(f) => f,
-                Err(e) if p.skip_missing && is_missing(&e) => {
-                    let msg = format!(
-                        "frame {frame}: skipped, input missing: {}",
-                        super::one_line(&e)
-                    );
-                    if tx.send(Out::Warn(msg)).is_err() {
-                        break;
-                    }
-                    bar.inc(1);
-                    continue;
-                }
-                Err(e) => return Err(e),
-            };
-            // Reading overlapped the previous frame; what was still left of it is `t_wait`.
-            t_io = t_io.max(t_wait);
-            if sim.surface.is_empty() && !coarse.is_empty() {
-                // (Re-)initialisation: refuse before allocating a surface that is too large.
-                let est = estimate_points(&coarse, &sim);
-                if est > p.max_points as Real {
-                    let gib = est * bytes_per_point(&sim, p) / (1u64 << 30) as Real;
-                    return Err(usage(format!(
-                        "frame {frame}: λf = {:.4} (λf/λc = {:.3}) would give about {:.2e} surface points (≈ {gib:.1} GiB), more than --max-points {}; raise --max-points or λf",
-                        sim.lengths.lambda_f, sim.lengths.lambda_f / lambda_c, est, p.max_points
-                    )));
-                }
-            }
-            let path_in = match &src {
-                Source::Pattern(pat) => pat.path(frame).display().to_string(),
-                Source::Embedded => format!("embedded frame {frame}"),
-            };
-            let mut warnings = Vec::new();
-            let obstacles = obstacles_at(&p.obstacles, frame, &mut meshes, &mut warnings)?;
-            for w in warnings {
-                if tx.send(Out::Warn(w)).is_err() {
-                    break;
-                }
-            }
-            let mut bounds: Vec<&dyn Mirror> = walls.iter().map(|w| w as &dyn Mirror).collect();
-            bounds.extend(obstacles.iter().map(|o| o as &dyn Mirror));
-            let st = sim
-                .step(&coarse, &bounds)
-                .map_err(|e| anyhow!("frame {frame} ({path_in}): {e}"))?;
-            let job = FrameJob {
-                frame,
-                sim: sim.clone(),
-                coarse,
-                entry: json!({
-                    "frame": frame,
-                    "input": path_in,
-                    "stats": st,
-                }),
-                read_s: t_io,
-                compute_s: t0.elapsed().as_secs_f64(),
-            };
-            if tx.send(Out::Frame(Box::new(job))).is_err() {
-                break; // the output thread stopped on an error: reported below
-            }
-            bar.inc(1);
+    let writer = Writer {
+        out: out.clone(),
+        outputs: o.clone(),
+        walls,
+    };
+    let bar = Bar::new();
+    let mut report = pipeline::run(&cfg, "upres", &reader, job, writer, &bar)?;
+    if !warnings.is_empty() {
+        for w in warnings {
+            report.warn(w)?;
         }
-        if let Some(h) = next {
-            let _ = h.join();
-        }
-        Ok(())
-    });
-    drop(tx);
-    let (mut report, written) = writer.join().expect("output thread");
-    progress::finish(&bar);
-    report.total_s = t_run.elapsed().as_secs_f64();
-    report.save()?;
-    result?;
-    written?;
+        report.save()?;
+    }
     Ok(report)
 }
-
-/// What the output thread is asked to do, in order.
-enum Out {
-    Frame(Box<FrameJob>),
-    Warn(String),
-}
-
-/// One finished frame: a copy of the state to write from, and its report entry.
-struct FrameJob {
-    frame: i64,
-    sim: Upres,
-    coarse: ParticleFrame,
-    entry: serde_json::Value,
-    read_s: Real,
-    compute_s: Real,
-}
-
-/// What the output thread needs besides the jobs.
-struct OutContext {
-    out: PathBuf,
-    ck_path: PathBuf,
-    fingerprint: u64,
-    params: Params,
-    walls: Option<Walls>,
-    t_run: Instant,
-}
-
-/// Writes each frame's outputs, then its checkpoint, then the report, so a checkpoint never
-/// names a frame whose files are not all in place. Stops at the first error and returns it
-/// with the report as far as it got.
-fn output_thread(
-    rx: std::sync::mpsc::Receiver<Out>,
-    mut report: Report,
-    c: OutContext,
-) -> (Report, Result<()>) {
-    let p = &c.params;
-    for msg in rx {
-        let job = match msg {
-            Out::Warn(w) => {
-                report.warn(w);
-                continue;
-            }
-            Out::Frame(job) => job,
-        };
-        let t_w = Instant::now();
-        let written = (|| -> Result<()> {
-            write_frame(&c.out, job.frame, &job.sim, p)?;
-            if p.preview {
-                write_preview(
-                    &c.out,
-                    job.frame,
-                    &job.sim,
-                    &job.coarse,
-                    p,
-                    c.walls.as_ref(),
-                )?;
-            }
-            Ok(())
-        })();
-        if let Err(e) = written {
-            return (report, Err(e));
-        }
-        let t_out = t_w.elapsed().as_secs_f64();
-        if p.checkpoint {
-            let mut ck = job.sim.to_checkpoint();
-            ck.ints.insert("fingerprint".into(), vec![c.fingerprint]);
-            ck.ints.insert("frame".into(), vec![job.frame as u64]);
-            if let Err(e) = ck.write(&c.ck_path) {
-                return (report, Err(e.into()));
-            }
-        }
-        let mut entry = job.entry;
-        entry["disk_io_s"] = json!(job.read_s + t_out);
-        entry["total_s"] = json!(job.compute_s + t_out);
-        report.frames.push(entry);
-        report.total_s = c.t_run.elapsed().as_secs_f64();
-        if let Err(e) = report.save() {
-            return (report, Err(e.into()));
-        }
-    }
-    (report, Ok(()))
-}
-
 /// Meshes read so far, by path (a static mesh is read once).
 #[derive(Default)]
 struct MeshCache(std::collections::HashMap<PathBuf, std::sync::Arc<crate::geom::TriMesh>>);
@@ -805,16 +815,7 @@ fn estimate_points(coarse: &ParticleFrame, sim: &Upres) -> Real {
     kept * (pilot / sim.lengths.lambda_f).powi(2) / 5.0
 }
 
-fn is_missing(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        matches!(
-            c.downcast_ref::<crate::io::IoError>(),
-            Some(crate::io::IoError::NotFound { .. })
-        )
-    })
-}
-
-fn write_frame(out: &Path, frame: i64, sim: &Upres, p: &Params) -> Result<()> {
+fn write_frame(out: &Path, frame: i64, sim: &Upres, p: &Outputs) -> Result<Vec<PathBuf>> {
     let s = &sim.surface;
     let n = s.len();
     let comp = |a: usize, v: &[V3]| v.iter().map(|x| x[a]).collect::<Vec<Real>>();
@@ -900,7 +901,10 @@ fn write_frame(out: &Path, frame: i64, sim: &Upres, p: &Params) -> Result<()> {
         p.ascii,
         &comment,
     )?;
-    Ok(())
+    Ok(vec![
+        out.join(format!("surface_{frame:04}.ply")),
+        out.join(format!("displaced_{frame:04}.ply")),
+    ])
 }
 
 fn write_preview(
@@ -908,9 +912,9 @@ fn write_preview(
     frame: i64,
     sim: &Upres,
     coarse: &ParticleFrame,
-    p: &Params,
+    p: &Outputs,
     walls: Option<&Walls>,
-) -> Result<()> {
+) -> Result<Vec<PathBuf>> {
     let (lo, hi) = match walls {
         Some(w) => (V3(w.min), V3(w.max)),
         None => {
@@ -960,5 +964,8 @@ fn write_preview(
     .with_context(|| format!("frame {frame}: preview"))?;
     crate::io::image::write_png8(&out.join(format!("preview_{frame:04}.png")), &img)
         .with_context(|| format!("frame {frame}: preview"))?;
-    Ok(())
+    Ok(vec![
+        out.join(format!("preview_coarse_{frame:04}.png")),
+        out.join(format!("preview_{frame:04}.png")),
+    ])
 }

@@ -1,8 +1,10 @@
-//! Checkpoints: a flat binary record of named f64/u64 arrays, written atomically.
+//! Checkpoints: a flat binary record of named f64/u64 arrays and strings, written atomically.
 //!
-//! Layout (little-endian): magic `ITFXCKP1`, a u64 count of entries, then per entry a u64
-//! name length, the UTF-8 name, a u8 kind (0 = f64, 1 = u64), a u64 length and the values.
-//! Floats are stored bit-exactly, so a resumed run continues from the identical state.
+//! Layout (little-endian): magic `ITFXCKP2`, a u64 count of entries, then per entry a u64
+//! name length, the UTF-8 name, a u8 kind (0 = f64, 1 = u64, 2 = UTF-8 text), a u64 length
+//! (values, or bytes for text) and the values; then a u64 FNV-1a checksum of everything
+//! before it, so a corrupted file is refused rather than restored. Floats are stored
+//! bit-exactly, so a resumed run continues from the identical state.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -10,20 +12,24 @@ use std::path::Path;
 use super::atomic::write_atomic_bytes;
 use super::error::IoError;
 
-const MAGIC: &[u8; 8] = b"ITFXCKP1";
+const MAGIC: &[u8; 8] = b"ITFXCKP2";
+/// The first format (no text entries, no checksum), refused with its own message.
+const MAGIC_V1: &[u8; 8] = b"ITFXCKP1";
 
 /// A set of named arrays.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Checkpoint {
     pub floats: BTreeMap<String, Vec<f64>>,
     pub ints: BTreeMap<String, Vec<u64>>,
+    pub strings: BTreeMap<String, String>,
 }
 
 impl Checkpoint {
     /// Serialises to bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut b = MAGIC.to_vec();
-        b.extend_from_slice(&((self.floats.len() + self.ints.len()) as u64).to_le_bytes());
+        let count = self.floats.len() + self.ints.len() + self.strings.len();
+        b.extend_from_slice(&(count as u64).to_le_bytes());
         let head = |b: &mut Vec<u8>, name: &str, kind: u8, len: usize| {
             b.extend_from_slice(&(name.len() as u64).to_le_bytes());
             b.extend_from_slice(name.as_bytes());
@@ -38,11 +44,33 @@ impl Checkpoint {
             head(&mut b, k, 1, v.len());
             v.iter().for_each(|x| b.extend_from_slice(&x.to_le_bytes()));
         }
+        for (k, v) in &self.strings {
+            head(&mut b, k, 2, v.len());
+            b.extend_from_slice(v.as_bytes());
+        }
+        let sum = super::hash::fnv1a(&b);
+        b.extend_from_slice(&sum.to_le_bytes());
         b
     }
 
     /// Parses bytes written by [`Checkpoint::to_bytes`]; the error text says what is wrong.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
+        if bytes.starts_with(MAGIC_V1) {
+            return Err("written by an older iterfx (checkpoint format 1); start without it".into());
+        }
+        if bytes.len() < MAGIC.len() + 16 || &bytes[..8] != MAGIC {
+            return Err(if bytes.len() >= 8 && &bytes[..8] == MAGIC {
+                "truncated".into()
+            } else {
+                "not an iterfx checkpoint".into()
+            });
+        }
+        let (body, sum) = bytes.split_at(bytes.len() - 8);
+        let sum = u64::from_le_bytes(sum.try_into().expect("8 bytes"));
+        if super::hash::fnv1a(body) != sum {
+            return Err("checksum mismatch (truncated or corrupted)".into());
+        }
+        let bytes = body;
         let mut at = 0usize;
         let mut take = |n: usize| -> Result<&[u8], String> {
             let end = at
@@ -66,8 +94,13 @@ impl Checkpoint {
                 .to_string();
             let kind = take(1)?[0];
             let len = u64_of(take(8)?) as usize;
-            let raw = take(len.checked_mul(8).ok_or("truncated")?)?;
+            let width = if kind == 2 { 1 } else { 8 };
+            let raw = take(len.checked_mul(width).ok_or("truncated")?)?;
             match kind {
+                2 => {
+                    let text = std::str::from_utf8(raw).map_err(|_| "bad text entry")?;
+                    ck.strings.insert(name, text.to_string());
+                }
                 0 => {
                     ck.floats.insert(
                         name,
@@ -109,6 +142,14 @@ impl Checkpoint {
             .ok_or_else(|| format!("checkpoint lacks {name}"))
     }
 
+    /// A text entry by name, or an error naming it.
+    pub fn text(&self, name: &str) -> Result<&str, String> {
+        self.strings
+            .get(name)
+            .map(String::as_str)
+            .ok_or_else(|| format!("checkpoint lacks {name}"))
+    }
+
     /// An integer array by name, or an error naming it.
     pub fn u64s(&self, name: &str) -> Result<&[u64], String> {
         self.ints
@@ -128,12 +169,22 @@ mod tests {
         c.floats
             .insert("h".into(), vec![0.1, -0.0, f64::MIN_POSITIVE, 1e300]);
         c.ints.insert("serial".into(), vec![0, u64::MAX, 7]);
+        c.strings.insert("run.kind".into(), "upres ✓".into());
         let b = c.to_bytes();
         let d = Checkpoint::from_bytes(&b).unwrap();
         assert_eq!(c, d);
         assert_eq!(d.floats["h"][1].to_bits(), (-0.0f64).to_bits());
-        for cut in [3, 12, b.len() - 1] {
+        for cut in [3, 12, 30, b.len() - 1] {
             assert!(Checkpoint::from_bytes(&b[..cut]).is_err());
         }
+        // Any flipped bit is caught by the checksum.
+        for at in [9, 20, b.len() / 2, b.len() - 9] {
+            let mut bad = b.clone();
+            bad[at] ^= 0x10;
+            assert!(Checkpoint::from_bytes(&bad).is_err(), "flip at {at}");
+        }
+        let mut v1 = b.clone();
+        v1[..8].copy_from_slice(MAGIC_V1);
+        assert!(Checkpoint::from_bytes(&v1).unwrap_err().contains("older"));
     }
 }

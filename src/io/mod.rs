@@ -9,6 +9,7 @@
 pub mod atomic;
 pub mod checkpoint;
 pub mod error;
+pub mod hash;
 pub mod image;
 pub mod json;
 pub mod mesh;

@@ -65,15 +65,54 @@ impl FramePattern {
     pub fn path(&self, frame: i64) -> PathBuf {
         match self.width {
             None => PathBuf::from(&self.prefix),
-            Some(w) => {
-                let num = if frame < 0 {
-                    format!("-{:0w$}", -frame, w = w)
-                } else {
-                    format!("{:0w$}", frame, w = w)
-                };
-                PathBuf::from(format!("{}{}{}", self.prefix, num, self.suffix))
+            Some(_) => PathBuf::from(format!("{}{}{}", self.prefix, self.number(frame), self.suffix)),
+        }
+    }
+
+    /// The frame number as the placeholder writes it.
+    fn number(&self, frame: i64) -> String {
+        let w = self.width.unwrap_or(0);
+        if frame < 0 {
+            format!("-{:0w$}", frame.unsigned_abs(), w = w)
+        } else {
+            format!("{:0w$}", frame, w = w)
+        }
+    }
+
+    /// The lowest frame whose path exists on disk (the sequence's first frame), found by
+    /// listing the one directory that holds the placeholder's path component (at most
+    /// [`MAX_SCAN`] entries are looked at). `None` for a plain path or when nothing matches.
+    pub fn first_on_disk(&self) -> Option<i64> {
+        self.width?;
+        // The component holding the placeholder: the prefix's tail after its last '/', and
+        // the suffix's head up to its first '/'.
+        let (dir, head) = match self.prefix.rfind('/') {
+            Some(i) => (&self.prefix[..=i], &self.prefix[i + 1..]),
+            None => ("./", self.prefix.as_str()),
+        };
+        let tail = self.suffix.split('/').next().unwrap_or("");
+        let mut best: Option<i64> = None;
+        for e in std::fs::read_dir(dir).ok()?.take(MAX_SCAN).flatten() {
+            let name = e.file_name();
+            let Some(name) = name.to_str() else { continue };
+            let Some(mid) = name
+                .strip_prefix(head)
+                .and_then(|r| r.strip_suffix(tail))
+            else {
+                continue;
+            };
+            let digits = mid.strip_prefix('-').unwrap_or(mid);
+            if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+                continue;
+            }
+            let Ok(f) = mid.parse::<i64>() else { continue };
+            // Only names this pattern would write (width and padding), and only if the full
+            // path (the part after the component too) exists.
+            if self.number(f) == mid && self.path(f).exists() {
+                best = Some(best.map_or(f, |b| b.min(f)));
             }
         }
+        best
     }
 
     pub fn raw(&self) -> String {
@@ -84,6 +123,9 @@ impl FramePattern {
         }
     }
 }
+
+/// The most directory entries [`FramePattern::first_on_disk`] looks at.
+pub const MAX_SCAN: usize = 1_000_000;
 
 /// The most frames one range may name (a typo like `0-1000000000` is refused, not allocated).
 pub const MAX_FRAMES: usize = 10_000_000;
@@ -162,6 +204,26 @@ mod tests {
         assert!(FramePattern::parse("f_{:x}.png").is_err());
         assert!(FramePattern::parse("f_{:04}_{:04}.png").is_err());
         assert!(FramePattern::parse("f_{:04.png").is_err());
+    }
+
+    #[test]
+    fn the_first_frame_on_disk_is_found_for_files_and_directories() {
+        let d = tempfile::tempdir().unwrap();
+        let root = d.path().display().to_string();
+        for f in [12, 7, 30, 1000] {
+            std::fs::write(d.path().join(format!("fluid_{f:04}.ply")), b"").unwrap();
+            std::fs::create_dir_all(d.path().join(format!("stack/{f:04}"))).unwrap();
+        }
+        std::fs::write(d.path().join("fluid_0003.ply.bak"), b"").unwrap();
+        std::fs::write(d.path().join("fluid_2.ply"), b"").unwrap(); // other width
+        std::fs::write(d.path().join("fluid_x.ply"), b"").unwrap();
+        let p = FramePattern::parse(&format!("{root}/fluid_{{:04}}.ply")).unwrap();
+        assert_eq!(p.first_on_disk(), Some(7));
+        let s = FramePattern::parse(&format!("{root}/stack/{{:04}}/")).unwrap();
+        assert_eq!(s.first_on_disk(), Some(7));
+        let none = FramePattern::parse(&format!("{root}/other_{{:04}}.ply")).unwrap();
+        assert_eq!(none.first_on_disk(), None);
+        assert_eq!(FramePattern::parse("x.ply").unwrap().first_on_disk(), None);
     }
 
     #[test]

@@ -99,19 +99,7 @@ pub enum FileError {
     Io(#[from] std::io::Error),
 }
 
-/// FNV-1a 64 (streamed).
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Fnv {
-        Fnv(0xcbf2_9ce4_8422_2325)
-    }
-    fn add(&mut self, bytes: &[u8]) {
-        for b in bytes {
-            self.0 = (self.0 ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-}
+use crate::io::hash::Fnv;
 
 fn name_bytes(name: &str) -> [u8; 16] {
     let mut b = [0u8; 16];
@@ -133,7 +121,7 @@ pub fn write(w: &mut dyn Write, dim: u32, params: &Params, payload: &[u8]) -> st
         head.extend_from_slice(&v.bits().to_le_bytes());
     }
     head.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    let mut h = Fnv::new();
+    let mut h = Fnv::default();
     h.add(&head);
     h.add(payload);
     w.write_all(&head)?;
@@ -169,7 +157,7 @@ pub fn u64_at(b: &[u8], o: usize) -> u64 {
 /// Reads a file written by [`write`] for dimension `dim` whose parameters must equal
 /// `params`; returns the payload.
 pub fn read(r: &mut dyn Read, dim: u32, params: &Params) -> Result<Vec<u8>, FileError> {
-    let mut h = Fnv::new();
+    let mut h = Fnv::default();
     let head = read_n(r, 20, "header", &mut h)?;
     if &head[..8] != MAGIC {
         return Err(FileError::Magic);
@@ -189,7 +177,7 @@ pub fn read(r: &mut dyn Read, dim: u32, params: &Params) -> Result<Vec<u8>, File
         return Err(FileError::Corrupt(format!("payload of {plen} bytes")));
     }
     let payload = read_n(r, plen, "entries", &mut h)?;
-    let sum = read_n(r, 8, "checksum", &mut Fnv::new())?;
+    let sum = read_n(r, 8, "checksum", &mut Fnv::default())?;
     if u64_at(&sum, 0) != h.0 {
         return Err(FileError::Corrupt("checksum mismatch".into()));
     }
@@ -247,7 +235,7 @@ pub fn read(r: &mut dyn Read, dim: u32, params: &Params) -> Result<Vec<u8>, File
 
 /// FNV-1a 64 of reals' bits (parameter hashes).
 pub fn hash_reals(v: impl IntoIterator<Item = Real>) -> u64 {
-    let mut h = Fnv::new();
+    let mut h = Fnv::default();
     for x in v {
         h.add(&x.to_bits().to_le_bytes());
     }

@@ -680,14 +680,7 @@ impl SceneObstacle {
     }
 }
 
-/// FNV-1a of bytes.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h = (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
+pub use crate::io::hash::fnv1a;
 
 /// Builds the obstacles; meshes are read relative to `base` (the scene file's folder). An
 /// unreadable mesh is an error naming the file; an open mesh adds a warning to `warnings`.

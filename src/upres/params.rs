@@ -37,9 +37,6 @@ pub enum ObstacleSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
-    pub input: Option<String>,
-    pub frames: Option<String>,
-    pub output: Option<String>,
     pub lambda_c: Option<Real>,
     pub lambda_f: Option<Real>,
     pub density: Real,
@@ -77,14 +74,6 @@ pub struct Params {
     pub obstacles: Vec<ObstacleSpec>,
     pub max_points: usize,
     pub seed: u64,
-    pub ascii: bool,
-    pub extras: bool,
-    pub preview: bool,
-    pub preview_size: usize,
-    pub checkpoint: bool,
-    pub resume: bool,
-    pub skip_missing: bool,
-    pub report: Option<String>,
     // wrinkles (§2.C, issue 5)
     pub model: super::wrinkle::Model,
     pub alpha_h: Real,
@@ -98,9 +87,6 @@ pub struct Params {
 impl Default for Params {
     fn default() -> Self {
         Params {
-            input: None,
-            frames: None,
-            output: None,
             lambda_c: None,
             lambda_f: None,
             density: 20.0,
@@ -138,14 +124,6 @@ impl Default for Params {
             obstacles: Vec::new(),
             max_points: 20_000_000,
             seed: 1,
-            ascii: false,
-            extras: false,
-            preview: false,
-            preview_size: 512,
-            checkpoint: true,
-            resume: false,
-            skip_missing: false,
-            report: None,
             // wrinkles
             model: super::wrinkle::Model::Waves,
             alpha_h: 0.02,
@@ -205,12 +183,6 @@ impl Params {
         }
         if !(self.level_min < 0.0 && self.level_max > 1.0) {
             p.push("level_min must be < 0 and level_max > 1".into());
-        }
-        if self.preview_size < 16 || self.preview_size > 8192 {
-            p.push(format!(
-                "preview_size must be in 16..=8192 (got {})",
-                self.preview_size
-            ));
         }
         if let Some(w) = self.walls {
             if !(0..3).all(|a| w[a] < w[a + 3]) {

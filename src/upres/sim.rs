@@ -121,11 +121,23 @@ impl Upres {
         wave::substeps(1.0, self.wave_params.speed, self.lengths.lambda_f)
     }
 
-    /// Processes the next coarse frame.
+    /// Processes the next coarse frame (one frame after the previous one).
     pub fn step(
         &mut self,
         coarse: &ParticleFrame,
         bounds: &[&dyn Mirror],
+    ) -> Result<FrameStats, MatchError> {
+        self.step_over(coarse, bounds, 1.0)
+    }
+
+    /// Processes the next coarse frame, `frames` frames after the previous one read (the
+    /// gap of a stepped or skipping sequence: velocities in the files carry particles over
+    /// `frames · frame_time`).
+    pub fn step_over(
+        &mut self,
+        coarse: &ParticleFrame,
+        bounds: &[&dyn Mirror],
+        frames: Real,
     ) -> Result<FrameStats, MatchError> {
         let mut st = FrameStats {
             coarse_particles: coarse.len(),
@@ -149,7 +161,7 @@ impl Upres {
         let old_serial = self.surface.next_serial;
         let (ancestry, ms) = match (&self.prev, self.surface.is_empty()) {
             (Some(prev), false) => {
-                let d = displacements(prev, coarse, self.params.frame_time)?;
+                let d = displacements(prev, coarse, self.params.frame_time * frames)?;
                 st.matching = Some(d.matching);
                 let disp: Vec<Option<V3>> = d.of_previous.iter().map(|o| o.map(V3)).collect();
                 let grid = Grid::build(
