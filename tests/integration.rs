@@ -20,6 +20,8 @@ mod smoke_cli;
 
 #[path = "integration/bench_cli.rs"]
 mod bench_cli;
+#[path = "integration/chunks_cli.rs"]
+mod chunks_cli;
 #[path = "integration/smoke_dictionary.rs"]
 mod smoke_dictionary;
 #[path = "integration/smoke_sim_cli.rs"]

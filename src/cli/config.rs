@@ -46,7 +46,11 @@ where
         serde_json::to_value(P::default()).expect("params serialise"),
         config,
         flags,
-        |v| crate::io::json::from_value::<P>(v).map(|_| ()).map_err(usage),
+        |v| {
+            crate::io::json::from_value::<P>(v)
+                .map(|_| ())
+                .map_err(usage)
+        },
     )?;
     serde_json::from_value(merged).map_err(|e| usage(format!("parameters: {e}")))
 }
@@ -91,7 +95,6 @@ fn merged_value(
     merge(&mut merged, flags);
     Ok(merged)
 }
-
 
 /// `--resume`: the checkpoint at `path` and the last frame it holds. One written for other
 /// settings (its fingerprint differs from `fp`) is refused with a usage error.

@@ -2,7 +2,7 @@
 //! `crate::decompose`, warps for gaze, evaluates against a ground truth and writes.
 
 use super::config;
-use super::progress;
+use super::run_flags::{RunFields, RunFlags};
 use crate::decompose::gaze::{display_to_decomposed, warp_display, EyePose};
 use crate::decompose::geometry::{uniform_slices, Geometry};
 use crate::decompose::metrics::rmse;
@@ -10,12 +10,14 @@ use crate::decompose::params::{
     FocalSlices, OutputFormat, Params, DEFAULT_FOCAL_SLICES, DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM,
 };
 use crate::decompose::scene;
-use crate::decompose::solve::{reconstruct, ConvChoice, Decomposer, SolverKind};
+use crate::decompose::solve::{reconstruct, Decomposer};
 use crate::decompose::synth;
 use crate::io::image::{linear_to_srgb, read_image_with_format, write_exr, write_png16};
 use crate::io::stack::{read_depth, read_focal_stack, ColorSpace, DepthUnit};
 use crate::math::Real;
-use crate::pipeline::{usage, FramePattern, FrameRange, Report};
+use crate::pipeline::{
+    self, usage, FrameContext, FramePattern, FrameRange, Report, Stepped, Stepping,
+};
 use crate::raster::{Image, Plane};
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -61,14 +63,6 @@ pub struct Args {
     #[arg(long, value_name = "S")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub depth_scale: Option<Real>,
-    /// Inclusive frame range for patterns: A-B or A-B:STEP.
-    #[arg(long, value_name = "A-B[:S]")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub frames: Option<String>,
-    /// Skip (with a warning) frames whose input is missing instead of failing.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub skip_missing: bool,
     /// Colour space of input images; outputs are written in the same space. Solving is
     /// always in linear light [default: stack.json's, else srgb for PNG, linear for EXR].
     #[arg(long, value_enum)]
@@ -126,7 +120,7 @@ pub struct Args {
     /// Solver [default: jacobi].
     #[arg(long, value_enum, help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub solver: Option<SolverKind>,
+    pub solver: Option<super::enums::Solver>,
     /// Iterations, blur-gradient steps included (more: closer to the optimum, linear in time) [default: 8].
     #[arg(long, value_name = "N", help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -155,7 +149,7 @@ pub struct Args {
     /// Convolution evaluation: direct sums, FFT, or auto by kernel size [default: auto].
     #[arg(long, value_enum, help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub conv: Option<ConvChoice>,
+    pub conv: Option<super::enums::Conv>,
     /// Stop early when the RMS change of the displays per iteration falls below this [default: 0].
     #[arg(long, value_name = "T", help_heading = "Solver")]
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -194,7 +188,7 @@ pub struct Args {
     /// display_<i> image format: 16-bit PNG or 32-bit float EXR [default: png].
     #[arg(long, value_enum, help_heading = "Output")]
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub format: Option<OutputFormat>,
+    pub format: Option<super::enums::Format>,
     /// Also write recon_<j>: the image seen focusing at each focal slice.
     #[arg(long, help_heading = "Output")]
     #[serde(skip_serializing_if = "is_false")]
@@ -208,24 +202,10 @@ pub struct Args {
     #[arg(long, value_name = "PX", help_heading = "Output")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_border: Option<usize>,
-    /// Skip frames whose outputs all exist (outputs are written atomically).
-    #[arg(long, help_heading = "Output")]
-    #[serde(skip_serializing_if = "is_false")]
-    pub resume: bool,
-    /// Write the run report (JSON) here.
-    #[arg(long, value_name = "FILE", help_heading = "Output")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub report: Option<String>,
-}
 
-/// Resolve parameters and report every problem at once.
-pub fn resolve(args: &Args) -> Result<Params> {
-    let p: Params = config::resolve(args.config.as_deref(), args)?;
-    let problems = p.problems();
-    if !problems.is_empty() {
-        return Err(usage(problems.join("; ")));
-    }
-    Ok(p)
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub run: RunFlags,
 }
 
 #[derive(serde::Deserialize)]
@@ -512,12 +492,12 @@ fn ext(format: OutputFormat) -> &'static str {
 }
 
 /// Output file names of one frame.
-fn output_files(dir: &Path, p: &Params, n_displays: usize, n_foci: usize) -> Vec<PathBuf> {
-    let e = ext(p.format);
+fn output_files(dir: &Path, io: &Io, n_displays: usize, n_foci: usize) -> Vec<PathBuf> {
+    let e = ext(io.format);
     let mut v: Vec<PathBuf> = (0..n_displays)
         .map(|i| dir.join(format!("display_{i}.{e}")))
         .collect();
-    if p.write_reconstruction {
+    if io.write_reconstruction {
         v.extend((0..n_foci).map(|j| dir.join(format!("recon_{j:02}.{e}"))));
     }
     v
@@ -526,57 +506,497 @@ fn output_files(dir: &Path, p: &Params, n_displays: usize, n_foci: usize) -> Vec
 /// The default output location, relative to the working directory.
 pub const DEFAULT_OUTPUT: &str = "iterfx-out/decompose";
 
+/// What `decompose` reads and writes (the solver never sees these).
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Io {
+    pub focal_stack: Option<String>,
+    pub rgbd: Option<Vec<String>>,
+    pub ground_truth: Option<String>,
+    pub output: Option<String>,
+    pub format: OutputFormat,
+    pub write_reconstruction: bool,
+    pub eval_border: Option<usize>,
+}
+
+impl Default for Io {
+    fn default() -> Self {
+        Io {
+            focal_stack: None,
+            rgbd: None,
+            ground_truth: None,
+            output: None,
+            format: OutputFormat::Png,
+            write_reconstruction: false,
+            eval_border: None,
+        }
+    }
+}
+
+impl Io {
+    fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if self.focal_stack.is_some() && self.rgbd.is_some() {
+            p.push("give either --focal-stack or --rgbd, not both".into());
+        }
+        if let Some(r) = &self.rgbd {
+            if r.len() != 2 {
+                p.push(format!(
+                    "rgbd needs two paths (COLOR DEPTH), got {}",
+                    r.len()
+                ));
+            }
+        }
+        p
+    }
+}
+
+/// Everything a run of `decompose` is given, resolved.
+#[derive(Clone, Debug)]
+pub struct Resolved {
+    pub params: Params,
+    pub io: Io,
+    pub run: RunFields,
+}
+
+impl Resolved {
+    /// Parameters as `--print-config` prints them (one object, keys = flag names).
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut v = serde_json::to_value(&self.params).expect("params serialise");
+        for extra in [
+            serde_json::to_value(&self.io).expect("serialises"),
+            serde_json::to_value(&self.run).expect("serialises"),
+        ] {
+            if let (serde_json::Value::Object(a), serde_json::Value::Object(b)) = (&mut v, extra) {
+                a.extend(b);
+            }
+        }
+        v
+    }
+
+    pub fn embedded(params: Params) -> Self {
+        Resolved {
+            params,
+            io: Io::default(),
+            run: RunFields::default(),
+        }
+    }
+}
+
+/// Resolve parameters and report every problem at once.
+pub fn resolve(args: &Args) -> Result<Resolved> {
+    let (params, io, run): (Params, Io, RunFields) =
+        config::resolve_split(args.config.as_deref(), args)?;
+    let mut problems = io.problems();
+    problems.extend(params.problems());
+    if !problems.is_empty() {
+        return Err(usage(problems.join("; ")));
+    }
+    Ok(Resolved { params, io, run })
+}
+
 pub fn run(args: &Args) -> Result<()> {
-    let p = resolve(args)?;
+    let r = resolve(args)?;
     if args.print_config {
         println!(
             "{}",
-            serde_json::to_string_pretty(&p).expect("params serialise")
+            serde_json::to_string_pretty(&r.to_json()).expect("params serialise")
         );
         return Ok(());
     }
-    run_params(&p).map(|_| ())
+    run_resolved(&r).map(|_| ())
+}
+
+/// Reads one frame's inputs (focal stack, RGB-D or the embedded scene) and ground truth.
+struct Reader {
+    p: Params,
+    src: Source,
+    gt: Option<FramePattern>,
+}
+
+/// The regular files of a directory, sorted (a focal stack: images and stack.json).
+fn dir_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: cannot list: {e}", dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_file())
+        .filter(|p| {
+            !p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+impl pipeline::Read for Reader {
+    type Input = FrameData;
+
+    fn read(&self, frame: i64) -> Result<FrameData> {
+        let p = &self.p;
+        let mut data =
+            load_frame(p, &self.src, frame).map_err(|e| e.context(format!("frame {frame}")))?;
+        if let Some(gp) = &self.gt {
+            let dir = gp.path(frame);
+            let st =
+                read_focal_stack(&dir, p.color_space).with_context(|| format!("frame {frame}"))?;
+            if st.slices[0].width != data.width || st.slices[0].height != data.height {
+                return Err(anyhow::anyhow!(
+                    "{}: ground truth is {}×{} but the input is {}×{}",
+                    st.files[0].display(),
+                    st.slices[0].width,
+                    st.slices[0].height,
+                    data.width,
+                    data.height
+                )
+                .context(format!("frame {frame}")));
+            }
+            data.truth = Some((
+                st.diopters.clone(),
+                st.slices.iter().map(|s| s.channels.clone()).collect(),
+            ));
+        }
+        Ok(data)
+    }
+
+    fn identity(&self, frame: i64) -> Result<serde_json::Value> {
+        let files = match &self.src {
+            Source::Stack(pat) => dir_files(&pat.path(frame))?,
+            Source::Rgbd(c, d) => vec![c.path(frame), d.path(frame)],
+            Source::Embedded => return Ok(json!({"embedded": "layered"})),
+        };
+        let mut out = Vec::new();
+        for f in files {
+            let (size, hash) = crate::io::hash::hash_file(&f)
+                .map_err(|e| anyhow::anyhow!("frame {frame}: {e}"))?;
+            let name = f.file_name().map(|n| n.to_string_lossy().to_string());
+            out.push(json!([name, size, format!("{hash:016x}")]));
+        }
+        Ok(json!({ "files": out }))
+    }
+
+    fn sequence_start(&self) -> Option<i64> {
+        match &self.src {
+            Source::Stack(pat) | Source::Rgbd(pat, _) => pat.first_on_disk(),
+            Source::Embedded => None,
+        }
+    }
+}
+
+/// The decomposition of one frame after another: the precomputed system (rebuilt when the
+/// geometry changes) and, with `--warm-start`, the previous frame's displays.
+struct Job {
+    p: Params,
+    io: Io,
+    record: serde_json::Value,
+    /// Every resolved parameter, as --print-config prints them (the report's `params`).
+    report_params: serde_json::Value,
+    track: Option<std::collections::BTreeMap<i64, EyePose>>,
+    fixed_pose: EyePose,
+    cached: Option<Decomposer>,
+    /// `[channel][display]` of the previous frame (warm start).
+    previous: Option<Vec<Vec<Plane>>>,
+    out_dir: Box<dyn Fn(i64) -> PathBuf>,
+}
+
+/// One frame's images, encoded, with their paths.
+struct FrameOut {
+    images: Vec<(PathBuf, Image)>,
+    format: OutputFormat,
+}
+
+impl pipeline::Job for Job {
+    type Input = FrameData;
+    type Output = FrameOut;
+
+    fn kind(&self) -> &'static str {
+        "decompose"
+    }
+    fn params(&self) -> serde_json::Value {
+        self.record.clone()
+    }
+    fn report_params(&self) -> serde_json::Value {
+        self.report_params.clone()
+    }
+    fn stepping(&self) -> Stepping {
+        if self.p.warm_start {
+            Stepping::Stateful
+        } else {
+            Stepping::Stateless
+        }
+    }
+
+    fn step(&mut self, ctx: FrameContext, data: FrameData) -> Result<Stepped<FrameOut>> {
+        let (p, frame) = (&self.p, ctx.frame);
+        let dir = (self.out_dir)(frame);
+        let geom = Geometry {
+            displays: p.displays.clone(),
+            focal: data.foci.clone(),
+            pupil_m: data.pupil_mm * 1e-3,
+            fov_x_deg: data.fov_deg,
+            width: data.width,
+            height: data.height,
+        };
+        let t1 = Instant::now();
+        if self.cached.as_ref().map(|d| d.geom != geom).unwrap_or(true) {
+            self.cached = Some(
+                Decomposer::new(geom.clone(), p.solve_params())
+                    .with_context(|| format!("frame {frame}"))?,
+            );
+        }
+        let dec = self.cached.as_ref().expect("built above");
+        let t_pre = t1.elapsed().as_secs_f64();
+        let nc = data.slices[0].len();
+        let t2 = Instant::now();
+        let mut logs = Vec::new();
+        let mut warnings = Vec::new();
+        let mut displays: Vec<Vec<Plane>> = Vec::new(); // [channel][display]
+        for c in 0..nc {
+            let stack: Vec<Plane> = data.slices.iter().map(|s| s[c].clone()).collect();
+            let lin = data.linear.as_ref().map(|(col, d)| (&col[c], d));
+            let init = if p.warm_start {
+                self.previous
+                    .as_ref()
+                    .and_then(|prev| prev.get(c))
+                    .map(|v| v.as_slice())
+            } else {
+                None
+            };
+            let (x, log) = dec
+                .solve_channel(&stack, lin, init)
+                .with_context(|| format!("frame {frame}"))?;
+            if log.stop_reason == crate::decompose::log::StopReason::Diverged {
+                warnings.push(format!(
+                    "frame {frame}: channel {c}: {} diverged at iteration {}{}",
+                    log.solver,
+                    log.diverged_at.unwrap_or(0),
+                    if log.solver == "jacobi" {
+                        " (α beyond the convergence bound)"
+                    } else {
+                        ""
+                    }
+                ));
+            }
+            logs.push(log);
+            displays.push(x);
+        }
+        let t_solve = t2.elapsed().as_secs_f64();
+        // Ground-truth evaluation on the unwarped displays (the eye sees the decomposition).
+        let t3 = Instant::now();
+        let truth_json = data.truth.as_ref().map(|(depths, gt)| {
+            let border = self.io.eval_border.unwrap_or_else(|| geom.max_radius_px(depths).ceil() as usize + 1);
+            let per: Vec<Real> = depths
+                .iter()
+                .zip(gt)
+                .map(|(&f, g)| {
+                    let rec: Vec<Plane> = displays.iter().map(|x| reconstruct(&geom, x, f)).collect();
+                    rmse(&rec, g, border)
+                })
+                .collect();
+            let mean = per.iter().sum::<Real>() / per.len() as Real;
+            json!({"depths": depths, "rmse_per_slice": per, "rmse_mean": mean, "border": border, "space": "linear"})
+        });
+        let t_eval = t3.elapsed().as_secs_f64();
+        // Gaze correction (Eqs. 4.10–4.11): warp each display to its physical pixels.
+        let t4 = Instant::now();
+        let pose = self
+            .track
+            .as_ref()
+            .map(|t| t.get(&frame).copied().unwrap_or_else(EyePose::nominal))
+            .unwrap_or(self.fixed_pose);
+        let warped: Vec<Vec<Plane>> = if pose == EyePose::nominal() {
+            displays.clone()
+        } else {
+            let t = geom.tan_half_fov();
+            displays
+                .iter()
+                .map(|xs| {
+                    xs.iter()
+                        .zip(&geom.displays)
+                        .map(|(x, &d)| warp_display(x, &display_to_decomposed(&pose, d, t)))
+                        .collect()
+                })
+                .collect()
+        };
+        let t_gaze = t4.elapsed().as_secs_f64();
+        let t5 = Instant::now();
+        let fmt = self.io.format;
+        let files = output_files(&dir, &self.io, geom.displays.len(), geom.focal.len());
+        let mut images = Vec::new();
+        for (i, f) in files.iter().enumerate().take(geom.displays.len()) {
+            let planes: Vec<Plane> = warped.iter().map(|ch| ch[i].clone()).collect();
+            images.push((f.clone(), encode(&planes, data.space, fmt)));
+        }
+        if self.io.write_reconstruction {
+            for (j, &f) in geom.focal.iter().enumerate() {
+                let rec: Vec<Plane> = displays.iter().map(|x| reconstruct(&geom, x, f)).collect();
+                images.push((
+                    files[geom.displays.len() + j].clone(),
+                    encode(&rec, data.space, fmt),
+                ));
+            }
+        }
+        let t_encode = t5.elapsed().as_secs_f64();
+        let entry = json!({
+            "inputs": data.inputs,
+            "output_dir": dir,
+            "size": [data.width, data.height],
+            "channels": nc,
+            "focal_slices": geom.focal,
+            "displays": geom.displays,
+            "pupil_mm": data.pupil_mm,
+            "fov_deg": data.fov_deg,
+            "color_space": data.space,
+            "eye_pose": pose,
+            "setup": dec.setup,
+            "timings_s": {"precompute": t_pre, "solve": t_solve, "evaluate": t_eval, "gaze": t_gaze, "encode": t_encode},
+            "solver": logs,
+            "ground_truth": truth_json,
+        });
+        if p.warm_start {
+            self.previous = Some(displays);
+        }
+        Ok(Stepped {
+            output: Some(FrameOut {
+                images,
+                format: fmt,
+            }),
+            entry,
+            warnings,
+        })
+    }
+
+    /// The previous frame's displays, bit-exactly (warm start).
+    fn save(&self) -> crate::io::checkpoint::Checkpoint {
+        let mut ck = crate::io::checkpoint::Checkpoint::default();
+        if let Some(prev) = &self.previous {
+            for (c, ds) in prev.iter().enumerate() {
+                for (d, x) in ds.iter().enumerate() {
+                    ck.floats
+                        .insert(format!("previous.{c}.{d}"), x.data.clone());
+                    ck.ints.insert(
+                        format!("previous.{c}.{d}.size"),
+                        vec![x.width as u64, x.height as u64],
+                    );
+                }
+            }
+        }
+        ck
+    }
+
+    fn restore(&mut self, ck: &crate::io::checkpoint::Checkpoint) -> Result<(), String> {
+        let mut prev: Vec<Vec<Plane>> = Vec::new();
+        for c in 0.. {
+            let mut ds = Vec::new();
+            for d in 0.. {
+                let Some(data) = ck.floats.get(&format!("previous.{c}.{d}")) else {
+                    break;
+                };
+                let size = ck.u64s(&format!("previous.{c}.{d}.size"))?;
+                let (w, h) = match size {
+                    [w, h] => (*w as usize, *h as usize),
+                    _ => return Err(format!("previous.{c}.{d}.size: expected 2 values")),
+                };
+                if w.checked_mul(h) != Some(data.len()) {
+                    return Err(format!(
+                        "previous.{c}.{d}: {} values for {w}×{h}",
+                        data.len()
+                    ));
+                }
+                let mut x = Plane::zeros(w, h);
+                x.data.copy_from_slice(data);
+                ds.push(x);
+            }
+            if ds.is_empty() {
+                break;
+            }
+            if ds.len() != self.p.displays.len() {
+                return Err(format!(
+                    "previous.{c}: {} displays, the run has {}",
+                    ds.len(),
+                    self.p.displays.len()
+                ));
+            }
+            prev.push(ds);
+        }
+        self.previous = (!prev.is_empty()).then_some(prev);
+        Ok(())
+    }
+}
+
+/// Writes the encoded images of a frame.
+struct Writer {
+    out_dir: Box<dyn Fn(i64) -> PathBuf + Send>,
+}
+
+impl pipeline::Write for Writer {
+    type Output = FrameOut;
+
+    fn write(&mut self, frame: i64, f: FrameOut) -> Result<Vec<PathBuf>> {
+        let mut files = Vec::new();
+        for (path, img) in &f.images {
+            write_image(path, img, f.format).with_context(|| format!("frame {frame}"))?;
+            files.push(path.clone());
+        }
+        Ok(files)
+    }
+    fn frame_dir(&self, frame: i64) -> PathBuf {
+        (self.out_dir)(frame)
+    }
+    fn is_output_of(&self, name: &str, _frame: i64) -> bool {
+        (name.starts_with("display_") || name.starts_with("recon_"))
+            && (name.ends_with(".png") || name.ends_with(".exr"))
+    }
 }
 
 /// Run with resolved parameters; returns the report (also written with --report).
-pub fn run_params(p: &Params) -> Result<Report> {
-    let t_run = Instant::now();
+pub fn run_resolved(r: &Resolved) -> Result<Report> {
+    let (p, io) = (&r.params, &r.io);
     let parse = |s: &str| FramePattern::parse(s).map_err(usage);
-    let src = match (&p.focal_stack, &p.rgbd) {
+    let src = match (&io.focal_stack, &io.rgbd) {
         (Some(s), _) => Source::Stack(parse(s)?),
         (None, Some(r)) => Source::Rgbd(parse(&r[0])?, parse(&r[1])?),
         (None, None) => Source::Embedded,
     };
-    let gt_pat = p.ground_truth.as_deref().map(parse).transpose()?;
-    let sequence = match &src {
+    let gt = io.ground_truth.as_deref().map(parse).transpose()?;
+    let pattern = match &src {
         Source::Stack(a) => a.is_sequence(),
         Source::Rgbd(a, b) => a.is_sequence() || b.is_sequence(),
         Source::Embedded => false,
     };
-    let frames = match (&p.frames, sequence) {
-        (Some(f), _) => FrameRange::parse(f).map_err(usage)?.frames(),
-        (None, false) => vec![0],
-        (None, true) => {
-            return Err(usage(
-                "--frames A-B is required when an input is a frame pattern",
-            ))
-        }
-    };
-    // Several frames from one input (e.g. a static stack under a moving eye) still get a
-    // directory each.
-    let sequence = sequence || frames.len() > 1;
-    let out = p
+    let default_frames = (!pattern).then(|| FrameRange::parse("0").expect("static"));
+    let out = io
         .output
         .clone()
         .unwrap_or_else(|| DEFAULT_OUTPUT.to_string());
     let out_pat = parse(&out)?;
-    let out_dir = |frame: i64| -> PathBuf {
-        if out_pat.is_sequence() {
-            out_pat.path(frame)
-        } else if sequence {
-            out_pat.path(0).join(format!("{frame:04}"))
-        } else {
-            out_pat.path(0)
+    // The run directory (checkpoint, chunk claims): the output directory, or the part of an
+    // output pattern before its placeholder's path component.
+    let run_dir = if out_pat.is_sequence() {
+        let raw = out_pat.raw();
+        let head = &raw[..raw.find('{').unwrap_or(0)];
+        match head.rfind('/') {
+            Some(i) => PathBuf::from(&head[..=i]),
+            None => PathBuf::from("."),
+        }
+    } else {
+        out_pat.path(0)
+    };
+    let cfg = r.run.config(default_frames, &run_dir, None)?;
+    // Several frames from one input (e.g. a static stack under a moving eye) still get a
+    // directory each.
+    let sequence = pattern || cfg.frames.frames().len() > 1;
+    let out_dir = {
+        let out_pat = out_pat.clone();
+        move |frame: i64| -> PathBuf {
+            if out_pat.is_sequence() {
+                out_pat.path(frame)
+            } else if sequence {
+                out_pat.path(0).join(format!("{frame:04}"))
+            } else {
+                out_pat.path(0)
+            }
         }
     };
     let track = p.gaze_track.as_deref().map(load_track).transpose()?;
@@ -588,234 +1008,42 @@ pub fn run_params(p: &Params) -> Result<Report> {
         .validate()
         .map_err(|m| usage(format!("--gaze/--eye-offset-mm: {m}")))?;
 
-    let mut report = Report::new(
-        "iterfx decompose",
-        serde_json::to_value(p).expect("params"),
-        p.report.as_ref().map(PathBuf::from),
-    );
-    let bar = progress::frame_bar(frames.len() as u64, "decompose");
-    let mut cached: Option<Decomposer> = None;
-    let mut previous: Option<Vec<Vec<Plane>>> = None;
-    let mut written = 0usize;
-    let result: Result<()> = (|| {
-        for &frame in &frames {
-            let dir = out_dir(frame);
-            if p.resume {
-                let n_foci = expected_focal_count(p, &src, frame);
-                let files = output_files(&dir, p, p.displays.len(), n_foci.unwrap_or(0));
-                if n_foci.is_some() && files.iter().all(|f| f.is_file()) {
-                    report.frames.push(json!({"frame": frame, "skipped": "resume: outputs exist", "output_dir": dir}));
-                    bar.inc(1);
-                    continue;
-                }
-            }
-            let t0 = Instant::now();
-            let data = match load_frame(p, &src, frame) {
-                Ok(d) => d,
-                Err(e) if p.skip_missing && is_missing(&e) => {
-                    report.warn(format!(
-                        "frame {frame}: skipped, input missing: {}",
-                        super::one_line(&e)
-                    ));
-                    bar.inc(1);
-                    continue;
-                }
-                Err(e) => return Err(e.context(format!("frame {frame}"))),
-            };
-            let mut data = data;
-            if let Some(gp) = &gt_pat {
-                let dir = gp.path(frame);
-                let st = read_focal_stack(&dir, p.color_space)
-                    .with_context(|| format!("frame {frame}"))?;
-                if st.slices[0].width != data.width || st.slices[0].height != data.height {
-                    return Err(anyhow::anyhow!(
-                        "{}: ground truth is {}×{} but the input is {}×{}",
-                        st.files[0].display(),
-                        st.slices[0].width,
-                        st.slices[0].height,
-                        data.width,
-                        data.height
-                    )
-                    .context(format!("frame {frame}")));
-                }
-                data.truth = Some((
-                    st.diopters.clone(),
-                    st.slices.iter().map(|s| s.channels.clone()).collect(),
-                ));
-            }
-            let t_load = t0.elapsed().as_secs_f64();
-            let geom = Geometry {
-                displays: p.displays.clone(),
-                focal: data.foci.clone(),
-                pupil_m: data.pupil_mm * 1e-3,
-                fov_x_deg: data.fov_deg,
-                width: data.width,
-                height: data.height,
-            };
-            let t1 = Instant::now();
-            if cached.as_ref().map(|d| d.geom != geom).unwrap_or(true) {
-                cached = Some(
-                    Decomposer::new(geom.clone(), p.solve_params())
-                        .with_context(|| format!("frame {frame}"))?,
-                );
-            }
-            let dec = cached.as_ref().expect("built above");
-            let t_pre = t1.elapsed().as_secs_f64();
-            let nc = data.slices[0].len();
-            let t2 = Instant::now();
-            let mut logs = Vec::new();
-            let mut displays: Vec<Vec<Plane>> = Vec::new(); // [channel][display]
-            for c in 0..nc {
-                bar.set_message(format!(
-                    "frame {frame}: {:?} channel {}/{nc}",
-                    p.solver,
-                    c + 1
-                ));
-                let stack: Vec<Plane> = data.slices.iter().map(|s| s[c].clone()).collect();
-                let lin = data.linear.as_ref().map(|(col, d)| (&col[c], d));
-                let init = if p.warm_start {
-                    previous
-                        .as_ref()
-                        .and_then(|prev| prev.get(c))
-                        .map(|v| v.as_slice())
-                } else {
-                    None
-                };
-                let (x, log) = dec
-                    .solve_channel(&stack, lin, init)
-                    .with_context(|| format!("frame {frame}"))?;
-                if log.stop_reason == crate::decompose::log::StopReason::Diverged {
-                    report.warn(format!(
-                        "frame {frame}: channel {c}: {} diverged at iteration {}{}",
-                        log.solver,
-                        log.diverged_at.unwrap_or(0),
-                        if log.solver == "jacobi" {
-                            " (α beyond the convergence bound)"
-                        } else {
-                            ""
-                        }
-                    ));
-                }
-                logs.push(log);
-                displays.push(x);
-            }
-            let t_solve = t2.elapsed().as_secs_f64();
-            // Ground-truth evaluation on the unwarped displays (the eye sees the decomposition).
-            let t3 = Instant::now();
-            let truth_json = data.truth.as_ref().map(|(depths, gt)| {
-                let border = p.eval_border.unwrap_or_else(|| geom.max_radius_px(depths).ceil() as usize + 1);
-                let per: Vec<Real> = depths
-                    .iter()
-                    .zip(gt)
-                    .map(|(&f, g)| {
-                        let rec: Vec<Plane> = displays.iter().map(|x| reconstruct(&geom, x, f)).collect();
-                        rmse(&rec, g, border)
-                    })
-                    .collect();
-                let mean = per.iter().sum::<Real>() / per.len() as Real;
-                json!({"depths": depths, "rmse_per_slice": per, "rmse_mean": mean, "border": border, "space": "linear"})
-            });
-            let t_eval = t3.elapsed().as_secs_f64();
-            // Gaze correction (Eqs. 4.10–4.11): warp each display to its physical pixels.
-            let t4 = Instant::now();
-            let pose = track
-                .as_ref()
-                .map(|t| t.get(&frame).copied().unwrap_or_else(EyePose::nominal))
-                .unwrap_or(fixed_pose);
-            let warped: Vec<Vec<Plane>> = if pose == EyePose::nominal() {
-                displays.clone()
-            } else {
-                let t = geom.tan_half_fov();
-                displays
-                    .iter()
-                    .map(|xs| {
-                        xs.iter()
-                            .zip(&geom.displays)
-                            .map(|(x, &d)| warp_display(x, &display_to_decomposed(&pose, d, t)))
-                            .collect()
-                    })
-                    .collect()
-            };
-            let t_gaze = t4.elapsed().as_secs_f64();
-            let t5 = Instant::now();
-            let files = output_files(&dir, p, geom.displays.len(), geom.focal.len());
-            for (i, f) in files.iter().enumerate().take(geom.displays.len()) {
-                let planes: Vec<Plane> = warped.iter().map(|ch| ch[i].clone()).collect();
-                write_image(f, &encode(&planes, data.space, p.format), p.format)
-                    .with_context(|| format!("frame {frame}"))?;
-            }
-            if p.write_reconstruction {
-                for (j, &f) in geom.focal.iter().enumerate() {
-                    let rec: Vec<Plane> =
-                        displays.iter().map(|x| reconstruct(&geom, x, f)).collect();
-                    write_image(
-                        &files[geom.displays.len() + j],
-                        &encode(&rec, data.space, p.format),
-                        p.format,
-                    )
-                    .with_context(|| format!("frame {frame}"))?;
-                }
-            }
-            let t_write = t5.elapsed().as_secs_f64();
-            written += 1;
-            report.frames.push(json!({
-                "frame": frame,
-                "inputs": data.inputs,
-                "output_dir": dir,
-                "outputs": files,
-                "size": [data.width, data.height],
-                "channels": nc,
-                "focal_slices": geom.focal,
-                "displays": geom.displays,
-                "pupil_mm": data.pupil_mm,
-                "fov_deg": data.fov_deg,
-                "color_space": data.space,
-                "eye_pose": pose,
-                "setup": dec.setup,
-                "timings_s": {"load": t_load, "precompute": t_pre, "solve": t_solve, "evaluate": t_eval, "gaze": t_gaze, "write": t_write},
-                "solver": logs,
-                "ground_truth": truth_json,
-            }));
-            if let Some(prev) = &mut previous {
-                *prev = displays;
-            } else if p.warm_start {
-                previous = Some(displays);
-            }
-            report.total_s = t_run.elapsed().as_secs_f64();
-            report.save()?;
-            bar.inc(1);
-        }
-        Ok(())
-    })();
-    progress::finish(&bar);
-    report.total_s = t_run.elapsed().as_secs_f64();
-    report.save()?;
-    result?;
+    let mut record = serde_json::to_value(p).expect("params");
+    // The gaze track is input: its content counts, not its path.
+    if let Some(t) = &p.gaze_track {
+        let (size, hash) = crate::io::hash::hash_file(Path::new(t))?;
+        record["gaze_track"] = json!({"size": size, "fnv1a": format!("{hash:016x}")});
+    }
+    record["outputs"] = json!({"format": io.format, "write_reconstruction": io.write_reconstruction, "eval_border": io.eval_border});
+    let reader = Reader {
+        p: p.clone(),
+        src,
+        gt,
+    };
+    let job = Job {
+        p: p.clone(),
+        io: io.clone(),
+        record,
+        report_params: r.to_json(),
+        track,
+        fixed_pose,
+        cached: None,
+        previous: None,
+        out_dir: Box::new(out_dir.clone()),
+    };
+    let writer = Writer {
+        out_dir: Box::new(out_dir),
+    };
+    let bar = super::upres::Bar::new();
+    let report = pipeline::run(&cfg, "decompose", &reader, job, writer, &bar)?;
     log::info!(
-        "decompose: wrote {written} frame(s) under {}",
+        "decompose: wrote {} frame(s) under {}",
+        report
+            .frames
+            .iter()
+            .filter(|f| f["written"] == true)
+            .count(),
         out_pat.path(0).display()
     );
     Ok(report)
-}
-
-/// The number of focal slices a frame will have, without loading its images (`None`
-/// when it cannot be known, e.g. an unreadable sidecar: the frame is then recomputed).
-fn expected_focal_count(p: &Params, src: &Source, frame: i64) -> Option<usize> {
-    match (&p.focal_slices, src) {
-        (Some(FocalSlices::Count(n)), _) => Some(*n),
-        (Some(FocalSlices::List(l)), _) => Some(l.len()),
-        (None, Source::Stack(pat)) => crate::io::stack::read_sidecar(&pat.path(frame))
-            .ok()
-            .map(|s| s.focal_slices.len()),
-        (None, _) => Some(DEFAULT_FOCAL_SLICES),
-    }
-}
-
-fn is_missing(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        matches!(
-            c.downcast_ref::<crate::io::IoError>(),
-            Some(crate::io::IoError::NotFound { .. })
-        )
-    })
 }

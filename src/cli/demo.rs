@@ -13,14 +13,13 @@ pub struct Args {
 
 pub fn run(a: &Args) -> Result<()> {
     let dir = a.output.join("decompose");
-    let p = Params {
-        output: Some(dir.display().to_string()),
-        write_reconstruction: true,
-        report: Some(dir.join("report.json").display().to_string()),
-        ..Params::default()
-    };
+    let mut r = super::decompose::Resolved::embedded(Params::default());
+    r.io.output = Some(dir.display().to_string());
+    r.io.write_reconstruction = true;
+    r.run.report = Some(dir.join("report.json").display().to_string());
+    let p = &r.params;
     let t = std::time::Instant::now();
-    let report = super::decompose::run_params(&p)?;
+    let report = super::decompose::run_resolved(&r)?;
     let rmse = report.frames[0]["ground_truth"]["rmse_mean"]
         .as_f64()
         .unwrap_or(f64::NAN);

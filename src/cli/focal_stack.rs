@@ -1,7 +1,8 @@
 //! `iterfx focal-stack`: synthesise a focal stack directory (images + stack.json) from
 //! RGB + depth with the same thin-lens model as the decomposition, for ground truths.
 
-use crate::decompose::params::{OutputFormat, DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM};
+use super::enums::Format;
+use crate::decompose::params::{DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM};
 use crate::decompose::synth;
 use crate::io::image::{linear_to_srgb, read_image_with_format, write_exr, write_png16};
 use crate::io::stack::{
@@ -47,7 +48,7 @@ pub struct Args {
     pub color_space: Option<ColorSpace>,
     /// Slice image format.
     #[arg(long, value_enum, default_value = "png")]
-    pub format: OutputFormat,
+    pub format: Format,
     /// Depth layers for compositing (distinct depths are used exactly when fewer).
     #[arg(long, default_value_t = 32)]
     pub max_layers: usize,
@@ -114,8 +115,8 @@ pub fn run(a: &Args) -> Result<()> {
     };
     let seq = seq || frames.len() > 1;
     let ext = match a.format {
-        OutputFormat::Png => "png",
-        OutputFormat::Exr => "exr",
+        Format::Png => "png",
+        Format::Exr => "exr",
     };
     for frame in frames {
         let dir: PathBuf = if op.is_sequence() {
@@ -157,7 +158,7 @@ pub fn run(a: &Args) -> Result<()> {
         );
         let encode = |planes: &[Plane]| {
             let mut im = Image::from_planes(planes.to_vec());
-            if a.format == OutputFormat::Png && space == ColorSpace::Srgb {
+            if a.format == Format::Png && space == ColorSpace::Srgb {
                 crate::io::image::map_image(&mut im, |v| linear_to_srgb(v.clamp(0.0, 1.0)));
             }
             im
@@ -165,8 +166,8 @@ pub fn run(a: &Args) -> Result<()> {
         let write = |name: &str, im: &Image| -> Result<()> {
             let path = dir.join(name);
             match a.format {
-                OutputFormat::Png => write_png16(&path, im)?,
-                OutputFormat::Exr => write_exr(&path, im)?,
+                Format::Png => write_png16(&path, im)?,
+                Format::Exr => write_exr(&path, im)?,
             }
             Ok(())
         };
@@ -185,7 +186,7 @@ pub fn run(a: &Args) -> Result<()> {
             focal_slices: entries,
             fov_deg: Some(a.fov_deg),
             pupil_mm: Some(a.pupil_mm),
-            color_space: Some(if a.format == OutputFormat::Exr {
+            color_space: Some(if a.format == Format::Exr {
                 ColorSpace::Linear
             } else {
                 space

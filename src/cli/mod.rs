@@ -5,6 +5,7 @@
 pub mod config;
 pub mod decompose;
 pub mod demo;
+pub mod enums;
 pub mod focal_stack;
 pub mod progress;
 pub mod run_flags;

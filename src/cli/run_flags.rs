@@ -36,7 +36,12 @@ pub struct RunFlags {
     #[serde(skip_serializing_if = "is_false")]
     pub simulate_prefix: bool,
     /// First frame of the sequence, where stateful runs start from nothing [default: the lowest frame on disk; smoke: 1].
-    #[arg(long, value_name = "N", allow_hyphen_values = true, help_heading = "Frames and farm")]
+    #[arg(
+        long,
+        value_name = "N",
+        allow_hyphen_values = true,
+        help_heading = "Frames and farm"
+    )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sequence_start: Option<i64>,
     /// Stateful runs: write DIR/checkpoint.bin every N frames and after the last (0: never) [default: 1].

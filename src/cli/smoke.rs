@@ -3,8 +3,8 @@
 //! weights and the measured properties (see `crate::smoke::measure`); `smoke` itself runs a
 //! scene: the frame loop, outputs, report and checkpoints around [`crate::smoke::sim::Sim`].
 
-use crate::math::Real;
 use super::run_flags::{RunFields, RunFlags};
+use crate::math::Real;
 use crate::pipeline::{self, usage, FrameContext, FrameRange, RunConfig, Stepped, Stepping};
 use crate::smoke::basis::{Axis, Basis2, Ratio};
 use crate::smoke::constraints::{Solution, FREE, HARMONICS};
@@ -383,7 +383,9 @@ pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<(Outpu
         return Err(usage("--skip-missing: smoke reads no input frames"));
     }
     if r.sequence_start.is_some_and(|s| s != 1) {
-        return Err(usage("--sequence-start: a smoke scene always starts at frame 1"));
+        return Err(usage(
+            "--sequence-start: a smoke scene always starts at frame 1",
+        ));
     }
     let fields = RunFields {
         frames: r.frames.clone(),
@@ -467,7 +469,11 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
         let report = run_sim(&scene, model, obstacles, &out, &cfg, warnings)?;
         log::info!(
             "smoke: wrote {} frame(s) to {} (report {})",
-            report.frames.iter().filter(|f| f["written"] == true).count(),
+            report
+                .frames
+                .iter()
+                .filter(|f| f["written"] == true)
+                .count(),
             out.dir.display(),
             report
                 .path
@@ -602,7 +608,10 @@ impl pipeline::Job for Job {
             Box::new(FrameOut {
                 particles: sim.particles.clone(),
                 time: sim.time(),
-                velocity: self.out.velocity_grid.map(|n| (n, velocity_samples(sim, n))),
+                velocity: self
+                    .out
+                    .velocity_grid
+                    .map(|n| (n, velocity_samples(sim, n))),
                 preview: self.out.preview.map(|s| preview(sim, s)),
             })
         });
@@ -1042,7 +1051,6 @@ mod sim_tests {
 
     #[test]
     fn one_and_two_threads_write_the_same_frames() {
-        let s = scene();
         let d1 = tempfile::tempdir().unwrap();
         let d2 = tempfile::tempdir().unwrap();
         for (d, t) in [(&d1, 1), (&d2, 2)] {

@@ -4,18 +4,19 @@
 
 use super::config;
 use super::progress;
+use super::run_flags::{RunFields, RunFlags};
 use crate::geom::V3;
 use crate::geom::{PlacedShape, Shape, Transform};
+use crate::io::hash::hash_file;
 use crate::io::mesh::read_mesh;
 use crate::io::particles::{read_particles, ParticleFrame};
 use crate::io::ply_out::{write_points, Column};
 use crate::math::Real;
-use super::run_flags::{RunFields, RunFlags};
-use crate::io::hash::hash_file;
-use crate::pipeline::{self, usage, FrameContext, FramePattern, FrameRange, Report, Stepped, Stepping};
+use crate::pipeline::{
+    self, usage, FrameContext, FramePattern, FrameRange, Report, Stepped, Stepping,
+};
 use crate::spatial::Grid;
 use crate::upres::ghost::{Mirror, Walls};
-use crate::upres::laplacian::LaplacianKind;
 use crate::upres::params::{ObstacleSpec, Params};
 use crate::upres::preview::{render, View};
 use crate::upres::sim::Upres;
@@ -190,7 +191,7 @@ pub struct Args {
     /// Laplacian of the wave equation [default: affine].
     #[arg(long, value_enum, help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub laplacian: Option<LaplacianKind>,
+    pub laplacian: Option<super::enums::Laplacian>,
     /// Laplacian neighbourhood radius, × λf [default: 2; reference 2.1].
     #[arg(long, value_name = "F", help_heading = "Waves")]
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -244,7 +245,7 @@ pub struct Args {
     /// Displacement model: surface waves (§2.4) or viscous wrinkles (§2.C) [default: waves].
     #[arg(long, value_enum, help_heading = "Wrinkles")]
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub model: Option<crate::upres::wrinkle::Model>,
+    pub model: Option<super::enums::Model>,
     /// Elastic coefficient α_h: fraction of the height pulled back to rest per iteration, in [0, 1); higher gives shorter, lower wrinkles and a higher compression threshold [default: 0.02].
     #[arg(
         long,
@@ -433,14 +434,15 @@ impl pipeline::Read for Reader {
         let f = match &self.src {
             Source::Pattern(pat) => {
                 let path = pat.path(frame);
-                read_particles(&path).map_err(|e| anyhow!("frame {frame}: {e}"))?
+                read_particles(&path)
+                    .map_err(|e| anyhow::Error::new(e).context(format!("frame {frame}")))?
             }
             Source::Embedded => {
                 let bytes = embedded_frame(frame).ok_or_else(|| {
                     usage(format!("the embedded scene has frames 4-11, not {frame}"))
                 })?;
-                let dir = std::env::temp_dir()
-                    .join(format!("iterfx-embedded-{}", std::process::id()));
+                let dir =
+                    std::env::temp_dir().join(format!("iterfx-embedded-{}", std::process::id()));
                 std::fs::create_dir_all(&dir)?;
                 let path = dir.join(format!("frame_{frame:04}.ply"));
                 std::fs::write(&path, bytes)?;
@@ -456,8 +458,7 @@ impl pipeline::Read for Reader {
         Ok(match &self.src {
             Source::Pattern(pat) => {
                 let path = pat.path(frame);
-                let (size, hash) =
-                    hash_file(&path).map_err(|e| anyhow!("frame {frame}: {e}"))?;
+                let (size, hash) = hash_file(&path).map_err(|e| anyhow!("frame {frame}: {e}"))?;
                 json!({"frame": frame, "size": size, "fnv1a": format!("{hash:016x}")})
             }
             Source::Embedded => json!({"embedded": "double_drop", "frame": frame}),
@@ -519,6 +520,9 @@ struct Job {
     /// What the fingerprint and the report record: the solver parameters, the resolved
     /// lengths and wave parameters, and the output options that change file bytes.
     record: serde_json::Value,
+    /// What the report records: every resolved parameter (as --print-config prints them),
+    /// and the derived lengths and wave parameters.
+    report_params: serde_json::Value,
     walls: Option<Walls>,
     meshes: MeshCache,
 }
@@ -539,11 +543,18 @@ impl pipeline::Job for Job {
     fn params(&self) -> serde_json::Value {
         self.record.clone()
     }
+    fn report_params(&self) -> serde_json::Value {
+        self.report_params.clone()
+    }
     fn stepping(&self) -> Stepping {
         Stepping::Stateful
     }
 
-    fn step(&mut self, ctx: FrameContext, (coarse, path_in): Self::Input) -> Result<Stepped<Self::Output>> {
+    fn step(
+        &mut self,
+        ctx: FrameContext,
+        (coarse, path_in): Self::Input,
+    ) -> Result<Stepped<Self::Output>> {
         let (frame, p) = (ctx.frame, &self.params);
         let sim = &mut self.sim;
         if sim.surface.is_empty() && !coarse.is_empty() {
@@ -618,9 +629,9 @@ impl pipeline::Write for Writer {
         self.out.clone()
     }
     fn is_output_of(&self, name: &str, frame: i64) -> bool {
-        FILES.iter().any(|p| {
-            name == format!("{p}{frame:04}.ply") || name == format!("{p}{frame:04}.png")
-        })
+        FILES
+            .iter()
+            .any(|p| name == format!("{p}{frame:04}.ply") || name == format!("{p}{frame:04}.png"))
     }
 }
 
@@ -674,8 +685,14 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
         ),
     };
     let embedded = matches!(src, Source::Embedded);
-    let out = PathBuf::from(o.output.clone().unwrap_or_else(|| DEFAULT_OUTPUT.to_string()));
-    let cfg = r.run.config(default_frames, &out, Some(out.join("report.json")))?;
+    let out = PathBuf::from(
+        o.output
+            .clone()
+            .unwrap_or_else(|| DEFAULT_OUTPUT.to_string()),
+    );
+    let cfg = r
+        .run
+        .config(default_frames, &out, Some(out.join("report.json")))?;
     let reader = Reader { src };
     let walls = p
         .walls
@@ -714,10 +731,15 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
         "substeps_per_frame": sim.substeps(),
     });
     record["outputs"] = json!({"ascii": o.ascii, "extras": o.extras});
+    let mut report_params = r.to_json();
+    for k in ["resolved_lengths", "wave"] {
+        report_params[k] = record[k].clone();
+    }
     let job = Job {
         sim,
         params: p.clone(),
         record,
+        report_params,
         walls,
         meshes: MeshCache::default(),
     };

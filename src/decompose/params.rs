@@ -35,7 +35,7 @@ impl std::str::FromStr for FocalSlices {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum OutputFormat {
     Png,
@@ -45,12 +45,8 @@ pub enum OutputFormat {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
-    pub focal_stack: Option<String>,
-    pub rgbd: Option<Vec<String>>,
     pub depth_unit: DepthUnit,
     pub depth_scale: Real,
-    pub frames: Option<String>,
-    pub skip_missing: bool,
     pub displays: Vec<Real>,
     pub focal_slices: Option<FocalSlices>,
     pub pupil_mm: Option<Real>,
@@ -69,18 +65,11 @@ pub struct Params {
     pub admm_relaxation: Real,
     pub admm_accelerate: bool,
     pub warm_start: bool,
-    pub output: Option<String>,
-    pub format: OutputFormat,
-    pub write_reconstruction: bool,
-    pub ground_truth: Option<String>,
-    pub eval_border: Option<usize>,
     pub eye_offset_mm: Option<Vec<Real>>,
     pub gaze: Option<Vec<Real>>,
     pub gaze_track: Option<String>,
     pub max_layers: usize,
     pub max_memory_gb: Real,
-    pub resume: bool,
-    pub report: Option<String>,
 }
 
 pub const DEFAULT_PUPIL_MM: Real = 4.0;
@@ -91,12 +80,8 @@ impl Default for Params {
     fn default() -> Self {
         let s = SolveParams::default();
         Params {
-            focal_stack: None,
-            rgbd: None,
             depth_unit: DepthUnit::Metres,
             depth_scale: 0.001,
-            frames: None,
-            skip_missing: false,
             displays: vec![0.6, 1.2, 1.8],
             focal_slices: None,
             pupil_mm: None,
@@ -115,18 +100,11 @@ impl Default for Params {
             admm_relaxation: s.admm_relaxation,
             admm_accelerate: s.admm_accelerate,
             warm_start: false,
-            output: None,
-            format: OutputFormat::Png,
-            write_reconstruction: false,
-            ground_truth: None,
-            eval_border: None,
             eye_offset_mm: None,
             gaze: None,
             gaze_track: None,
             max_layers: 32,
             max_memory_gb: s.max_memory_gb,
-            resume: false,
-            report: None,
         }
     }
 }
@@ -153,17 +131,6 @@ impl Params {
     /// Every problem with the parameters themselves (before any file is read).
     pub fn problems(&self) -> Vec<String> {
         let mut p = Vec::new();
-        if self.focal_stack.is_some() && self.rgbd.is_some() {
-            p.push("give either --focal-stack or --rgbd, not both".into());
-        }
-        if let Some(r) = &self.rgbd {
-            if r.len() != 2 {
-                p.push(format!(
-                    "rgbd needs two paths (COLOR DEPTH), got {}",
-                    r.len()
-                ));
-            }
-        }
         if self.displays.is_empty() {
             p.push("--displays needs at least one plane".into());
         }

@@ -56,7 +56,9 @@ impl Checkpoint {
     /// Parses bytes written by [`Checkpoint::to_bytes`]; the error text says what is wrong.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
         if bytes.starts_with(MAGIC_V1) {
-            return Err("written by an older iterfx (checkpoint format 1); start without it".into());
+            return Err(
+                "written by an older iterfx (checkpoint format 1); start without it".into(),
+            );
         }
         if bytes.len() < MAGIC.len() + 16 || &bytes[..8] != MAGIC {
             return Err(if bytes.len() >= 8 && &bytes[..8] == MAGIC {

@@ -37,7 +37,9 @@ pub fn hash_file(path: &Path) -> Result<(u64, u64), IoError> {
     let mut buf = vec![0u8; 1 << 20];
     let (mut size, mut h) = (0u64, Fnv::default());
     loop {
-        let n = f.read(&mut buf).map_err(|e| IoError::read(path, "read", e))?;
+        let n = f
+            .read(&mut buf)
+            .map_err(|e| IoError::read(path, "read", e))?;
         if n == 0 {
             return Ok((size, h.0));
         }

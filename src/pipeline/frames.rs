@@ -65,7 +65,12 @@ impl FramePattern {
     pub fn path(&self, frame: i64) -> PathBuf {
         match self.width {
             None => PathBuf::from(&self.prefix),
-            Some(_) => PathBuf::from(format!("{}{}{}", self.prefix, self.number(frame), self.suffix)),
+            Some(_) => PathBuf::from(format!(
+                "{}{}{}",
+                self.prefix,
+                self.number(frame),
+                self.suffix
+            )),
         }
     }
 
@@ -95,10 +100,7 @@ impl FramePattern {
         for e in std::fs::read_dir(dir).ok()?.take(MAX_SCAN).flatten() {
             let name = e.file_name();
             let Some(name) = name.to_str() else { continue };
-            let Some(mid) = name
-                .strip_prefix(head)
-                .and_then(|r| r.strip_suffix(tail))
-            else {
+            let Some(mid) = name.strip_prefix(head).and_then(|r| r.strip_suffix(tail)) else {
                 continue;
             };
             let digits = mid.strip_prefix('-').unwrap_or(mid);

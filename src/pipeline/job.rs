@@ -65,6 +65,11 @@ pub trait Job {
     fn kind(&self) -> &'static str;
     /// The resolved solver parameters (the fingerprint and the report record them).
     fn params(&self) -> Value;
+    /// What the report records as `params` [default: [`Job::params`]] — e.g. every
+    /// resolved setting, as `--print-config` prints them.
+    fn report_params(&self) -> Value {
+        self.params()
+    }
     fn stepping(&self) -> Stepping;
     fn step(&mut self, ctx: FrameContext, input: Self::Input) -> Result<Stepped<Self::Output>>;
     /// Everything needed to continue bit-exactly (stateful jobs).

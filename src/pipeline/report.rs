@@ -122,9 +122,13 @@ impl Report {
         Ok(())
     }
 
-    /// Adds a warning (logged, kept in the report and appended to the log).
+    /// Adds a warning (logged, kept in the report and appended to the log; one the report
+    /// already holds, e.g. from the run a resume continues, is only logged).
     pub fn warn(&mut self, msg: String) -> Result<(), IoError> {
         log::warn!("{msg}");
+        if self.warnings.contains(&msg) {
+            return Ok(());
+        }
         self.append(&json!({ "warning": msg }))?;
         self.warnings.push(msg);
         Ok(())
@@ -161,10 +165,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("report.json");
         assert_eq!(log_path(&path), dir.path().join("report.jsonl"));
-        assert_eq!(
-            log_path(Path::new("r.txt")),
-            PathBuf::from("r.txt.jsonl")
-        );
+        assert_eq!(log_path(Path::new("r.txt")), PathBuf::from("r.txt.jsonl"));
         let mut r = Report::new("t", json!({}), Some(path.clone()));
         r.open(None).unwrap();
         for f in 0..4 {

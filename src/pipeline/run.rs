@@ -107,7 +107,13 @@ struct State {
     ck: Checkpoint,
 }
 
-fn seal(mut ck: Checkpoint, kind: &str, fp: &Fingerprint, frame: i64, prev: Option<i64>) -> Checkpoint {
+fn seal(
+    mut ck: Checkpoint,
+    kind: &str,
+    fp: &Fingerprint,
+    frame: i64,
+    prev: Option<i64>,
+) -> Checkpoint {
     ck.strings.insert("run.kind".into(), kind.into());
     ck.strings.insert("run.fingerprint".into(), fp.to_text());
     ck.strings.insert("run.frame".into(), frame.to_string());
@@ -119,11 +125,13 @@ fn seal(mut ck: Checkpoint, kind: &str, fp: &Fingerprint, frame: i64, prev: Opti
 
 fn open_state(path: &Path, kind: &str, fp: &Fingerprint) -> Result<State> {
     let ck = Checkpoint::read(path)?;
-    let bad = |m: String| anyhow!(crate::io::IoError::Corrupt {
-        path: path.to_path_buf(),
-        format: "checkpoint",
-        detail: m,
-    });
+    let bad = |m: String| {
+        anyhow!(crate::io::IoError::Corrupt {
+            path: path.to_path_buf(),
+            format: "checkpoint",
+            detail: m,
+        })
+    };
     let their = ck.text("run.kind").map_err(bad)?;
     if their != kind {
         return Err(usage(format!(
@@ -155,7 +163,11 @@ fn open_state(path: &Path, kind: &str, fp: &Fingerprint) -> Result<State> {
             previous.unwrap_or(0)
         )));
     }
-    Ok(State { frame, previous, ck })
+    Ok(State {
+        frame,
+        previous,
+        ck,
+    })
 }
 
 /// A frame's stamp (stateless jobs): the fingerprint it was made under and its files.
@@ -163,8 +175,10 @@ fn stamp_path(dir: &Path, frame: i64) -> PathBuf {
     dir.join(format!(".iterfx-frame-{frame}.json"))
 }
 
-/// The chunk claims of a run directory.
-fn claim(cfg: &RunConfig, kind: &str, first: i64, last: i64) -> Result<()> {
+/// Checks this run's range against the chunk claims of its run directory; returns the
+/// claim to write (by the output thread, before the first frame's files, so that a run
+/// refused or failed before writing anything leaves no claim).
+fn claim(cfg: &RunConfig, kind: &str, first: i64, last: i64) -> Result<(PathBuf, Vec<u8>)> {
     let dir = cfg.dir.join(".iterfx");
     let mine = dir.join(format!("chunk_{first}.json"));
     let mut claims: Vec<PathBuf> = std::fs::read_dir(&dir)
@@ -172,7 +186,13 @@ fn claim(cfg: &RunConfig, kind: &str, first: i64, last: i64) -> Result<()> {
         .unwrap_or_default();
     claims.sort_by_key(|p| {
         let n = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        (n.trim_start_matches("chunk_").trim_end_matches(".json").parse::<i64>().unwrap_or(i64::MAX), p.clone())
+        (
+            n.trim_start_matches("chunk_")
+                .trim_end_matches(".json")
+                .parse::<i64>()
+                .unwrap_or(i64::MAX),
+            p.clone(),
+        )
     });
     {
         for path in claims {
@@ -207,8 +227,7 @@ fn claim(cfg: &RunConfig, kind: &str, first: i64, last: i64) -> Result<()> {
         "kind": kind, "first": first, "last": last, "step": cfg.frames.step,
     }))
     .expect("claim serialises");
-    write_atomic_bytes(&mine, &text)?;
-    Ok(())
+    Ok((mine, text))
 }
 
 /// What the frame loop sends to the output thread, in order.
@@ -244,7 +263,11 @@ where
     let stepping = job.stepping();
     let stateful = stepping != Stepping::Stateless;
     let requested = cfg.frames.frames();
-    let (first, last, step) = (cfg.frames.start, *requested.last().expect("a range has frames"), cfg.frames.step);
+    let (first, last, step) = (
+        cfg.frames.start,
+        *requested.last().expect("a range has frames"),
+        cfg.frames.step,
+    );
     let seq = cfg.sequence_start(reader);
     let params = job.params();
     let identity_at = |frame: i64| -> Result<Value> {
@@ -254,8 +277,10 @@ where
         }
     };
 
-    // The starting state (stateful) or the frames already done (stateless), checked before
-    // anything is written.
+    // Overlap with another chunk's frames in this directory, then the starting state
+    // (stateful) or the frames already done (stateless): all checked before anything is
+    // written.
+    let claim = claim(cfg, kind, first, last)?;
     let mut fp_run = None;
     let mut state: Option<State> = None;
     let mut done: std::collections::BTreeSet<i64> = Default::default();
@@ -266,6 +291,9 @@ where
         let (path, resume) = if cfg.resume && own.is_file() {
             (Some(own), true)
         } else {
+            if cfg.resume {
+                log::info!("{kind}: no {} yet: nothing to resume", own.display());
+            }
             let from = cfg.start_from.as_ref().map(|p| {
                 if p.is_dir() {
                     p.join(CHECKPOINT)
@@ -316,10 +344,14 @@ where
                 continue;
             };
             let v: Value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
-            let old = v["fingerprint"].as_str().and_then(|t| Fingerprint::from_text(t).ok());
-            let files: Option<Vec<PathBuf>> = v["files"]
-                .as_array()
-                .map(|a| a.iter().filter_map(|x| x.as_str().map(PathBuf::from)).collect());
+            let old = v["fingerprint"]
+                .as_str()
+                .and_then(|t| Fingerprint::from_text(t).ok());
+            let files: Option<Vec<PathBuf>> = v["files"].as_array().map(|a| {
+                a.iter()
+                    .filter_map(|x| x.as_str().map(PathBuf::from))
+                    .collect()
+            });
             let (Some(old), Some(files)) = (old, files) else {
                 continue; // an unreadable stamp: the frame is recomputed
             };
@@ -347,7 +379,10 @@ where
         }
         Stepping::Stateful => {
             let pre: Vec<(i64, bool)> = if prefix {
-                (seq..first).step_by(step as usize).map(|f| (f, false)).collect()
+                (seq..first)
+                    .step_by(step as usize)
+                    .map(|f| (f, false))
+                    .collect()
             } else {
                 Vec::new()
             };
@@ -366,7 +401,6 @@ where
             .map(|&f| (f, true))
             .collect(),
     };
-    claim(cfg, kind, first, last)?;
 
     // Stale temporary files of this run's outputs (a kill mid-write) go on resume.
     if cfg.resume {
@@ -382,7 +416,11 @@ where
         }
     }
 
-    let mut report = Report::new(&format!("iterfx {tool}"), params.clone(), cfg.report.clone());
+    let mut report = Report::new(
+        &format!("iterfx {tool}"),
+        job.report_params(),
+        cfg.report.clone(),
+    );
     report.run = json!({
         "config": cfg, "sequence_start": seq, "kind": kind,
         "started_after_frame": after, "simulated_prefix": prefix,
@@ -390,6 +428,13 @@ where
     });
     let recomputed: std::collections::BTreeSet<i64> = plan.iter().map(|p| p.0).collect();
     report.open(Some(&|f| !recomputed.contains(&f)))?;
+    // Frames a stateless resume skips keep their earlier entry, or get one saying so.
+    for &f in &done {
+        if !report.frames.iter().any(|e| e["frame"] == f) {
+            let dir = writer.frame_dir(f);
+            report.push_frame(json!({"frame": f, "skipped": "resume: outputs and stamp match", "output_dir": dir}))?;
+        }
+    }
     if plan.is_empty() {
         log::info!("{kind}: frames {first}-{last} are all done already");
     }
@@ -402,8 +447,11 @@ where
     let (tx, rx) = std::sync::mpsc::sync_channel::<Msg<J::Output>>(0);
     let ck_path = cfg.checkpoint_path();
     let (report, result, written) = std::thread::scope(|s| {
-        let stamp_dirs: Vec<(i64, PathBuf)> = plan.iter().map(|p| (p.0, writer.frame_dir(p.0))).collect();
-        let out = s.spawn(move || output_thread(rx, writer, report, stamp_dirs, ck_path, t_run));
+        let stamp_dirs: Vec<(i64, PathBuf)> =
+            plan.iter().map(|p| (p.0, writer.frame_dir(p.0))).collect();
+        let out = s.spawn(move || {
+            output_thread(rx, writer, report, stamp_dirs, ck_path, Some(claim), t_run)
+        });
         let mut previous = state.as_ref().and_then(|s| s.previous);
         let result: Result<()> = (|| {
             let mut next: Option<std::thread::ScopedJoinHandle<(Result<R::Input>, f64)>> = None;
@@ -427,15 +475,29 @@ where
                 let input = match loaded {
                     Ok(i) => i,
                     Err(e) if cfg.skip_missing && is_missing(&e) => {
-                        let msg = format!("frame {frame}: skipped, input missing: {}", one_line(&e));
+                        let msg =
+                            format!("frame {frame}: skipped, input missing: {}", one_line(&e));
                         if tx.send(Msg::Warn(msg)).is_err() {
                             break;
                         }
                         let checkpoint = due(frame, k).then(|| {
-                            seal(job.save(), kind, fp_run.as_ref().expect("stateful"), frame, previous)
+                            seal(
+                                job.save(),
+                                kind,
+                                fp_run.as_ref().expect("stateful"),
+                                frame,
+                                previous,
+                            )
                         });
                         let entry = json!({"frame": frame, "skipped": "input missing"});
-                        let m = Msg::Frame { frame, output: None, entry, stamp: None, checkpoint, compute_s: 0.0 };
+                        let m = Msg::Frame {
+                            frame,
+                            output: None,
+                            entry,
+                            stamp: None,
+                            checkpoint,
+                            compute_s: 0.0,
+                        };
                         if tx.send(m).is_err() {
                             break;
                         }
@@ -446,7 +508,13 @@ where
                     }
                     Err(e) => return Err(e),
                 };
-                let fctx = FrameContext { frame, previous, write, last: k + 1 == plan.len() };
+                let t_step = Instant::now();
+                let fctx = FrameContext {
+                    frame,
+                    previous,
+                    write,
+                    last: k + 1 == plan.len(),
+                };
                 let st = job.step(fctx, input)?;
                 previous = Some(frame);
                 for w in st.warnings {
@@ -454,8 +522,15 @@ where
                         break;
                     }
                 }
-                let checkpoint = due(frame, k)
-                    .then(|| seal(job.save(), kind, fp_run.as_ref().expect("stateful"), frame, previous));
+                let checkpoint = due(frame, k).then(|| {
+                    seal(
+                        job.save(),
+                        kind,
+                        fp_run.as_ref().expect("stateful"),
+                        frame,
+                        previous,
+                    )
+                });
                 let stamp = if stateful || st.output.is_none() {
                     None
                 } else {
@@ -468,8 +543,16 @@ where
                 entry["frame"] = json!(frame);
                 entry["written"] = json!(write && st.output.is_some());
                 entry["read_s"] = json!(t_read.max(t_wait));
+                entry["compute_s"] = json!(t_step.elapsed().as_secs_f64());
                 let compute_s = t0.elapsed().as_secs_f64();
-                let m = Msg::Frame { frame, output: st.output, entry, stamp, checkpoint, compute_s };
+                let m = Msg::Frame {
+                    frame,
+                    output: st.output,
+                    entry,
+                    stamp,
+                    checkpoint,
+                    compute_s,
+                };
                 if tx.send(m).is_err() {
                     break; // the output thread stopped on an error: reported below
                 }
@@ -496,6 +579,9 @@ where
     let failure = result.as_ref().err().or(written.as_ref().err());
     report.error = failure.map(one_line);
     report.complete = true;
+    report
+        .frames
+        .sort_by_key(|e| e["frame"].as_i64().unwrap_or(i64::MAX));
     report.total_s = t_run.elapsed().as_secs_f64();
     report.save()?;
     result?;
@@ -518,21 +604,40 @@ fn output_thread<W: Write>(
     mut report: Report,
     dirs: Vec<(i64, PathBuf)>,
     ck_path: PathBuf,
+    mut claim: Option<(PathBuf, Vec<u8>)>,
     t_run: Instant,
 ) -> (Report, Result<()>) {
     let dir_of: std::collections::HashMap<i64, PathBuf> = dirs.into_iter().collect();
     for msg in rx {
+        if let (Msg::Frame { .. }, Some((path, bytes))) = (&msg, &claim) {
+            if let Err(e) = write_atomic_bytes(path, bytes) {
+                return (report, Err(e.into()));
+            }
+            claim = None;
+        }
         let r = (|| -> Result<()> {
             match msg {
                 Msg::Warn(w) => report.warn(w)?,
-                Msg::Frame { frame, output, mut entry, stamp, checkpoint, compute_s } => {
+                Msg::Frame {
+                    frame,
+                    output,
+                    mut entry,
+                    stamp,
+                    checkpoint,
+                    compute_s,
+                } => {
                     let t = Instant::now();
                     if let Some(o) = output {
                         let files = writer.write(frame, o)?;
                         if let Some(fp) = stamp {
-                            let dir = dir_of.get(&frame).cloned().unwrap_or_else(|| writer.frame_dir(frame));
-                            let text = serde_json::to_vec_pretty(&json!({"frame": frame, "fingerprint": fp, "files": files}))
-                                .expect("stamp serialises");
+                            let dir = dir_of
+                                .get(&frame)
+                                .cloned()
+                                .unwrap_or_else(|| writer.frame_dir(frame));
+                            let text = serde_json::to_vec_pretty(
+                                &json!({"frame": frame, "fingerprint": fp, "files": files}),
+                            )
+                            .expect("stamp serialises");
                             write_atomic_bytes(&stamp_path(&dir, frame), &text)
                                 .with_context(|| format!("frame {frame}"))?;
                         }
@@ -547,6 +652,9 @@ fn output_thread<W: Write>(
                     entry["write_s"] = json!(write_s);
                     entry["disk_io_s"] = json!(read_s + write_s);
                     entry["total_s"] = json!(compute_s + write_s);
+                    // Seconds since the run started when the entry was logged: the
+                    // differences between frames are the whole per-frame cost.
+                    entry["elapsed_s"] = json!(t_run.elapsed().as_secs_f64());
                     report.total_s = t_run.elapsed().as_secs_f64();
                     report.push_frame(entry)?;
                 }
@@ -578,10 +686,8 @@ fn remove_stale_temps(dir: &Path, ours: &dyn Fn(&str) -> bool) {
             continue;
         };
         let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
-        if digits(c) && digits(pid) && ours(name) {
-            if std::fs::remove_file(e.path()).is_ok() {
-                log::info!("removed stale temporary file {}", e.path().display());
-            }
+        if digits(c) && digits(pid) && ours(name) && std::fs::remove_file(e.path()).is_ok() {
+            log::info!("removed stale temporary file {}", e.path().display());
         }
     }
 }

@@ -36,12 +36,15 @@ fn src(frames: std::ops::RangeInclusive<i64>) -> Src {
     }
 }
 
+/// What the job saw: (frame, previous frame, written) per step.
+type Seen = Arc<Mutex<Vec<(i64, Option<i64>, bool)>>>;
+
 /// Σ gain·input, with the frame gap it saw.
 struct Sum {
     gain: f64,
     total: f64,
     stepping: Stepping,
-    seen: Arc<Mutex<Vec<(i64, Option<i64>, bool)>>>,
+    seen: Seen,
 }
 
 impl Job for Sum {
@@ -67,7 +70,9 @@ impl Job for Sum {
             _ => self.total + self.gain * x * gap as f64,
         };
         Ok(Stepped {
-            output: ctx.write.then(|| format!("{} {:?}\n", ctx.frame, self.total)),
+            output: ctx
+                .write
+                .then(|| format!("{} {:?}\n", ctx.frame, self.total)),
             entry: json!({ "total": self.total }),
             warnings: Vec::new(),
         })
@@ -107,7 +112,7 @@ struct Go {
     gain: f64,
     stepping: Stepping,
     src: Src,
-    seen: Arc<Mutex<Vec<(i64, Option<i64>, bool)>>>,
+    seen: Seen,
 }
 
 fn go(dir: &Path, frames: &str) -> Go {
@@ -192,7 +197,9 @@ fn chunks_handing_over_checkpoints_equal_one_run_and_a_chunk_needs_its_checkpoin
     let msg = format!("{e:#}");
     assert!(!is_usage(&e), "exit 1");
     assert!(
-        msg.contains("starts at frame 0") && msg.contains("after frame 4") && msg.contains("--start-from"),
+        msg.contains("starts at frame 0")
+            && msg.contains("after frame 4")
+            && msg.contains("--start-from"),
         "{msg}"
     );
     assert!(outputs(d.path()).is_empty());
@@ -212,7 +219,10 @@ fn chunks_handing_over_checkpoints_equal_one_run_and_a_chunk_needs_its_checkpoin
         .unwrap_err();
     assert!(is_usage(&e));
     let msg = format!("{e:#}");
-    assert!(msg.contains("after frame 9") && msg.contains("after frame 11"), "{msg}");
+    assert!(
+        msg.contains("after frame 9") && msg.contains("after frame 11"),
+        "{msg}"
+    );
     assert!(outputs(d.path()).is_empty());
 }
 
@@ -227,7 +237,11 @@ fn resume_continues_keeps_the_report_and_refuses_other_parameters_or_frames() {
     assert_eq!(outputs(d.path()), want);
     assert_eq!(g.seen.lock().unwrap()[0], (4, Some(3), true));
     // Every frame is in the report, once, in order.
-    let frames: Vec<i64> = rep.frames.iter().map(|f| f["frame"].as_i64().unwrap()).collect();
+    let frames: Vec<i64> = rep
+        .frames
+        .iter()
+        .map(|f| f["frame"].as_i64().unwrap())
+        .collect();
     assert_eq!(frames, (0..=9).collect::<Vec<_>>());
     let v: Value =
         serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
@@ -262,7 +276,10 @@ fn resume_continues_keeps_the_report_and_refuses_other_parameters_or_frames() {
         .unwrap_err();
     assert!(is_usage(&e));
     let msg = format!("{e:#}");
-    assert!(msg.contains("after frame 3") && msg.contains("after frame 7"), "{msg}");
+    assert!(
+        msg.contains("after frame 3") && msg.contains("after frame 7"),
+        "{msg}"
+    );
     assert_eq!(outputs(d.path()).len(), 4);
 }
 
@@ -272,7 +289,12 @@ fn corrupt_foreign_or_tampered_checkpoints_are_refused() {
     go(d.path(), "0-3").run().unwrap();
     let ck_path = d.path().join("checkpoint.bin");
     let good = std::fs::read(&ck_path).unwrap();
-    let resume = || go(d.path(), "0-9").with(|c| c.resume = true).run().unwrap_err();
+    let resume = || {
+        go(d.path(), "0-9")
+            .with(|c| c.resume = true)
+            .run()
+            .unwrap_err()
+    };
 
     // A frame counter of 2^63 + 5 (sealed with a valid checksum): not a frame number.
     let mut ck = crate::io::checkpoint::Checkpoint::from_bytes(&good).unwrap();
@@ -280,7 +302,10 @@ fn corrupt_foreign_or_tampered_checkpoints_are_refused() {
         .insert("run.frame".into(), (1u64 << 63).wrapping_add(5).to_string());
     ck.write(&ck_path).unwrap();
     let msg = format!("{:#}", resume());
-    assert!(msg.contains("checkpoint.bin") && msg.contains("run.frame"), "{msg}");
+    assert!(
+        msg.contains("checkpoint.bin") && msg.contains("run.frame"),
+        "{msg}"
+    );
     // A frame counter before the sequence: refused as not the frame before the range.
     ck.strings.insert("run.frame".into(), "-7".into());
     ck.write(&ck_path).unwrap();
@@ -290,7 +315,10 @@ fn corrupt_foreign_or_tampered_checkpoints_are_refused() {
     other.strings.insert("run.kind".into(), "smoke".into());
     other.write(&ck_path).unwrap();
     let e = resume();
-    assert!(is_usage(&e) && format!("{e:#}").contains("iterfx smoke"), "{e:#}");
+    assert!(
+        is_usage(&e) && format!("{e:#}").contains("iterfx smoke"),
+        "{e:#}"
+    );
     // Truncated, and one flipped bit.
     std::fs::write(&ck_path, &good[..good.len() - 3]).unwrap();
     assert!(format!("{:#}", resume()).contains("checkpoint.bin"));
@@ -342,7 +370,12 @@ fn step_gaps_skipped_inputs_and_checkpoint_every() {
     let seen = g.seen.lock().unwrap().clone();
     assert_eq!(
         seen,
-        vec![(0, None, true), (3, Some(0), true), (6, Some(3), true), (9, Some(6), true)]
+        vec![
+            (0, None, true),
+            (3, Some(0), true),
+            (6, Some(3), true),
+            (9, Some(6), true)
+        ]
     );
     // A missing frame is an error naming it, unless skipped; a skipped frame widens the gap.
     let d = tempfile::tempdir().unwrap();
@@ -358,7 +391,11 @@ fn step_gaps_skipped_inputs_and_checkpoint_every() {
     g.src.values.remove(&3);
     let rep = g.run().unwrap();
     assert_eq!(g.seen.lock().unwrap()[3], (4, Some(2), true));
-    assert!(rep.warnings[0].contains("frame 3: skipped"), "{:?}", rep.warnings);
+    assert!(
+        rep.warnings[0].contains("frame 3: skipped"),
+        "{:?}",
+        rep.warnings
+    );
     assert_eq!(outputs(d.path()).len(), 5);
     // Checkpoints at even frames and the last: the file holds frame 5.
     let ck = crate::io::checkpoint::Checkpoint::read(&d.path().join("checkpoint.bin")).unwrap();
@@ -397,6 +434,9 @@ fn stateless_resume_skips_stamped_frames_refuses_stale_ones_and_removes_temporar
     g.stepping = Stepping::Stateless;
     g.gain = 3.0;
     let e = g.run().unwrap_err();
-    assert!(is_usage(&e) && format!("{e:#}").contains("gain: 1.0 → 3.0"), "{e:#}");
+    assert!(
+        is_usage(&e) && format!("{e:#}").contains("gain: 1.0 → 3.0"),
+        "{e:#}"
+    );
     assert_eq!(outputs(d.path()), want);
 }

@@ -46,17 +46,7 @@ use crate::math::Real;
 use crate::spatial::Neighbours;
 
 /// Which discrete Laplacian the wave equation (Eq. 2.14) uses.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LaplacianKind {
     /// Affine tangent-plane fit and weighted second differences, Eq. 2.15 (the paper's

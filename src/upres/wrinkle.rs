@@ -88,17 +88,7 @@ use crate::math::{Real, SplitMix64};
 use crate::spatial::{Grid, Neighbours};
 
 /// Which displacement model `upres` runs on the surface.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Model {
     /// Surface waves (§2.4, Algorithm 2.2).

@@ -33,10 +33,12 @@ fn make_sequence(dir: &Path) {
     focal_stack(dir, &rgbd, "0.6:1.8:3", "seq/{:04}/", &["--frames", "1-5"]);
 }
 
+/// The frame directories of an output directory (not the run's hidden `.iterfx/` claims).
 fn frame_dirs(out: &Path) -> BTreeSet<String> {
     std::fs::read_dir(out)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.starts_with('.'))
         .collect()
 }
 
@@ -326,13 +328,14 @@ fn missing_frame_fails_unless_skip_missing() {
         "{}",
         r.stderr
     );
-    let frames: Vec<i64> = rep["frames"]
+    let frames: Vec<(i64, bool)> = rep["frames"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|f| f["frame"].as_i64().unwrap())
+        .map(|f| (f["frame"].as_i64().unwrap(), f["written"] == true))
         .collect();
-    assert_eq!(frames, vec![1, 3]);
+    assert_eq!(frames, vec![(1, true), (2, false), (3, true)]);
+    assert_eq!(rep["frames"][1]["skipped"], "input missing");
 }
 
 // ---------------------------------------------------------------------------------------
@@ -359,12 +362,18 @@ fn report_has_timings_objective_and_params() {
     assert_eq!(frames.len(), 2);
     for (i, fr) in frames.iter().enumerate() {
         assert_eq!(fr["frame"], i as i64 + 1);
+        // The frame loop's timings (the same keys for every subcommand) and the solver's.
         let timings = fr["timings_s"].as_object().expect("timings_s");
-        for k in ["load", "precompute", "solve", "write"] {
-            let v = timings
-                .get(k)
-                .and_then(Value::as_f64)
-                .unwrap_or_else(|| panic!("timings_s.{k}: {timings:?}"));
+        for (k, v) in ["read_s", "compute_s", "write_s", "total_s"]
+            .iter()
+            .map(|k| (k.to_string(), fr[k].as_f64()))
+            .chain(
+                ["precompute", "solve"]
+                    .iter()
+                    .map(|k| (k.to_string(), timings.get(*k).and_then(Value::as_f64))),
+            )
+        {
+            let v = v.unwrap_or_else(|| panic!("{k}: {fr}"));
             assert!(v.is_finite() && v >= 0.0, "{k} = {v}");
         }
         let solver = fr["solver"].as_array().unwrap();

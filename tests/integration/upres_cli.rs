@@ -387,7 +387,7 @@ fn bad_input_case(files: &[(&str, Vec<u8>)], extra: &[&str], code: i32, needles:
     if out.exists() {
         for e in fs::read_dir(&out).unwrap() {
             let name = e.unwrap().file_name().into_string().unwrap();
-            assert!(!name.starts_with('.'), "temporary left: {name}");
+            assert!(!name.ends_with(".tmp"), "temporary left: {name}");
             assert!(
                 !name.contains("_0001"),
                 "output of the failing frame: {name}"

@@ -14,7 +14,8 @@ fn wrinkles_run_writes_frames_and_reports_iterations() {
     let d = tempfile::tempdir().unwrap();
     let r = run(bin()
         .args(["-q", "upres", "--model", "wrinkles", "--input", &pattern()])
-        .args(["--frames", "3-6", "--lambda-c", "0.05", "--density", "12"])
+        .args(["--frames", "3-6", "--sequence-start", "3"])
+        .args(["--lambda-c", "0.05", "--density", "12"])
         .args([
             "--walls",
             "-1,-1,0,1,1,2",
@@ -77,6 +78,8 @@ fn a_wrinkles_run_stopped_after_a_frame_and_resumed_writes_identical_files() {
         "--density",
         "12",
         "--walls=-1,-1,0,1,1,2",
+        "--sequence-start",
+        "2",
     ];
     let go = |threads: &str, frames: &str, resume: bool, dir: &std::path::Path| {
         let mut c = bin();
