@@ -2,6 +2,7 @@
 //! RGB + depth with the same thin-lens model as the decomposition, for ground truths.
 
 use super::enums::Format;
+use super::run_flags::{RunFields, RunFlags};
 use crate::decompose::params::{DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM};
 use crate::decompose::synth;
 use crate::io::image::{linear_to_srgb, read_image_with_format, write_exr, write_png16};
@@ -10,7 +11,7 @@ use crate::io::stack::{
 };
 use crate::math::Real;
 use crate::pipeline::report::write_json;
-use crate::pipeline::{usage, FramePattern, FrameRange};
+use crate::pipeline::{usage, FrameContext, FramePattern, FrameRange, Stepped, Stepping};
 use crate::raster::{Image, Plane};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -52,9 +53,9 @@ pub struct Args {
     /// Depth layers for compositing (distinct depths are used exactly when fewer).
     #[arg(long, default_value_t = 32)]
     pub max_layers: usize,
-    /// Frames for patterns: A-B[:S].
-    #[arg(long)]
-    pub frames: Option<String>,
+    /// Frames, resume, report (the frame loop's flags; frames are independent here).
+    #[command(flatten)]
+    pub run: RunFlags,
 }
 
 /// Parse `START:END:COUNT` or `D1,D2,…`.
@@ -103,30 +104,79 @@ pub fn run(a: &Args) -> Result<()> {
     let cp = FramePattern::parse(&a.rgbd[0]).map_err(usage)?;
     let dp = FramePattern::parse(&a.rgbd[1]).map_err(usage)?;
     let op = FramePattern::parse(&a.output).map_err(usage)?;
-    let seq = cp.is_sequence() || dp.is_sequence();
-    let frames = match (&a.frames, seq) {
-        (Some(f), _) => FrameRange::parse(f).map_err(usage)?.frames(),
-        (None, false) => vec![0],
-        (None, true) => {
-            return Err(usage(
-                "--frames A-B is required when an input is a frame pattern",
-            ))
+    let pattern = cp.is_sequence() || dp.is_sequence();
+    let r = &a.run;
+    if r.start_from.is_some() || r.simulate_prefix || r.sequence_start.is_some() {
+        return Err(usage(
+            "--start-from/--simulate-prefix/--sequence-start: focal-stack frames are independent",
+        ));
+    }
+    let fields = RunFields {
+        frames: r.frames.clone(),
+        skip_missing: r.skip_missing,
+        resume: r.resume,
+        report: r.report.clone(),
+        ..RunFields::default()
+    };
+    let default_frames = (!pattern).then(|| FrameRange::parse("0").expect("static"));
+    let run_dir = if op.is_sequence() {
+        let raw = op.raw();
+        let head = &raw[..raw.find('{').unwrap_or(0)];
+        match head.rfind('/') {
+            Some(i) => PathBuf::from(&head[..=i]),
+            None => PathBuf::from("."),
         }
+    } else {
+        op.path(0)
     };
-    let seq = seq || frames.len() > 1;
-    let ext = match a.format {
-        Format::Png => "png",
-        Format::Exr => "exr",
-    };
-    for frame in frames {
-        let dir: PathBuf = if op.is_sequence() {
+    let cfg = fields.config(default_frames, &run_dir, None)?;
+    let seq = pattern || cfg.frames.frames().len() > 1;
+    let out_dir = move |frame: i64| -> PathBuf {
+        if op.is_sequence() {
             op.path(frame)
         } else if seq {
             op.path(0).join(format!("{frame:04}"))
         } else {
             op.path(0)
-        };
-        let (cpath, dpath) = (cp.path(frame), dp.path(frame));
+        }
+    };
+    let reader = Reader {
+        color: cp,
+        depth: dp,
+        a,
+    };
+    let job = Job {
+        a,
+        foci,
+        out_dir: Box::new(out_dir.clone()),
+    };
+    let writer = Writer {
+        out_dir: Box::new(out_dir),
+    };
+    let bar = super::upres::Bar::new();
+    crate::pipeline::run(&cfg, "focal-stack", &reader, job, writer, &bar)?;
+    Ok(())
+}
+
+/// Reads a frame's colour image (linearised) and depth map.
+struct Reader<'a> {
+    color: FramePattern,
+    depth: FramePattern,
+    a: &'a Args,
+}
+
+struct Input {
+    img: Image,
+    depth: Plane,
+    space: ColorSpace,
+}
+
+impl crate::pipeline::Read for Reader<'_> {
+    type Input = Input;
+
+    fn read(&self, frame: i64) -> Result<Input> {
+        let a = self.a;
+        let (cpath, dpath) = (self.color.path(frame), self.depth.path(frame));
         let ctx = || format!("frame {frame}");
         let (mut img, fmt) = read_image_with_format(&cpath).with_context(ctx)?;
         let space = a.color_space.unwrap_or(if fmt.float {
@@ -147,15 +197,74 @@ pub fn run(a: &Args) -> Result<()> {
             )
             .context(ctx()));
         }
+        Ok(Input { img, depth, space })
+    }
+
+    fn identity(&self, frame: i64) -> Result<serde_json::Value> {
+        let mut v = Vec::new();
+        for p in [self.color.path(frame), self.depth.path(frame)] {
+            let (size, hash) = crate::io::hash::hash_file(&p)
+                .map_err(|e| anyhow::Error::new(e).context(format!("frame {frame}")))?;
+            v.push(serde_json::json!([size, format!("{hash:016x}")]));
+        }
+        Ok(serde_json::json!({ "files": v }))
+    }
+
+    fn sequence_start(&self) -> Option<i64> {
+        None
+    }
+}
+
+/// Synthesises one frame's stack (thin-lens defocus by layered compositing).
+struct Job<'a> {
+    a: &'a Args,
+    foci: Vec<Real>,
+    out_dir: Box<dyn Fn(i64) -> PathBuf + 'a>,
+}
+
+/// A frame's images (encoded) and its stack.json.
+struct Output {
+    dir: PathBuf,
+    images: Vec<(String, Image, Format)>,
+    sidecar: Sidecar,
+}
+
+impl crate::pipeline::Job for Job<'_> {
+    type Input = Input;
+    type Output = Output;
+
+    fn kind(&self) -> &'static str {
+        "focal-stack"
+    }
+    fn params(&self) -> serde_json::Value {
+        let a = self.a;
+        serde_json::json!({
+            "slices": self.foci, "depth_unit": a.depth_unit, "depth_scale": a.depth_scale,
+            "pupil_mm": a.pupil_mm, "fov_deg": a.fov_deg, "color_space": a.color_space,
+            "format": a.format, "max_layers": a.max_layers,
+        })
+    }
+    fn stepping(&self) -> Stepping {
+        Stepping::Stateless
+    }
+
+    fn step(&mut self, ctx: FrameContext, x: Input) -> Result<Stepped<Output>> {
+        let (a, frame) = (self.a, ctx.frame);
+        let Input { img, depth, space } = x;
+        let foci = &self.foci;
         let pitch = 2.0 * (0.5 * a.fov_deg.to_radians()).tan() / img.width as Real;
         let stack = synth::focal_stack(
             &img.channels,
             &depth,
             a.pupil_mm * 1e-3,
             pitch,
-            &foci,
+            foci,
             a.max_layers,
         );
+        let ext = match a.format {
+            Format::Png => "png",
+            Format::Exr => "exr",
+        };
         let encode = |planes: &[Plane]| {
             let mut im = Image::from_planes(planes.to_vec());
             if a.format == Format::Png && space == ColorSpace::Srgb {
@@ -163,26 +272,19 @@ pub fn run(a: &Args) -> Result<()> {
             }
             im
         };
-        let write = |name: &str, im: &Image| -> Result<()> {
-            let path = dir.join(name);
-            match a.format {
-                Format::Png => write_png16(&path, im)?,
-                Format::Exr => write_exr(&path, im)?,
-            }
-            Ok(())
-        };
+        let mut images = Vec::new();
         let mut entries = Vec::new();
         for (j, (f, planes)) in foci.iter().zip(&stack).enumerate() {
             let name = format!("slice_{j:02}.{ext}");
-            write(&name, &encode(planes)).with_context(ctx)?;
+            images.push((name.clone(), encode(planes), a.format));
             entries.push(SliceEntry {
                 file: name,
                 diopters: *f,
             });
         }
-        write(&format!("color.{ext}"), &encode(&img.channels)).with_context(ctx)?;
-        write_exr(&dir.join("depth.exr"), &Image::gray(depth.clone())).with_context(ctx)?;
-        let sc = Sidecar {
+        images.push((format!("color.{ext}"), encode(&img.channels), a.format));
+        images.push(("depth.exr".into(), Image::gray(depth), Format::Exr));
+        let sidecar = Sidecar {
             focal_slices: entries,
             fov_deg: Some(a.fov_deg),
             pupil_mm: Some(a.pupil_mm),
@@ -198,12 +300,54 @@ pub fn run(a: &Args) -> Result<()> {
             }),
             all_in_focus: Some(format!("color.{ext}")),
         };
-        write_json(&dir.join(SIDECAR), &sc).with_context(ctx)?;
+        Ok(Stepped {
+            output: Some(Output {
+                dir: (self.out_dir)(frame),
+                images,
+                sidecar,
+            }),
+            entry: serde_json::json!({"slices": foci.len(), "size": [img.width, img.height]}),
+            warnings: Vec::new(),
+        })
+    }
+}
+
+/// Writes a frame's slices, colour, depth and stack.json.
+struct Writer<'a> {
+    out_dir: Box<dyn Fn(i64) -> PathBuf + Send + 'a>,
+}
+
+impl crate::pipeline::Write for Writer<'_> {
+    type Output = Output;
+
+    fn write(&mut self, frame: i64, o: Output) -> Result<Vec<PathBuf>> {
+        let ctx = || format!("frame {frame}");
+        let mut files = Vec::new();
+        for (name, im, format) in &o.images {
+            let path = o.dir.join(name);
+            match format {
+                Format::Png => write_png16(&path, im).with_context(ctx)?,
+                Format::Exr => write_exr(&path, im).with_context(ctx)?,
+            }
+            files.push(path);
+        }
+        let sc = o.dir.join(SIDECAR);
+        write_json(&sc, &o.sidecar).with_context(ctx)?;
+        files.push(sc);
         log::info!(
             "focal-stack: frame {frame}: {} slices in {}",
-            foci.len(),
-            dir.display()
+            o.sidecar.focal_slices.len(),
+            o.dir.display()
         );
+        Ok(files)
     }
-    Ok(())
+    fn frame_dir(&self, frame: i64) -> PathBuf {
+        (self.out_dir)(frame)
+    }
+    fn is_output_of(&self, name: &str, _frame: i64) -> bool {
+        name == SIDECAR
+            || name.starts_with("slice_")
+            || name.starts_with("color.")
+            || name == "depth.exr"
+    }
 }

@@ -1079,6 +1079,9 @@ fn colour_channels_are_solved_independently() {
     for entry in std::fs::read_dir(dir.join("a")).unwrap() {
         let p = entry.unwrap().path();
         let name = p.file_name().unwrap().to_owned();
+        if name.to_string_lossy().starts_with('.') {
+            continue; // the run's metadata (chunk claim, frame stamp), not the stack
+        }
         let target = dir.join("b").join(&name);
         if name.to_string_lossy().starts_with("slice_") {
             let mut img = iterfx::io::image::read_image(&p).unwrap();
