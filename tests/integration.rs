@@ -22,6 +22,8 @@ mod smoke_cli;
 mod bench_cli;
 #[path = "integration/chunks_cli.rs"]
 mod chunks_cli;
+#[path = "integration/hardening_cli.rs"]
+mod hardening_cli;
 #[path = "integration/smoke_dictionary.rs"]
 mod smoke_dictionary;
 #[path = "integration/smoke_sim_cli.rs"]

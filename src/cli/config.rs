@@ -92,6 +92,7 @@ fn merged_value(
         merge(&mut merged, v);
     }
     let flags = serde_json::to_value(flags).expect("flags serialise");
+    refuse_non_finite(&flags)?;
     merge(&mut merged, flags);
     Ok(merged)
 }
@@ -116,4 +117,28 @@ pub fn resume_checkpoint(
         .copied()
         .unwrap_or(0);
     Ok((ck, done))
+}
+
+/// Flags serialise only when given, so a `null` among them is a number JSON cannot hold:
+/// NaN or ±inf (`--lambda-c nan`). Refused by name instead of read as "not given".
+fn refuse_non_finite(flags: &Value) -> anyhow::Result<()> {
+    fn has_null(v: &Value) -> bool {
+        match v {
+            Value::Null => true,
+            Value::Array(a) => a.iter().any(has_null),
+            Value::Object(o) => o.values().any(has_null),
+            _ => false,
+        }
+    }
+    if let Value::Object(o) = flags {
+        for (k, v) in o {
+            if has_null(v) {
+                return Err(usage(format!(
+                    "--{}: not a finite number",
+                    k.replace('_', "-")
+                )));
+            }
+        }
+    }
+    Ok(())
 }

@@ -89,6 +89,12 @@ pub fn run(a: &Args) -> Result<()> {
     if !(a.pupil_mm.is_finite() && a.pupil_mm > 0.0) {
         return Err(usage(format!("--pupil-mm must be > 0, got {}", a.pupil_mm)));
     }
+    if !(a.depth_scale.is_finite() && a.depth_scale > 0.0) {
+        return Err(usage(format!(
+            "--depth-scale must be > 0, got {}",
+            a.depth_scale
+        )));
+    }
     if a.max_layers == 0 || a.max_layers > 1024 {
         return Err(usage(format!(
             "--max-layers must be in 1..=1024, got {}",

@@ -29,7 +29,7 @@ use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{Header, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType};
 
 use super::error::{one_line, IoError};
-use super::ply::{describe, min_element_bytes, no_panic, Skip};
+use super::ply::{check_counts_fit, describe, no_panic, Skip};
 use crate::geom::{TriMesh, V3};
 use crate::math::Real;
 
@@ -206,7 +206,12 @@ fn read_ply_mesh_data(path: &Path) -> Result<MeshData, IoError> {
         .stream_position()
         .map_err(|e| IoError::read(path, "read", e))?;
     let face_list = check_mesh_header(path, &header)?;
-    check_counts_fit(path, &header, file_len.saturating_sub(header_len))?;
+    check_counts_fit(
+        path,
+        &header,
+        file_len.saturating_sub(header_len),
+        &["vertex", "face"],
+    )?;
 
     let mut vertices: Option<Vec<V3>> = None;
     let mut faces: Option<Vec<PlyFace>> = None;
@@ -357,34 +362,6 @@ fn check_mesh_header(path: &Path, header: &Header) -> Result<&'static str, IoErr
         path,
         "face element has no list property vertex_indices (or vertex_index)".to_string(),
     ))
-}
-
-/// Refuses element counts (up to the later of `vertex` and `face`) that cannot fit in the
-/// bytes after the header.
-fn check_counts_fit(path: &Path, header: &Header, available: u64) -> Result<(), IoError> {
-    let mut needed: u128 = 0;
-    let mut seen = 0;
-    for (name, def) in &header.elements {
-        needed += def.count as u128 * min_element_bytes(def, header.encoding) as u128;
-        if needed > available as u128 {
-            return Err(IoError::corrupt(
-                path,
-                PLY,
-                format!(
-                    "header claims {} {name} elements (at least {needed} bytes), \
-                     but only {available} bytes follow the header",
-                    def.count
-                ),
-            ));
-        }
-        if name == "vertex" || name == "face" {
-            seen += 1;
-            if seen == 2 {
-                break;
-            }
-        }
-    }
-    Ok(())
 }
 
 /// A vertex position (other properties ignored).

@@ -49,7 +49,12 @@ pub fn read_ply_particles(path: &Path) -> Result<ParticleFrame, IoError> {
         .stream_position()
         .map_err(|e| IoError::read(path, "read", e))?;
     let layout = check_vertex_properties(path, &header)?;
-    check_counts_fit(path, &header, file_len.saturating_sub(header_len))?;
+    check_counts_fit(
+        path,
+        &header,
+        file_len.saturating_sub(header_len),
+        &["vertex"],
+    )?;
 
     for (name, def) in &header.elements {
         if name == "vertex" {
@@ -185,12 +190,35 @@ pub(crate) fn min_element_bytes(def: &ElementDef, encoding: Encoding) -> u64 {
     }
 }
 
-/// Refuses headers whose element counts (up to and including `vertex`) cannot fit in the
-/// `available` bytes after the header: the file is truncated, or the header lies.
-fn check_counts_fit(path: &Path, header: &Header, available: u64) -> Result<(), IoError> {
+/// The most elements of an element type without properties (they take no bytes, so the
+/// file size cannot bound their count, and reading them is a loop over the count).
+pub(crate) const MAX_EMPTY_ELEMENTS: u64 = 1 << 16;
+
+/// Refuses headers whose element counts, up to and including every element named in
+/// `needed_elements` (the reader stops there), cannot fit in the `available` bytes after
+/// the header (the file is truncated, or the header lies), and elements without properties
+/// that claim more than [`MAX_EMPTY_ELEMENTS`].
+pub(crate) fn check_counts_fit(
+    path: &Path,
+    header: &Header,
+    available: u64,
+    needed_elements: &[&str],
+) -> Result<(), IoError> {
     let mut needed: u128 = 0;
+    let mut seen = 0;
     for (name, def) in &header.elements {
-        needed += def.count as u128 * min_element_bytes(def, header.encoding) as u128;
+        let each = min_element_bytes(def, header.encoding);
+        if each == 0 && def.count as u64 > MAX_EMPTY_ELEMENTS {
+            return Err(IoError::corrupt(
+                path,
+                FORMAT,
+                format!(
+                    "element {name} has no properties but claims {} elements (at most {MAX_EMPTY_ELEMENTS})",
+                    def.count
+                ),
+            ));
+        }
+        needed += def.count as u128 * each as u128;
         if needed > available as u128 {
             return Err(IoError::corrupt(
                 path,
@@ -202,8 +230,11 @@ fn check_counts_fit(path: &Path, header: &Header, available: u64) -> Result<(), 
                 ),
             ));
         }
-        if name == "vertex" {
-            break;
+        if needed_elements.contains(&name.as_str()) {
+            seen += 1;
+            if seen == needed_elements.len() {
+                break;
+            }
         }
     }
     Ok(())

@@ -45,6 +45,11 @@ impl FramePattern {
                 })?
             }
         };
+        if width > MAX_WIDTH {
+            return Err(format!(
+                "frame pattern {s:?}: width {width} is more than {MAX_WIDTH} digits"
+            ));
+        }
         let suffix = &s[close + 1..];
         if suffix.contains('{') || suffix.contains('}') {
             return Err(format!(
@@ -126,6 +131,9 @@ impl FramePattern {
     }
 }
 
+/// The widest frame number a pattern may pad to.
+pub const MAX_WIDTH: usize = 64;
+
 /// The most directory entries [`FramePattern::first_on_disk`] looks at.
 pub const MAX_SCAN: usize = 1_000_000;
 
@@ -206,6 +214,13 @@ mod tests {
         assert!(FramePattern::parse("f_{:x}.png").is_err());
         assert!(FramePattern::parse("f_{:04}_{:04}.png").is_err());
         assert!(FramePattern::parse("f_{:04.png").is_err());
+        // Widths beyond the limit are refused, not handed to the formatter (which panics
+        // above 65535).
+        assert!(FramePattern::parse("f_{:064}.ply").is_ok());
+        for w in ["065", "65536", "99999999999999999999999"] {
+            let e = FramePattern::parse(&format!("f_{{:{w}}}.ply")).unwrap_err();
+            assert!(e.contains("width") || e.contains("placeholder"), "{e}");
+        }
     }
 
     #[test]
