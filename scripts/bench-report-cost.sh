@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Per-frame cost of the run report over a long run (issue 12, item 4): a cheap 2D smoke scene
-# of N frames. Prints, for each binary given, the wall time of the whole run; for binaries
+# of N frames whose work per frame is constant (no sources: the same bases, no particles), so
+# any growth of the per-frame cost is the frame loop's (report, checkpoint, outputs). Prints, for each binary given, the wall time of the whole run; for binaries
 # whose report log has `elapsed_s` (the frame loop of src/pipeline/run.rs), the median
 # seconds per frame in the first and the last 10 % of the frames.
 #   scripts/bench-report-cost.sh N BINARY [BINARY...]
@@ -11,7 +12,7 @@ trap 'rm -rf "$tmp"' EXIT
 cat >"$tmp/scene.json" <<JSON
 {"dimension": 2, "domain": {"min": [0, 0], "max": [1, 1]}, "dt": 0.02, "frames": $n,
  "layers": {"levels": 1}, "coverage": {"strategy": "regular"}, "forces": {"buoyancy": 0.01},
- "sources": [{"shape": "box", "min": [0.45, 0.1], "max": [0.55, 0.15], "rate": 20}]}
+ "sources": []}
 JSON
 for bin in "$@"; do
   out="$tmp/out"; rm -rf "$out"

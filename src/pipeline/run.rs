@@ -280,6 +280,11 @@ where
     // Overlap with another chunk's frames in this directory, then the starting state
     // (stateful) or the frames already done (stateless): all checked before anything is
     // written.
+    if !stateful && (cfg.start_from.is_some() || cfg.simulate_prefix) {
+        return Err(usage(format!(
+            "--start-from/--simulate-prefix: frames of this {kind} run are independent (no state to hand over)"
+        )));
+    }
     let claim = claim(cfg, kind, first, last)?;
     let mut fp_run = None;
     let mut state: Option<State> = None;
