@@ -30,3 +30,5 @@ mod smoke_dictionary;
 mod smoke_sim_cli;
 #[path = "integration/wrinkle_cli.rs"]
 mod wrinkle_cli;
+#[path = "integration/farm_slurm.rs"]
+mod farm_slurm;

@@ -6,6 +6,7 @@ pub mod config;
 pub mod decompose;
 pub mod demo;
 pub mod enums;
+pub mod farm;
 pub mod focal_stack;
 pub mod progress;
 pub mod run_flags;
@@ -51,6 +52,8 @@ pub enum Command {
     Demo(demo::Args),
     /// Benchmarks and speed–accuracy curves (results for docs/BENCHMARKS.md).
     Bench(demo::BenchArgs),
+    /// Run a command on a render farm: Slurm job arrays and chains of chunks (docs/farm.md).
+    Farm(farm::Args),
 }
 
 /// Parse, run, and map the result to an exit code.
@@ -97,6 +100,7 @@ where
         Command::FocalStack(a) => focal_stack::run(&a),
         Command::Demo(a) => demo::run(&a),
         Command::Bench(a) => demo::bench(&a),
+        Command::Farm(a) => farm::run(&a),
     };
     // Every command runs on a pool worker (RAYON_NUM_THREADS or all cores): parallel loops
     // called from the main thread would each be injected into the pool while the main
