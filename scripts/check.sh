@@ -10,6 +10,10 @@ echo "== cargo clippy -D warnings"
 cargo clippy --release --all-targets -- -D warnings
 
 echo "== tests (README's test command)"
+# The render-farm tests (tests/integration/farm_slurm.rs) use the Slurm cluster of SLURM_CONF
+# (scripts/slurm-local.sh start; eval "$(bash scripts/slurm-local.sh env)"); without one they
+# print `skipping:` and pass, unless ITERFX_REQUIRE_SLURM=1 (as .ci/run sets).
+echo "   Slurm: SLURM_CONF=${SLURM_CONF:-unset}, ITERFX_REQUIRE_SLURM=${ITERFX_REQUIRE_SLURM:-0}"
 cargo test --release
 
 echo "== README demo"

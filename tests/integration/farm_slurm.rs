@@ -14,10 +14,13 @@ use crate::util::{assert_same_upres_outputs, bin, fixture, run, write};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 static CLUSTER: Mutex<()> = Mutex::new(());
+/// Why the cluster is not usable (checked once: `sinfo` takes ~10 s to give up on a
+/// controller that does not answer).
+static UNUSABLE: OnceLock<Option<String>> = OnceLock::new();
 
 /// How long one test may wait for its jobs.
 const BUDGET: Duration = Duration::from_secs(120);
@@ -80,7 +83,7 @@ fn slurm_unusable() -> Option<String> {
 /// is required.
 fn cluster() -> Option<MutexGuard<'static, ()>> {
     let guard = CLUSTER.lock().unwrap_or_else(|e| e.into_inner());
-    match slurm_unusable() {
+    match UNUSABLE.get_or_init(slurm_unusable) {
         None => Some(guard),
         Some(why) => {
             if std::env::var("ITERFX_REQUIRE_SLURM").as_deref() == Ok("1") {
