@@ -22,6 +22,8 @@ mod smoke_cli;
 mod bench_cli;
 #[path = "integration/chunks_cli.rs"]
 mod chunks_cli;
+#[path = "integration/farm_slurm.rs"]
+mod farm_slurm;
 #[path = "integration/hardening_cli.rs"]
 mod hardening_cli;
 #[path = "integration/smoke_dictionary.rs"]
@@ -30,5 +32,3 @@ mod smoke_dictionary;
 mod smoke_sim_cli;
 #[path = "integration/wrinkle_cli.rs"]
 mod wrinkle_cli;
-#[path = "integration/farm_slurm.rs"]
-mod farm_slurm;
