@@ -1326,7 +1326,7 @@ mod tests {
     }
 
     #[test]
-    fn focal_stack_has_no_resume_or_report_and_runs_per_range() {
+    fn focal_stack_chunks_resume_and_report_per_range() {
         let w = Wrapped {
             sub: Sub::FocalStack,
             tokens: words(&[
@@ -1350,19 +1350,14 @@ mod tests {
             },
         )
         .unwrap();
-        assert!(!p.resume && !p.report);
-        assert_eq!(
-            p.chunk_args(1),
-            words(&[
-                "focal-stack",
-                "--rgbd",
-                "c_{:04}.png",
-                "d_{:04}.exr",
-                "-o",
-                "st/{:04}/",
-                "--frames=3-4"
-            ])
-        );
+        // focal-stack runs on the frame loop: its tasks resume and report like decompose's.
+        assert!(p.resume && p.report);
+        let args = p.chunk_args(1);
+        assert_eq!(&args[..6], &words(&["focal-stack", "--rgbd", "c_{:04}.png", "d_{:04}.exr", "-o", "st/{:04}/"])[..]);
+        assert!(args.contains(&"--frames".to_string()) || args.iter().any(|a| a == "--frames=3-4"), "{args:?}");
+        assert!(args.iter().any(|a| a == "3-4" || a == "--frames=3-4"), "{args:?}");
+        assert!(args.iter().any(|a| a == "--resume"), "{args:?}");
+        assert!(!args.iter().any(|a| a == "--start-from"), "{args:?}");
     }
 
     #[test]

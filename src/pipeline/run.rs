@@ -16,8 +16,9 @@
 //! - **Stateless** frames get a stamp (`.iterfx-frame-N.json` beside their outputs: the
 //!   fingerprint and the files) after their outputs; `--resume` skips a frame whose stamp
 //!   matches and whose files all exist, and refuses one made with other parameters.
-//! - The output thread writes, in order, a frame's files, its stamp, the checkpoint (so a
-//!   checkpoint never names a frame whose files are not all in place) and its report line.
+//! - The output thread writes, in order, a frame's files, its stamp, its report line and
+//!   the checkpoint (so a checkpoint never names a frame whose files are not all in place,
+//!   nor one missing from the report).
 //! - Each run claims its range in `DIR/.iterfx/chunk_FIRST.json`; a range that overlaps a
 //!   chunk with another first frame in the same directory is refused before anything is
 //!   written.
@@ -286,6 +287,18 @@ where
         )));
     }
     let claim = claim(cfg, kind, first, last)?;
+    // This chunk finished before (its claim says so): a resume whose checkpoint has moved on
+    // (later chunks in the same directory) has nothing left to do.
+    let finished_before = std::fs::read(&claim.0)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+        .is_some_and(|v| {
+            v["done"] == true
+                && v["first"] == first
+                && v["last"] == last
+                && v["step"] == step
+        });
+    let mut all_done = false;
     let mut fp_run = None;
     let mut state: Option<State> = None;
     let mut done: std::collections::BTreeSet<i64> = Default::default();
@@ -319,7 +332,12 @@ where
                 Stepping::EveryFrame => (first..=last).contains(&f),
                 _ => requested.binary_search(&f).is_ok(),
             };
-            if !(before || (resume && inside)) {
+            if resume && !(before || inside) && f > last && finished_before {
+                log::info!(
+                    "{kind}: frames {first}-{last} were finished by this run before (the checkpoint has moved on to frame {f}): nothing to do"
+                );
+                all_done = true;
+            } else if !(before || (resume && inside)) {
                 return Err(usage(format!(
                     "{}: holds the state after frame {f}, but frames {first}-{last} need the state after frame {}{}",
                     path.display(),
@@ -327,10 +345,12 @@ where
                     if resume { " (or after one of their own frames)" } else { "" }
                 )));
             }
-            job.restore(&st.ck)
-                .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-            log::info!("{kind}: continuing after frame {f} from {}", path.display());
-            state = Some(st);
+            if !all_done {
+                job.restore(&st.ck)
+                    .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+                log::info!("{kind}: continuing after frame {f} from {}", path.display());
+                state = Some(st);
+            }
         } else if first > seq {
             if !cfg.simulate_prefix {
                 return Err(anyhow!(
@@ -376,6 +396,7 @@ where
     // The frames to step through, and whether each is written.
     let after = state.as_ref().map(|s| s.frame);
     let plan: Vec<(i64, bool)> = match stepping {
+        _ if all_done => Vec::new(),
         Stepping::EveryFrame => {
             let from = after.map_or(if prefix { seq } else { first }, |f| f + 1);
             (from..=last)
@@ -455,7 +476,7 @@ where
         let stamp_dirs: Vec<(i64, PathBuf)> =
             plan.iter().map(|p| (p.0, writer.frame_dir(p.0))).collect();
         let out = s.spawn(move || {
-            output_thread(rx, writer, report, stamp_dirs, ck_path, Some(claim), t_run)
+            output_thread(rx, writer, report, stamp_dirs, ck_path, Some(claim.clone()), t_run)
         });
         let mut previous = state.as_ref().and_then(|s| s.previous);
         let result: Result<()> = (|| {
@@ -591,6 +612,12 @@ where
     report.save()?;
     result?;
     written?;
+    // The chunk is complete: a later resume of it (a resubmitted chain) is a no-op.
+    if !plan.is_empty() {
+        let mut v: Value = serde_json::from_slice(&claim.1).expect("claim is JSON");
+        v["done"] = json!(true);
+        write_atomic_bytes(&claim.0, &serde_json::to_vec_pretty(&v).expect("JSON"))?;
+    }
     Ok(report)
 }
 
@@ -648,10 +675,6 @@ fn output_thread<W: Write>(
                         }
                         entry["outputs"] = json!(files);
                     }
-                    if let Some(ck) = checkpoint {
-                        ck.write(&ck_path)?;
-                        entry["checkpoint"] = json!(true);
-                    }
                     let write_s = t.elapsed().as_secs_f64();
                     let read_s = entry["read_s"].as_f64().unwrap_or(0.0);
                     entry["write_s"] = json!(write_s);
@@ -660,8 +683,15 @@ fn output_thread<W: Write>(
                     // Seconds since the run started when the entry was logged: the
                     // differences between frames are the whole per-frame cost.
                     entry["elapsed_s"] = json!(t_run.elapsed().as_secs_f64());
+                    entry["checkpoint"] = json!(checkpoint.is_some());
                     report.total_s = t_run.elapsed().as_secs_f64();
+                    // The report line before the checkpoint: a kill between the two leaves
+                    // a line for a frame the resumed run recomputes (and re-logs), never a
+                    // checkpointed frame without a line.
                     report.push_frame(entry)?;
+                    if let Some(ck) = checkpoint {
+                        ck.write(&ck_path)?;
+                    }
                 }
             }
             Ok(())

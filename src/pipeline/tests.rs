@@ -355,6 +355,20 @@ fn overlapping_chunks_in_one_directory_are_refused_before_writing() {
         })
         .run()
         .unwrap();
+    // A resubmitted chain: chunk 0 again with --resume finds the checkpoint moved on to
+    // frame 9, and its own claim done: nothing to do, nothing rewritten.
+    let g = go(d.path(), "0-4").with(|c| c.resume = true);
+    g.run().unwrap();
+    assert!(g.seen.lock().unwrap().is_empty());
+    assert_eq!(outputs(d.path()), before);
+    // A chunk that never finished here is still refused.
+    let d2 = tempfile::tempdir().unwrap();
+    go(d2.path(), "0-9").run().unwrap();
+    let e = go(d2.path(), "0-4")
+        .with(|c| c.resume = true)
+        .run()
+        .unwrap_err();
+    assert!(is_usage(&e), "{e:#}");
     // The shared report holds both chunks' frames.
     let v: Value =
         serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
