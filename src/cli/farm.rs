@@ -27,22 +27,23 @@ pub struct Args {
 
 #[derive(clap::Subcommand, Debug)]
 pub enum Engine {
-    /// Turn one iterfx command into a Slurm submission: a job array over frame chunks for
-    /// stateless work, a dependency chain of chunks handing checkpoints over for stateful work.
+    /// Turn one iterfx command into a Slurm submission: a job array for stateless work, a
+    /// chain of chunk jobs for stateful work (docs/farm.md).
+    ///
+    /// Stateless work (decompose without --warm-start, focal-stack) becomes one job array, a
+    /// task per chunk. Stateful work (upres, smoke, decompose --warm-start) becomes a chain of
+    /// chunk jobs (afterok), each starting from the checkpoint the chunk before left in the
+    /// shared output directory OUT. Every task picks its frames from SLURM_ARRAY_TASK_ID and
+    /// runs with --resume, so a requeued task continues where it stopped. Reports:
+    /// OUT/reports/chunk_FIRST-LAST.json; logs: OUT/slurm/. Without --submit, writes the job
+    /// script and submit.sh and prints their paths.
+    ///
+    /// Example: iterfx farm slurm --chunk-size 25 --submit -- upres --input 'sim/f_{:04}.ply'
+    /// --frames 1-100 -o shot
     Slurm(SlurmArgs),
 }
 
-/// Turn one iterfx command into a Slurm submission (docs/farm.md).
-///
-/// Stateless work (decompose without --warm-start, focal-stack) becomes one job array, a task
-/// per chunk. Stateful work (upres, smoke, decompose --warm-start) becomes a chain of chunk
-/// jobs (afterok), each starting from the checkpoint the chunk before left in the shared
-/// output directory. Every task picks its frames from SLURM_ARRAY_TASK_ID and runs with
-/// --resume, so a requeued task continues where it stopped. Reports: OUT/reports/; logs:
-/// OUT/slurm/. Without --submit, writes the job script and submit.sh and prints their paths.
-///
-/// Example: iterfx farm slurm --chunk-size 25 --submit -- upres --input 'sim/f_{:04}.ply'
-/// --frames 1-100 -o shot
+/// The flags of `iterfx farm slurm` (see [`Engine::Slurm`]).
 #[derive(clap::Args, Debug, Default)]
 pub struct SlurmArgs {
     /// Split the frames into N chunks (contiguous, the command's step; sizes differ by at most one).
@@ -75,7 +76,7 @@ pub struct SlurmArgs {
     #[arg(long, value_name = "NAME", help_heading = "Slurm")]
     pub job_name: Option<String>,
     /// CPUs per task (--cpus-per-task, and RAYON_NUM_THREADS in the task); results do not
-    /// depend on it [default: the cluster's default, all cores of the node are used].
+    /// depend on it [default: Slurm's default allocation; iterfx uses every core it sees].
     #[arg(long, value_name = "N", help_heading = "Slurm")]
     pub cpus_per_task: Option<usize>,
     /// The iterfx binary the nodes run [default: this executable's absolute path].

@@ -535,3 +535,92 @@ fn a_smoke_chunk_killed_mid_run_resumes_and_the_chain_finishes_identically() {
         }
     }
 }
+
+#[test]
+fn bad_farm_usage_is_a_one_line_usage_error() {
+    // No cluster needed: all of these stop before anything is written or submitted.
+    let d = tempfile::tempdir().unwrap();
+    let c = tempfile::tempdir().unwrap();
+    let bad_config = write(c.path(), "bad.json", r#"{"bouyancy": 1}"#)
+        .display()
+        .to_string();
+    let input = fixture("upres/double_drop/frame_{:04}.ply")
+        .display()
+        .to_string();
+    for (farm, cmd, needle) in [
+        (
+            &["--chunks", "2"][..],
+            &["upres", "--input", &input, "--frames", "4-11"][..],
+            "after `--`",
+        ),
+        (&["--chunks", "2", "--"], &[], "after `--`"),
+        (&["--chunks", "2", "--"], &["demo"], "`demo` is not"),
+        (
+            &["--chunks", "9", "--"],
+            &["upres", "--input", &input, "--frames", "4-11"],
+            "only 8 frame(s)",
+        ),
+        (
+            &["--chunk-size", "0", "--"],
+            &["upres", "--input", &input, "--frames", "4-11"],
+            "at least 1",
+        ),
+        (
+            &["--chunks", "2", "--"],
+            &["upres", "--input", &input],
+            "needs --frames",
+        ),
+        (
+            &["--chunks", "2", "--"],
+            &["upres", "--frames", "4-11", "--bogus"],
+            "--bogus",
+        ),
+        (
+            &["--chunks", "2", "--"],
+            &["upres", "--frames", "4-11", "--config", &bad_config],
+            "`bouyancy`",
+        ),
+    ] {
+        let r = run(bin()
+            .current_dir(d.path())
+            .args(["-q", "farm", "slurm"])
+            .args(farm)
+            .args(cmd));
+        crate::util::assert_one_line_error(&r, 2, needle);
+    }
+    assert!(
+        std::fs::read_dir(d.path()).unwrap().next().is_none(),
+        "nothing written"
+    );
+}
+
+#[test]
+fn submit_without_sbatch_is_a_one_line_runtime_error() {
+    let d = tempfile::tempdir().unwrap();
+    let empty = d.path().join("no-slurm-here");
+    std::fs::create_dir(&empty).unwrap();
+    let r = run(bin()
+        .current_dir(d.path())
+        .env("PATH", &empty)
+        .args(["-q", "farm", "slurm", "--submit", "--chunks", "2", "--"])
+        .args(upres_cmd("out")));
+    crate::util::assert_one_line_error(&r, 1, "sbatch --parsable --array=0");
+    assert!(r.stderr.contains("not found"), "{}", r.stderr);
+    // The scripts are written, to be submitted later.
+    assert!(d.path().join("out/slurm/submit.sh").is_file());
+}
+
+#[test]
+fn a_failing_sbatch_is_a_one_line_runtime_error_naming_it() {
+    let Some(_cluster) = cluster() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let r = run(bin()
+        .current_dir(d.path())
+        .args(["-q", "farm", "slurm", "--submit", "--chunks", "2"])
+        .arg("--sbatch=--partition=no-such-partition")
+        .arg("--")
+        .args(upres_cmd("out")));
+    crate::util::assert_one_line_error(&r, 1, "Invalid partition");
+    assert!(r.stderr.contains("sbatch --parsable"), "{}", r.stderr);
+    assert!(r.stdout.is_empty(), "no job submitted: {}", r.stdout);
+}
