@@ -1354,9 +1354,25 @@ mod tests {
         // focal-stack runs on the frame loop: its tasks resume and report like decompose's.
         assert!(p.resume && p.report);
         let args = p.chunk_args(1);
-        assert_eq!(&args[..6], &words(&["focal-stack", "--rgbd", "c_{:04}.png", "d_{:04}.exr", "-o", "st/{:04}/"])[..]);
-        assert!(args.contains(&"--frames".to_string()) || args.iter().any(|a| a == "--frames=3-4"), "{args:?}");
-        assert!(args.iter().any(|a| a == "3-4" || a == "--frames=3-4"), "{args:?}");
+        assert_eq!(
+            &args[..6],
+            &words(&[
+                "focal-stack",
+                "--rgbd",
+                "c_{:04}.png",
+                "d_{:04}.exr",
+                "-o",
+                "st/{:04}/"
+            ])[..]
+        );
+        assert!(
+            args.contains(&"--frames".to_string()) || args.iter().any(|a| a == "--frames=3-4"),
+            "{args:?}"
+        );
+        assert!(
+            args.iter().any(|a| a == "3-4" || a == "--frames=3-4"),
+            "{args:?}"
+        );
         assert!(args.iter().any(|a| a == "--resume"), "{args:?}");
         assert!(!args.iter().any(|a| a == "--start-from"), "{args:?}");
     }

@@ -293,10 +293,7 @@ where
         .ok()
         .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
         .is_some_and(|v| {
-            v["done"] == true
-                && v["first"] == first
-                && v["last"] == last
-                && v["step"] == step
+            v["done"] == true && v["first"] == first && v["last"] == last && v["step"] == step
         });
     let mut all_done = false;
     let mut fp_run = None;
@@ -472,11 +469,20 @@ where
     };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Msg<J::Output>>(0);
     let ck_path = cfg.checkpoint_path();
+    let claim_out = claim.clone();
     let (report, result, written) = std::thread::scope(|s| {
         let stamp_dirs: Vec<(i64, PathBuf)> =
             plan.iter().map(|p| (p.0, writer.frame_dir(p.0))).collect();
         let out = s.spawn(move || {
-            output_thread(rx, writer, report, stamp_dirs, ck_path, Some(claim.clone()), t_run)
+            output_thread(
+                rx,
+                writer,
+                report,
+                stamp_dirs,
+                ck_path,
+                Some(claim_out),
+                t_run,
+            )
         });
         let mut previous = state.as_ref().and_then(|s| s.previous);
         let result: Result<()> = (|| {

@@ -465,21 +465,11 @@ fn killed_chain(dir: &Path, name: &str, cancel: bool, deadline: Instant) -> Path
         after > first && after < last,
         "the rerun of chunk {first}-{last} continued after frame {after}: it must resume inside its range"
     );
-    // The report keeps the frames of the killed run. Known gap of the pipeline (a023d09):
-    // the output thread writes a frame's checkpoint before its report line, so a kill
-    // between the two (e.g. during the directory fsync after the checkpoint's rename) loses
-    // the report line of the checkpoint's own frame — that one frame is tolerated here.
+    // The report keeps every frame of the killed run (the output thread logs a frame's
+    // report line before its checkpoint, so a kill between them cannot lose a line).
     let have = frames_of(&r);
-    let want: Vec<i64> = (first..=last)
-        .filter(|&f| f != after || have.contains(&f))
-        .collect();
+    let want: Vec<i64> = (first..=last).collect();
     assert_eq!(have, want, "the report keeps the frames of the killed run");
-    if !have.contains(&after) {
-        eprintln!(
-            "note: {}: the report lacks frame {after}, the resumed checkpoint's frame (kill between checkpoint and report line)",
-            out.display()
-        );
-    }
     assert_eq!(
         chunk_report(&out, last + 1, SMOKE_FRAMES)["run"]["started_after_frame"].as_i64(),
         Some(last),
