@@ -1463,7 +1463,7 @@ mod tests {
     #[test]
     fn a_stateful_chain_needs_start_from_in_the_subcommand() {
         // Every stateful subcommand that chains must accept --start-from and --resume.
-        for sub in [Sub::Upres, Sub::Smoke] {
+        for sub in [Sub::Upres, Sub::Smoke, Sub::Decompose] {
             assert!(
                 has_flag(sub, "start-from") && has_flag(sub, "resume") && has_flag(sub, "report")
             );
