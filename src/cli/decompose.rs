@@ -562,16 +562,7 @@ pub struct Resolved {
 impl Resolved {
     /// Parameters as `--print-config` prints them (one object, keys = flag names).
     pub fn to_json(&self) -> serde_json::Value {
-        let mut v = serde_json::to_value(&self.params).expect("params serialise");
-        for extra in [
-            serde_json::to_value(&self.io).expect("serialises"),
-            serde_json::to_value(&self.run).expect("serialises"),
-        ] {
-            if let (serde_json::Value::Object(a), serde_json::Value::Object(b)) = (&mut v, extra) {
-                a.extend(b);
-            }
-        }
-        v
+        super::run_flags::merged(&self.params, &self.io, &self.run)
     }
 
     pub fn embedded(params: Params) -> Self {
@@ -973,16 +964,7 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
     let out_pat = parse(&out)?;
     // The run directory (checkpoint, chunk claims): the output directory, or the part of an
     // output pattern before its placeholder's path component.
-    let run_dir = if out_pat.is_sequence() {
-        let raw = out_pat.raw();
-        let head = &raw[..raw.find('{').unwrap_or(0)];
-        match head.rfind('/') {
-            Some(i) => PathBuf::from(&head[..=i]),
-            None => PathBuf::from("."),
-        }
-    } else {
-        out_pat.path(0)
-    };
+    let run_dir = out_pat.root_dir();
     let cfg = r.run.config(default_frames, &run_dir, None)?;
     // Several frames from one input (e.g. a static stack under a moving eye) still get a
     // directory each.

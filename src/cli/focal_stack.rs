@@ -125,16 +125,7 @@ pub fn run(a: &Args) -> Result<()> {
         ..RunFields::default()
     };
     let default_frames = (!pattern).then(|| FrameRange::parse("0").expect("static"));
-    let run_dir = if op.is_sequence() {
-        let raw = op.raw();
-        let head = &raw[..raw.find('{').unwrap_or(0)];
-        match head.rfind('/') {
-            Some(i) => PathBuf::from(&head[..=i]),
-            None => PathBuf::from("."),
-        }
-    } else {
-        op.path(0)
-    };
+    let run_dir = op.root_dir();
     let cfg = fields.config(default_frames, &run_dir, None)?;
     let seq = pattern || cfg.frames.frames().len() > 1;
     let out_dir = move |frame: i64| -> PathBuf {

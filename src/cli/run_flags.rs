@@ -149,10 +149,16 @@ where
 
 /// The defaults of solver `P`, output fields `O` and the run fields as one object.
 pub fn merged_defaults<P: Serialize + Default, O: Serialize + Default>() -> Value {
-    let mut v = serde_json::to_value(P::default()).expect("serialises");
+    merged(&P::default(), &O::default(), &RunFields::default())
+}
+
+/// Solver parameters, output fields and run fields as one object (what `--print-config`
+/// prints and the report records; keys = flag names).
+pub fn merged(params: &impl Serialize, outputs: &impl Serialize, run: &RunFields) -> Value {
+    let mut v = serde_json::to_value(params).expect("serialises");
     for extra in [
-        serde_json::to_value(O::default()).expect("serialises"),
-        serde_json::to_value(RunFields::default()).expect("serialises"),
+        serde_json::to_value(outputs).expect("serialises"),
+        serde_json::to_value(run).expect("serialises"),
     ] {
         if let (Value::Object(a), Value::Object(b)) = (&mut v, extra) {
             a.extend(b);

@@ -343,16 +343,7 @@ pub struct Resolved {
 impl Resolved {
     /// Parameters as `--print-config` prints them (one object, keys = flag names).
     pub fn to_json(&self) -> serde_json::Value {
-        let mut v = serde_json::to_value(&self.params).expect("params serialise");
-        for extra in [
-            serde_json::to_value(&self.outputs).expect("serialises"),
-            serde_json::to_value(&self.run).expect("serialises"),
-        ] {
-            if let (serde_json::Value::Object(a), serde_json::Value::Object(b)) = (&mut v, extra) {
-                a.extend(b);
-            }
-        }
-        v
+        super::run_flags::merged(&self.params, &self.outputs, &self.run)
     }
 
     /// The embedded default with these solver parameters.

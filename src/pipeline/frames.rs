@@ -122,6 +122,19 @@ impl FramePattern {
         best
     }
 
+    /// The directory an output pattern writes under: the pattern itself when it has no
+    /// placeholder, else the directory above the placeholder's path component
+    /// (`out/{:04}/` → `out/`, `f_{:04}` → `.`).
+    pub fn root_dir(&self) -> PathBuf {
+        if self.width.is_none() {
+            return PathBuf::from(&self.prefix);
+        }
+        match self.prefix.rfind('/') {
+            Some(i) => PathBuf::from(&self.prefix[..=i]),
+            None => PathBuf::from("."),
+        }
+    }
+
     pub fn raw(&self) -> String {
         match self.width {
             None => self.prefix.clone(),
@@ -203,6 +216,12 @@ mod tests {
         let plain = FramePattern::parse("stack/").unwrap();
         assert!(!plain.is_sequence());
         assert_eq!(plain.path(9), PathBuf::from("stack/"));
+        assert_eq!(plain.root_dir(), PathBuf::from("stack/"));
+        assert_eq!(d.root_dir(), PathBuf::from("stack/"));
+        assert_eq!(
+            FramePattern::parse("f_{:04}").unwrap().root_dir(),
+            PathBuf::from(".")
+        );
         assert_eq!(
             FramePattern::parse("f_{}.png").unwrap().path(42),
             PathBuf::from("f_42.png")
