@@ -97,28 +97,6 @@ fn merged_value(
     Ok(merged)
 }
 
-/// `--resume`: the checkpoint at `path` and the last frame it holds. One written for other
-/// settings (its fingerprint differs from `fp`) is refused with a usage error.
-pub fn resume_checkpoint(
-    path: &Path,
-    fp: u64,
-) -> anyhow::Result<(crate::io::checkpoint::Checkpoint, u64)> {
-    let ck = crate::io::checkpoint::Checkpoint::read(path)?;
-    if ck.ints.get("fingerprint").map(Vec::as_slice) != Some(&[fp][..]) {
-        return Err(usage(format!(
-            "{}: written with other parameters; remove it or run without --resume",
-            path.display()
-        )));
-    }
-    let done = ck
-        .ints
-        .get("frame")
-        .and_then(|v| v.first())
-        .copied()
-        .unwrap_or(0);
-    Ok((ck, done))
-}
-
 /// Flags serialise only when given, so a `null` among them is a number JSON cannot hold:
 /// NaN or ±inf (`--lambda-c nan`). Refused by name instead of read as "not given".
 fn refuse_non_finite(flags: &Value) -> anyhow::Result<()> {

@@ -1016,7 +1016,7 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
     let writer = Writer {
         out_dir: Box::new(out_dir),
     };
-    let bar = super::upres::Bar::new();
+    let bar = super::progress::Bar::new();
     let report = pipeline::run(&cfg, "decompose", &reader, job, writer, &bar)?;
     log::info!(
         "decompose: wrote {} frame(s) under {}",

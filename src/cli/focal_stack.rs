@@ -150,7 +150,7 @@ pub fn run(a: &Args) -> Result<()> {
     let writer = Writer {
         out_dir: Box::new(out_dir),
     };
-    let bar = super::upres::Bar::new();
+    let bar = super::progress::Bar::new();
     crate::pipeline::run(&cfg, "focal-stack", &reader, job, writer, &bar)?;
     Ok(())
 }

@@ -120,13 +120,7 @@ where
 }
 
 /// The error chain on one line.
-pub fn one_line(e: &anyhow::Error) -> String {
-    let parts: Vec<String> = e
-        .chain()
-        .map(|c| c.to_string().replace(['\n', '\r'], " "))
-        .collect();
-    parts.join(": ")
-}
+pub use crate::pipeline::run::one_line;
 
 /// 2 for usage/config errors anywhere in the chain, else 1.
 pub fn exit_code(e: &anyhow::Error) -> u8 {

@@ -74,3 +74,34 @@ pub fn finish(bar: &ProgressBar) {
         *b = None;
     }
 }
+
+/// The CLI's progress bar as the pipeline's progress.
+pub struct Bar(std::cell::RefCell<Option<indicatif::ProgressBar>>);
+
+impl Bar {
+    pub fn new() -> Self {
+        Bar(std::cell::RefCell::new(None))
+    }
+}
+
+impl Default for Bar {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl crate::pipeline::Progress for Bar {
+    fn start(&self, frames: u64, what: &str) {
+        *self.0.borrow_mut() = Some(frame_bar(frames, what));
+    }
+    fn frame_done(&self) {
+        if let Some(b) = &*self.0.borrow() {
+            b.inc(1);
+        }
+    }
+    fn finish(&self) {
+        if let Some(b) = self.0.borrow_mut().take() {
+            finish(&b);
+        }
+    }
+}

@@ -720,7 +720,7 @@ pub fn run_sim(
         out: out.clone(),
         scene: scene.clone(),
     };
-    let bar = super::upres::Bar::new();
+    let bar = super::progress::Bar::new();
     let mut report = pipeline::run(cfg, "smoke", &reader, job, writer, &bar)?;
     if !warnings.is_empty() {
         for w in warnings {

@@ -626,37 +626,6 @@ impl pipeline::Write for Writer {
     }
 }
 
-/// The CLI's progress bar as the pipeline's progress.
-pub struct Bar(std::cell::RefCell<Option<indicatif::ProgressBar>>);
-
-impl Bar {
-    pub fn new() -> Self {
-        Bar(std::cell::RefCell::new(None))
-    }
-}
-
-impl Default for Bar {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl pipeline::Progress for Bar {
-    fn start(&self, frames: u64, what: &str) {
-        *self.0.borrow_mut() = Some(progress::frame_bar(frames, what));
-    }
-    fn frame_done(&self) {
-        if let Some(b) = &*self.0.borrow() {
-            b.inc(1);
-        }
-    }
-    fn finish(&self) {
-        if let Some(b) = self.0.borrow_mut().take() {
-            progress::finish(&b);
-        }
-    }
-}
-
 /// Run with resolved parameters; returns the report.
 pub fn run_resolved(r: &Resolved) -> Result<Report> {
     let (p, o) = (&r.params, &r.outputs);
@@ -739,7 +708,7 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
         outputs: o.clone(),
         walls,
     };
-    let bar = Bar::new();
+    let bar = progress::Bar::new();
     let mut report = pipeline::run(&cfg, "upres", &reader, job, writer, &bar)?;
     if !warnings.is_empty() {
         for w in warnings {

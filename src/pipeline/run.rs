@@ -471,20 +471,20 @@ where
     let ck_path = cfg.checkpoint_path();
     let claim_out = claim.clone();
     let (report, result, written) = std::thread::scope(|s| {
-        let stamp_dirs: Vec<(i64, PathBuf)> =
-            plan.iter().map(|p| (p.0, writer.frame_dir(p.0))).collect();
-        let out = s.spawn(move || {
-            output_thread(
-                rx,
-                writer,
-                report,
-                stamp_dirs,
-                ck_path,
-                Some(claim_out),
-                t_run,
-            )
-        });
+        let out =
+            s.spawn(move || output_thread(rx, writer, report, ck_path, Some(claim_out), t_run));
         let mut previous = state.as_ref().and_then(|s| s.previous);
+        // The job's state after `frame` (the last input stepped: `prev`), sealed with the
+        // run's kind and fingerprint.
+        let sealed = |job: &J, frame: i64, prev: Option<i64>| {
+            seal(
+                job.save(),
+                kind,
+                fp_run.as_ref().expect("stateful"),
+                frame,
+                prev,
+            )
+        };
         let result: Result<()> = (|| {
             let mut next: Option<std::thread::ScopedJoinHandle<(Result<R::Input>, f64)>> = None;
             for (k, &(frame, write)) in plan.iter().enumerate() {
@@ -512,15 +512,7 @@ where
                         if tx.send(Msg::Warn(msg)).is_err() {
                             break;
                         }
-                        let checkpoint = due(frame, k).then(|| {
-                            seal(
-                                job.save(),
-                                kind,
-                                fp_run.as_ref().expect("stateful"),
-                                frame,
-                                previous,
-                            )
-                        });
+                        let checkpoint = due(frame, k).then(|| sealed(&job, frame, previous));
                         let entry = json!({"frame": frame, "skipped": "input missing"});
                         let m = Msg::Frame {
                             frame,
@@ -554,15 +546,7 @@ where
                         break;
                     }
                 }
-                let checkpoint = due(frame, k).then(|| {
-                    seal(
-                        job.save(),
-                        kind,
-                        fp_run.as_ref().expect("stateful"),
-                        frame,
-                        previous,
-                    )
-                });
+                let checkpoint = due(frame, k).then(|| sealed(&job, frame, previous));
                 let stamp = if stateful || st.output.is_none() {
                     None
                 } else {
@@ -627,25 +611,24 @@ where
     Ok(report)
 }
 
-fn one_line(e: &anyhow::Error) -> String {
+/// An error chain on one line, its causes joined with `: ` (the CLI prints errors so too).
+pub fn one_line(e: &anyhow::Error) -> String {
     e.chain()
         .map(|c| c.to_string().replace(['\n', '\r'], " "))
         .collect::<Vec<_>>()
         .join(": ")
 }
 
-/// Writes each frame's files, then its stamp, then the checkpoint, then its report line.
+/// Writes each frame's files, then its stamp, then its report line, then the checkpoint.
 /// Stops at the first error and returns it with the report as far as it got.
 fn output_thread<W: Write>(
     rx: std::sync::mpsc::Receiver<Msg<W::Output>>,
     mut writer: W,
     mut report: Report,
-    dirs: Vec<(i64, PathBuf)>,
     ck_path: PathBuf,
     mut claim: Option<(PathBuf, Vec<u8>)>,
     t_run: Instant,
 ) -> (Report, Result<()>) {
-    let dir_of: std::collections::HashMap<i64, PathBuf> = dirs.into_iter().collect();
     for msg in rx {
         if let (Msg::Frame { .. }, Some((path, bytes))) = (&msg, &claim) {
             if let Err(e) = write_atomic_bytes(path, bytes) {
@@ -668,10 +651,7 @@ fn output_thread<W: Write>(
                     if let Some(o) = output {
                         let files = writer.write(frame, o)?;
                         if let Some(fp) = stamp {
-                            let dir = dir_of
-                                .get(&frame)
-                                .cloned()
-                                .unwrap_or_else(|| writer.frame_dir(frame));
+                            let dir = writer.frame_dir(frame);
                             let text = serde_json::to_vec_pretty(
                                 &json!({"frame": frame, "fingerprint": fp, "files": files}),
                             )

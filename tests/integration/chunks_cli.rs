@@ -9,14 +9,7 @@ use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-const FAST: &[&str] = &[
-    "--density",
-    "6",
-    "--init-iterations",
-    "8",
-    "--iterations",
-    "2",
-];
+use crate::upres_cli::FAST;
 
 fn pattern() -> String {
     fixture("upres/double_drop/frame_{:04}.ply")

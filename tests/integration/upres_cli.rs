@@ -6,7 +6,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 /// Fast settings for tests: coarse surface (density 6), few iterations.
-const FAST: &[&str] = &[
+pub(crate) const FAST: &[&str] = &[
     "--density",
     "6",
     "--init-iterations",
