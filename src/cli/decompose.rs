@@ -10,10 +10,12 @@ use crate::decompose::params::{
     FocalSlices, OutputFormat, Params, DEFAULT_FOCAL_SLICES, DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM,
 };
 use crate::decompose::scene;
-use crate::decompose::solve::{reconstruct, Decomposer};
+use crate::decompose::solve::{memory_need_gb, reconstruct, Decomposer, SolveError};
 use crate::decompose::synth;
-use crate::io::image::{linear_to_srgb, read_image_with_format, write_exr, write_png16};
-use crate::io::stack::{read_depth, read_focal_stack, ColorSpace, DepthUnit};
+use crate::io::image::{
+    linear_to_srgb, read_image_info, read_image_with_format, write_exr, write_png16,
+};
+use crate::io::stack::{read_depth, read_focal_stack, stack_info, ColorSpace, DepthUnit};
 use crate::math::Real;
 use crate::pipeline::{
     self, usage, FrameContext, FramePattern, FrameRange, Report, Stepped, Stepping,
@@ -74,6 +76,7 @@ pub struct Args {
         long,
         value_delimiter = ',',
         value_name = "D1,D2,..",
+        allow_hyphen_values = true,
         help_heading = "Display and eye"
     )]
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -81,7 +84,12 @@ pub struct Args {
     /// Focal slices: N spread uniformly over the display range, or a list of diopters.
     /// With --focal-stack, selects those slices from the stack [default: all of a
     /// stack's slices; 12 for --rgbd].
-    #[arg(long, value_name = "N|F1,F2,..", help_heading = "Display and eye")]
+    #[arg(
+        long,
+        value_name = "N|F1,F2,..",
+        allow_hyphen_values = true,
+        help_heading = "Display and eye"
+    )]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub focal_slices: Option<FocalSlices>,
     /// Pupil diameter in millimetres (sets the blur radius (φ/2)|d−f|) [default: stack.json's, else 4].
@@ -294,12 +302,57 @@ fn check_positive(v: Real, what: &str, file: &Path) -> Result<Real> {
     Ok(v)
 }
 
+/// Refuses a frame whose geometry is invalid or whose decomposition would need more than
+/// --max-memory-gb, from the input's headers alone: the solver's memory for `geom`
+/// ([`memory_need_gb`]) and `planes` decoded input planes of its size.
+fn check_memory(p: &Params, geom: &Geometry, planes: usize, input: &Path) -> Result<()> {
+    let problems = geom.problems();
+    if !problems.is_empty() {
+        return Err(
+            anyhow::Error::new(SolveError::Geometry(problems.join("; ")))
+                .context(input.display().to_string()),
+        );
+    }
+    let (solver_gb, what) = memory_need_gb(geom);
+    let input_gb = (geom.width * geom.height) as Real * planes as Real * 8.0 / 1e9;
+    let need_gb = solver_gb + input_gb;
+    if need_gb > p.max_memory_gb {
+        return Err(anyhow::Error::new(SolveError::Memory {
+            need_gb,
+            limit_gb: p.max_memory_gb,
+            what: format!("{what}, {planes} input planes"),
+        })
+        .context(input.display().to_string()));
+    }
+    Ok(())
+}
+
 fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
     match src {
         Source::Stack(pat) => {
             let dir = pat.path(frame);
-            let st = read_focal_stack(&dir, p.color_space)?;
             let sc = dir.join(crate::io::stack::SIDECAR);
+            let info = stack_info(&dir)?;
+            {
+                let s = &info.sidecar;
+                let mut foci: Vec<Real> = s.focal_slices.iter().map(|e| e.diopters).collect();
+                if p.focal_slices.is_some() {
+                    foci = requested_foci(p, foci.len());
+                }
+                let geom = Geometry {
+                    displays: p.displays.clone(),
+                    focal: foci,
+                    pupil_m: p.pupil_mm.or(s.pupil_mm).unwrap_or(DEFAULT_PUPIL_MM) * 1e-3,
+                    fov_x_deg: p.fov_deg.or(s.fov_deg).unwrap_or(DEFAULT_FOV_DEG),
+                    width: info.image.width,
+                    height: info.image.height,
+                };
+                // An invalid fov or pupil in stack.json is refused below, naming it.
+                if geom.problems().is_empty() {
+                    check_memory(p, &geom, info.images * info.image.planes, &dir)?;
+                }
+            }
+            let st = read_focal_stack(&dir, p.color_space)?;
             let fov = match p.fov_deg {
                 Some(v) => v,
                 None => {
@@ -389,6 +442,19 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
         }
         Source::Rgbd(cp, dp) => {
             let (cpath, dpath) = (cp.path(frame), dp.path(frame));
+            let (ci, di) = (read_image_info(&cpath)?, read_image_info(&dpath)?);
+            let foci = requested_foci(p, DEFAULT_FOCAL_SLICES);
+            let geom = Geometry {
+                displays: p.displays.clone(),
+                focal: foci.clone(),
+                pupil_m: p.pupil_mm.unwrap_or(DEFAULT_PUPIL_MM) * 1e-3,
+                fov_x_deg: p.fov_deg.unwrap_or(DEFAULT_FOV_DEG),
+                width: ci.width,
+                height: ci.height,
+            };
+            // The colour, the depth and the focal stack rendered from them.
+            let planes = ci.planes * (1 + foci.len()) + di.planes;
+            check_memory(p, &geom, planes, &cpath)?;
             let (img, fmt) = read_image_with_format(&cpath)?;
             let space = p.color_space.unwrap_or(if fmt.float {
                 ColorSpace::Linear
@@ -412,7 +478,6 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
                 }
                 .into());
             }
-            let foci = requested_foci(p, DEFAULT_FOCAL_SLICES);
             let fov = p.fov_deg.unwrap_or(DEFAULT_FOV_DEG);
             let pupil = p.pupil_mm.unwrap_or(DEFAULT_PUPIL_MM);
             let (w, h) = (img.width, img.height);
@@ -434,10 +499,25 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
             })
         }
         Source::Embedded => {
-            let (color, depth) = scene::layered(256, 256);
             let foci = requested_foci(p, DEFAULT_FOCAL_SLICES);
             let fov = p.fov_deg.unwrap_or(DEFAULT_FOV_DEG);
             let pupil = p.pupil_mm.unwrap_or(DEFAULT_PUPIL_MM);
+            let geom = Geometry {
+                displays: p.displays.clone(),
+                focal: foci.clone(),
+                pupil_m: pupil * 1e-3,
+                fov_x_deg: fov,
+                width: 256,
+                height: 256,
+            };
+            // Colour, depth, the focal stack and its 2F − 1 ground-truth slices.
+            check_memory(
+                p,
+                &geom,
+                3 * (1 + 3 * foci.len()) + 1,
+                Path::new("<embedded layered scene>"),
+            )?;
+            let (color, depth) = scene::layered(256, 256);
             let pitch = 2.0 * (0.5 * fov.to_radians()).tan() / 256.0;
             let slices =
                 synth::focal_stack(&color, &depth, pupil * 1e-3, pitch, &foci, p.max_layers);
@@ -965,7 +1045,15 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
     // The run directory (checkpoint, chunk claims): the output directory, or the part of an
     // output pattern before its placeholder's path component.
     let run_dir = out_pat.root_dir();
-    let cfg = r.run.config(default_frames, &run_dir, None)?;
+    let mut cfg = r.run.config(default_frames, &run_dir, None)?;
+    // With a gaze track, frames of one input differ by the eye's pose.
+    if !pattern && p.gaze_track.is_none() {
+        cfg.single_input = match (&io.focal_stack, &io.rgbd) {
+            (Some(s), _) => Some(("--focal-stack".into(), s.clone())),
+            (None, Some(r)) => Some(("--rgbd".into(), r[0].clone())),
+            (None, None) => None,
+        };
+    }
     // Several frames from one input (e.g. a static stack under a moving eye) still get a
     // directory each.
     let sequence = pattern || cfg.frames.frames().len() > 1;

@@ -3,6 +3,7 @@
 
 use super::enums::Format;
 use super::run_flags::{RunFields, RunFlags};
+use crate::decompose::geometry::MAX_FOCAL_SLICES;
 use crate::decompose::params::{DEFAULT_FOV_DEG, DEFAULT_PUPIL_MM};
 use crate::decompose::synth;
 use crate::io::image::{linear_to_srgb, read_image_with_format, write_exr, write_png16};
@@ -27,7 +28,12 @@ pub struct Args {
     #[arg(long, num_args = 2, value_names = ["COLOR", "DEPTH"], required = true)]
     pub rgbd: Vec<String>,
     /// Focus distances: START:END:COUNT (uniform, inclusive) or a list D1,D2,… in diopters.
-    #[arg(long, default_value = "0.6:1.8:23", value_name = "SPEC")]
+    #[arg(
+        long,
+        default_value = "0.6:1.8:23",
+        value_name = "SPEC",
+        allow_hyphen_values = true
+    )]
     pub slices: String,
     /// Output directory (or pattern).
     #[arg(short, long, value_name = "DIR")]
@@ -72,6 +78,11 @@ pub fn parse_slices(s: &str) -> Result<Vec<Real>, String> {
         if n == 0 || b < a {
             return Err(bad());
         }
+        if n > MAX_FOCAL_SLICES {
+            return Err(format!(
+                "--slices {s:?}: {n} slices is more than the limit of {MAX_FOCAL_SLICES}"
+            ));
+        }
         crate::decompose::geometry::uniform_slices(a, b, n)
     } else {
         s.split(',')
@@ -80,6 +91,12 @@ pub fn parse_slices(s: &str) -> Result<Vec<Real>, String> {
     };
     if v.is_empty() || v.iter().any(|x| !x.is_finite()) {
         return Err(bad());
+    }
+    if v.len() > MAX_FOCAL_SLICES {
+        return Err(format!(
+            "--slices lists {} slices, more than the limit of {MAX_FOCAL_SLICES}",
+            v.len()
+        ));
     }
     Ok(v)
 }
@@ -126,7 +143,10 @@ pub fn run(a: &Args) -> Result<()> {
     };
     let default_frames = (!pattern).then(|| FrameRange::parse("0").expect("static"));
     let run_dir = op.root_dir();
-    let cfg = fields.config(default_frames, &run_dir, None)?;
+    let mut cfg = fields.config(default_frames, &run_dir, None)?;
+    if !pattern {
+        cfg.single_input = Some(("--rgbd".into(), a.rgbd[0].clone()));
+    }
     let seq = pattern || cfg.frames.frames().len() > 1;
     let out_dir = move |frame: i64| -> PathBuf {
         if op.is_sequence() {

@@ -14,7 +14,7 @@ pub mod smoke;
 pub mod upres;
 
 use crate::pipeline::UsageError;
-use clap::{Parser, Subcommand};
+use clap::{FromArgMatches, Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 
@@ -56,6 +56,15 @@ pub enum Command {
     Farm(farm::Args),
 }
 
+/// The command line: [`Cli`] with negative numbers accepted as values everywhere, so that
+/// `--lambda-c -1` reaches the parameter checks and is refused there by name.
+pub fn command() -> clap::Command {
+    fn negatives(c: clap::Command) -> clap::Command {
+        c.allow_negative_numbers(true).mut_subcommands(negatives)
+    }
+    negatives(<Cli as clap::CommandFactory>::command())
+}
+
 /// Parse, run, and map the result to an exit code.
 /// Keeps freed heap memory in the process instead of returning it to the kernel after
 /// every large free (glibc's defaults trim the heap top beyond 128 KiB and map blocks of
@@ -78,7 +87,10 @@ where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
-    let cli = match Cli::try_parse_from(args) {
+    let cli = match command()
+        .try_get_matches_from(args)
+        .and_then(|m| Cli::from_arg_matches(&m))
+    {
         Ok(c) => c,
         Err(e) => {
             let code = if e.use_stderr() { 2 } else { 0 };

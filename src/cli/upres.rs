@@ -183,6 +183,10 @@ pub struct Args {
     #[arg(long, value_name = "N", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_points: Option<usize>,
+    /// Refuse runs whose surface would need more than this many GB [default: 8].
+    #[arg(long, value_name = "GB", help_heading = "Surface")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_memory_gb: Option<Real>,
     /// Seed of the initial sampling [default: 1].
     #[arg(long, value_name = "N", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -499,7 +503,10 @@ pub fn infer_lambda_c(frame: &ParticleFrame) -> Option<Real> {
 fn bytes_per_point(u: &Upres, p: &Params) -> Real {
     let l = &u.lengths;
     let area = 3f64.sqrt() * 0.5 * l.lambda_f * l.lambda_f;
-    let k_c = std::f64::consts::PI * (p.normal_radius * l.lambda_c).powi(2) / area;
+    let mut k_c = std::f64::consts::PI * (p.normal_radius * l.lambda_c).powi(2) / area;
+    if let Some(n) = p.max_neighbours {
+        k_c = k_c.min(n as Real);
+    }
     let k_l = std::f64::consts::PI * (p.laplacian_radius * l.lambda_f).powi(2) / area;
     600.0 + 24.0 * (k_c + k_l)
 }
@@ -548,18 +555,16 @@ impl pipeline::Job for Job {
     ) -> Result<Stepped<Self::Output>> {
         let (frame, p) = (ctx.frame, &self.params);
         let sim = &mut self.sim;
+        let mut warnings = Vec::new();
+        if coarse.is_empty() {
+            warnings.push(format!(
+                "frame {frame}: {path_in} has no particles: its surface is empty, and the next frame with particles seeds a new one"
+            ));
+        }
         if sim.surface.is_empty() && !coarse.is_empty() {
             // (Re-)initialisation: refuse before allocating a surface that is too large.
-            let est = estimate_points(&coarse, sim);
-            if est > p.max_points as Real {
-                let gib = est * bytes_per_point(sim, p) / (1u64 << 30) as Real;
-                return Err(usage(format!(
-                    "frame {frame}: λf = {:.4} (λf/λc = {:.3}) would give about {:.2e} surface points (≈ {gib:.1} GiB), more than --max-points {}; raise --max-points or λf",
-                    sim.lengths.lambda_f, sim.lengths.lambda_f / sim.lengths.lambda_c, est, p.max_points
-                )));
-            }
+            check_initial_surface(&coarse, sim, p, frame, &mut warnings)?;
         }
-        let mut warnings = Vec::new();
         let obstacles = obstacles_at(&p.obstacles, frame, &mut self.meshes, &mut warnings)?;
         let mut bounds: Vec<&dyn Mirror> = self.walls.iter().map(|w| w as &dyn Mirror).collect();
         bounds.extend(obstacles.iter().map(|o| o as &dyn Mirror));
@@ -650,9 +655,14 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
             .clone()
             .unwrap_or_else(|| DEFAULT_OUTPUT.to_string()),
     );
-    let cfg = r
+    let mut cfg = r
         .run
         .config(default_frames, &out, Some(out.join("report.json")))?;
+    if let (Some(input), Source::Pattern(pat)) = (&o.input, &src) {
+        if !pat.is_sequence() {
+            cfg.single_input = Some(("--input".into(), input.clone()));
+        }
+    }
     let reader = Reader { src };
     let walls = p
         .walls
@@ -682,8 +692,23 @@ pub fn run_resolved(r: &Resolved) -> Result<Report> {
             l
         }
     };
+    let lengths = p.lengths(lambda_c);
+    if lengths.lambda_f >= lengths.lambda_c || lengths.lambda_f.is_nan() {
+        let from = match p.lambda_f {
+            Some(_) => "--lambda-f".to_string(),
+            None => format!("π(R + r)/density with --density {}", p.density),
+        };
+        return Err(usage(format!(
+            "λf = {:.4} ({from}) must be smaller than λc = {lambda_c:.4} (the waves are meant to be finer than the coarse particles)",
+            lengths.lambda_f
+        )));
+    }
     let sim = Upres::new(p, lambda_c);
     let mut record = serde_json::to_value(p).expect("params");
+    // Resource limits are not part of what a run computes: raising one resumes.
+    for k in ["max_points", "max_memory_gb"] {
+        record.as_object_mut().expect("object").remove(k);
+    }
     record["lambda_c"] = json!(lambda_c);
     record["resolved_lengths"] = json!(sim.lengths);
     record["wave"] = json!({
@@ -788,13 +813,50 @@ fn obstacles_at(
 
 /// Rough surface point count before initialisation: kept sphere samples at a pilot spacing,
 /// scaled to λf (the smooth surface has about 1/5 of the sphere-union area).
-fn estimate_points(coarse: &ParticleFrame, sim: &Upres) -> Real {
+/// Smallest λc accepted, as a fraction of the λc inferred from the particles' spacing.
+const MIN_LAMBDA_C_RATIO: Real = 0.25;
+
+/// The checks made before a surface is seeded on `coarse`: its initial point count and
+/// memory, estimated from the particles in O(particles) time and memory
+/// ([`crate::upres::init::estimated_initial_points`]), against --max-points and
+/// --max-memory-gb; and a warning when λc is far from the particles' spacing.
+fn check_initial_surface(
+    coarse: &ParticleFrame,
+    sim: &Upres,
+    p: &Params,
+    frame: i64,
+    warnings: &mut Vec<String>,
+) -> Result<()> {
+    let l = &sim.lengths;
+    // λc is the particles' radius. The inferred λc is twice the mean nearest-neighbour
+    // distance, so below a quarter of it the spheres do not touch and the "surface" is one
+    // droplet per particle (refused); off by 2× below or 4× above it is likely a typo.
+    if let Some(s) = infer_lambda_c(coarse) {
+        let ratio = l.lambda_c / s;
+        let what = format!(
+            "frame {frame}: λc = {:.4} is {ratio:.2}× the λc of the particles' spacing ({s:.4}, what --lambda-c not given infers)",
+            l.lambda_c
+        );
+        if ratio < MIN_LAMBDA_C_RATIO {
+            return Err(usage(format!(
+                "{what}: below {MIN_LAMBDA_C_RATIO}× the spheres around the particles do not touch and every particle would become its own droplet"
+            )));
+        }
+        if !(0.5..=4.0).contains(&ratio) {
+            warnings.push(what);
+        }
+    }
     let pts: Vec<V3> = coarse.positions.iter().map(|&p| V3(p)).collect();
-    let r = sim.lengths.outer;
-    let pilot = r * 0.5;
-    let grid = Grid::build(&pts, r);
-    let kept = crate::upres::init::initial_points(&grid, r, pilot, 1).len() as Real;
-    kept * (pilot / sim.lengths.lambda_f).powi(2) / 5.0
+    let grid = Grid::build(&pts, l.outer);
+    let est = crate::upres::init::estimated_initial_points(&grid, l.outer, l.lambda_f, p.seed);
+    let gb = est * bytes_per_point(sim, p) / 1e9;
+    if est > p.max_points as Real || gb > p.max_memory_gb {
+        return Err(usage(format!(
+            "frame {frame}: λc = {:.4}, λf = {:.4} would seed about {est:.2e} surface points needing about {gb:.1} GB, more than --max-points {} or --max-memory-gb {}; raise them, or λf",
+            l.lambda_c, l.lambda_f, p.max_points, p.max_memory_gb
+        )));
+    }
+    Ok(())
 }
 
 fn write_frame(out: &Path, frame: i64, sim: &Upres, p: &Outputs) -> Result<Vec<PathBuf>> {

@@ -1,7 +1,7 @@
 //! Display and eye geometry of §4.3.1–4.3.2: display planes and focal slices in
 //! diopters, pupil diameter, field of view, image size (tangent-angle pixels).
 
-use super::kernels::{blur_radius_px, disk_kernel, Kernel};
+use super::kernels::{blur_radius_px, disk_kernel, disk_support, Kernel};
 use crate::math::Real;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -61,6 +61,18 @@ impl Geometry {
         if self.width == 0 || self.height == 0 {
             p.push("images must be at least 1×1".to_string());
         }
+        if p.is_empty() {
+            // A blur wider than the image leaves nothing of it to decompose (and would size
+            // kernels and tori without bound).
+            let r = self.max_radius_px(&self.focal);
+            let side = self.width.max(self.height) as Real;
+            if r > side || r.is_nan() {
+                p.push(format!(
+                    "the largest blur radius, {r:.3e} px, exceeds the image ({}×{}): lower the pupil or the display and focal range",
+                    self.width, self.height
+                ));
+            }
+        }
         p
     }
 
@@ -102,12 +114,16 @@ impl Geometry {
     pub fn pad(&self) -> usize {
         self.focal
             .iter()
-            .flat_map(|&f| self.kernels_at(f))
-            .map(|k| k.radius)
+            .flat_map(|&f| self.displays.iter().map(move |&d| (d, f)))
+            .map(|(d, f)| disk_support(self.radius_px(d, f)))
             .max()
             .unwrap_or(0)
     }
 }
+
+/// Most focal slices a stack may have (`--focal-slices`, `focal-stack --slices`, a
+/// stack.json): far more than any multifocal display uses (the thesis: 3–16).
+pub const MAX_FOCAL_SLICES: usize = 1024;
 
 /// `n` focal distances spread uniformly over the display range (inclusive);
 /// one slice sits at the middle of the range.

@@ -92,6 +92,16 @@ pub fn blur_radius_px(d: Real, f: Real, pupil_m: Real, pitch: Real) -> Real {
 
 /// Area-weighted rasterisation of a uniform disk of radius `r` pixels centred on a
 /// pixel centre, normalised to unit sum. `r = 0` (in focus) is the identity.
+/// The integer support radius of [`disk_kernel`]`(r)`, without building it: pixel `i` spans
+/// `[i − ½, i + ½]` and meets the disk iff `i − ½ < r`.
+pub fn disk_support(r: Real) -> usize {
+    if r > 0.0 {
+        ((r + 0.5).ceil() as usize).saturating_sub(1)
+    } else {
+        0
+    }
+}
+
 pub fn disk_kernel(r: Real) -> Kernel {
     assert!(
         r.is_finite() && r >= 0.0,
@@ -100,8 +110,7 @@ pub fn disk_kernel(r: Real) -> Kernel {
     if r <= 0.0 {
         return Kernel::delta();
     }
-    // Pixel at offset i spans [i − ½, i + ½]; it meets the disk iff i − ½ < r.
-    let radius = ((r + 0.5).ceil() as usize).saturating_sub(1);
+    let radius = disk_support(r);
     let size = 2 * radius + 1;
     let mut data = vec![0.0; size * size];
     let ri = radius as isize;

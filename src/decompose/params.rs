@@ -4,6 +4,7 @@
 //! field of view in degrees (horizontal; square pixels). See `iterfx decompose --help`.
 
 use super::solve::{ConvChoice, SolveParams, SolverKind};
+use crate::decompose::geometry::MAX_FOCAL_SLICES;
 use crate::io::stack::{ColorSpace, DepthUnit};
 use crate::math::Real;
 use serde::{Deserialize, Serialize};
@@ -148,6 +149,13 @@ impl Params {
         }
         match &self.focal_slices {
             Some(FocalSlices::Count(0)) => p.push("--focal-slices must be at least 1".into()),
+            Some(FocalSlices::Count(n)) if *n > MAX_FOCAL_SLICES => p.push(format!(
+                "--focal-slices {n} is more than the limit of {MAX_FOCAL_SLICES} slices"
+            )),
+            Some(FocalSlices::List(l)) if l.len() > MAX_FOCAL_SLICES => p.push(format!(
+                "--focal-slices lists {} slices, more than the limit of {MAX_FOCAL_SLICES}",
+                l.len()
+            )),
             Some(FocalSlices::List(l)) if l.is_empty() || l.iter().any(|v| !v.is_finite()) => p
                 .push(format!(
                     "--focal-slices list must be finite diopters, got {l:?}"

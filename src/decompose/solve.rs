@@ -125,6 +125,35 @@ fn pad_all(planes: &[Plane], pad: usize) -> Vec<Plane> {
     planes.iter().map(|p| p.padded(pad, 0.0)).collect()
 }
 
+/// Memory a [`Decomposer`] for `geom` needs, in GB (10⁹ bytes), with a description of the
+/// problem size: the spectra of the normal system on the FFT torus and the padded planes of
+/// one channel's solve. Computable from image headers, before any pixel is decoded.
+pub fn memory_need_gb(geom: &Geometry) -> (Real, String) {
+    let (w, h, d, f) = (
+        geom.width,
+        geom.height,
+        geom.displays.len(),
+        geom.focal.len(),
+    );
+    let pad = geom.pad();
+    let padded = (w as Real + 2.0 * pad as Real) * (h as Real + 2.0 * pad as Real);
+    if padded > 1e12 {
+        // Far beyond any memory limit (a blur of millions of pixels): no torus is sized.
+        return (
+            padded * 8.0 * (2 * f + 6 * d) as Real / 1e9,
+            format!("{w}×{h} pixels padded by {pad}, {d} displays, {f} focal slices"),
+        );
+    }
+    let (mw, mh) = super::system::torus_size(w, h, pad);
+    let spectra_bytes =
+        (mw / 2 + 1) as Real * mh as Real * (8.0 * (d * d) as Real + 16.0 * (3 * d + 2) as Real);
+    let plane_bytes = ((w + 2 * pad) * (h + 2 * pad)) as Real * 8.0 * (2 * f + 6 * d) as Real;
+    (
+        (spectra_bytes + plane_bytes) / 1e9,
+        format!("{w}×{h} pixels, {d} displays, {f} focal slices, torus {mw}×{mh}"),
+    )
+}
+
 impl Decomposer {
     pub fn new(geom: Geometry, params: SolveParams) -> Result<Self, SolveError> {
         let problems = geom.problems();
@@ -132,6 +161,14 @@ impl Decomposer {
             return Err(SolveError::Geometry(problems.join("; ")));
         }
         let t0 = Instant::now();
+        let (need_gb, what) = memory_need_gb(&geom);
+        if need_gb > params.max_memory_gb {
+            return Err(SolveError::Memory {
+                need_gb,
+                limit_gb: params.max_memory_gb,
+                what,
+            });
+        }
         let (w, h, d, f) = (
             geom.width,
             geom.height,
@@ -139,19 +176,6 @@ impl Decomposer {
             geom.focal.len(),
         );
         let pad = geom.pad();
-        let (mw, mh) = super::system::torus_size(w, h, pad);
-        let spectra_bytes = (mw / 2 + 1) as Real
-            * mh as Real
-            * (8.0 * (d * d) as Real + 16.0 * (3 * d + 2) as Real);
-        let plane_bytes = ((w + 2 * pad) * (h + 2 * pad)) as Real * 8.0 * (2 * f + 6 * d) as Real;
-        let need_gb = (spectra_bytes + plane_bytes) / 1e9;
-        if need_gb > params.max_memory_gb {
-            return Err(SolveError::Memory {
-                need_gb,
-                limit_gb: params.max_memory_gb,
-                what: format!("{w}×{h} pixels, {d} displays, {f} focal slices, torus {mw}×{mh}"),
-            });
-        }
         let backend = match params.conv {
             ConvChoice::Direct => Backend::Direct,
             ConvChoice::Fft => Backend::Fft,

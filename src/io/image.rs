@@ -40,6 +40,24 @@ pub const MAX_PIXELS: u64 = 1 << 28;
 /// Memory the PNG decoder may use for metadata chunks (text, ICC profile, …).
 const PNG_METADATA_LIMIT: u64 = 64 << 20;
 
+/// The most a compressed stream expands: DEFLATE (PNG, EXR's ZIP, PXR24 and DWA) stays
+/// below 1032:1 (a 258-byte match costs at least 2 bits); EXR's RLE (64:1), PIZ and B44 stay
+/// below it too. A header that claims more samples than its file could expand to is refused
+/// before the decoder allocates them.
+const MAX_EXPANSION: u64 = 1032;
+
+/// Decoded bytes allowed beyond `MAX_EXPANSION × file size` (tiny images, headers).
+const EXPANSION_SLACK: u64 = 1 << 16;
+
+/// What an image's header says: enough to size the work before decoding it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImageInfo {
+    pub width: usize,
+    pub height: usize,
+    /// Planes [`read_image`] returns: 1 (gray, single-channel) or 3 (RGB).
+    pub planes: usize,
+}
+
 /// How the samples of a file read by [`read_image_with_format`] were stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SourceFormat {
@@ -95,6 +113,73 @@ pub fn read_image_with_format(path: &Path) -> Result<(Image, SourceFormat), IoEr
         Kind::Png => read_png(path),
         Kind::Exr => read_exr(path),
     }
+}
+
+/// Reads only the header of a PNG or EXR image: its size and the planes [`read_image`]
+/// would return, with the same refusals (size limits, samples the file cannot hold). Reads
+/// a few KB whatever the header claims.
+pub fn read_image_info(path: &Path) -> Result<ImageInfo, IoError> {
+    match kind_of(path)? {
+        Kind::Png => {
+            let h = png_header(path)?;
+            Ok(ImageInfo {
+                width: h.width as usize,
+                height: h.height as usize,
+                planes: h.keep,
+            })
+        }
+        Kind::Exr => {
+            let meta = exr_meta(path)?;
+            let header = meta
+                .headers
+                .iter()
+                .find(|h| !h.deep)
+                .expect("exr_meta refuses files without a flat layer");
+            let names: Vec<String> = header
+                .channels
+                .list
+                .iter()
+                .map(|c| c.name.to_string())
+                .collect();
+            let rgb = ["R", "G", "B"].iter().all(|c| names.iter().any(|n| n == c));
+            Ok(ImageInfo {
+                width: header.layer_size.width(),
+                height: header.layer_size.height(),
+                planes: if rgb { 3 } else { 1 },
+            })
+        }
+    }
+}
+
+/// Refuses a header whose samples (`decoded` bytes) exceed what `file_bytes` of compressed
+/// (`expansion` = [`MAX_EXPANSION`]) or raw (`expansion` = 1) data can hold.
+fn check_decodable(
+    path: &Path,
+    format: &'static str,
+    what: &str,
+    decoded: u64,
+    file_bytes: u64,
+    expansion: u64,
+) -> Result<(), IoError> {
+    let most = file_bytes
+        .saturating_mul(expansion)
+        .saturating_add(EXPANSION_SLACK);
+    if decoded > most {
+        return Err(IoError::corrupt(
+            path,
+            format,
+            format!(
+                "{what} needs {decoded} bytes of samples, more than a {file_bytes}-byte file can hold (at most {most})"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn file_size(path: &Path, file: &File) -> Result<u64, IoError> {
+    file.metadata()
+        .map(|m| m.len())
+        .map_err(|e| IoError::read(path, "read", e))
 }
 
 /// Runs a decoder step, turning a panic inside a dependency into an error naming the file.
@@ -157,8 +242,25 @@ fn png_error(path: &Path, e: ImageError) -> IoError {
     }
 }
 
-fn read_png(path: &Path) -> Result<(Image, SourceFormat), IoError> {
+/// A PNG decoder past the header, with what the header says.
+struct PngHeader {
+    decoder: PngDecoder<BufReader<File>>,
+    width: u32,
+    height: u32,
+    /// Pixels.
+    n: usize,
+    /// Samples per pixel, 16-bit samples, planes kept, layout.
+    stride: usize,
+    wide: bool,
+    keep: usize,
+    layout: &'static str,
+    /// Decoded bytes.
+    total: usize,
+}
+
+fn png_header(path: &Path) -> Result<PngHeader, IoError> {
     let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
+    let file_bytes = file_size(path, &file)?;
     let mut limits = Limits::default();
     limits.max_alloc = Some(PNG_METADATA_LIMIT);
     let decoder = no_panic(path, "PNG", || {
@@ -168,7 +270,6 @@ fn read_png(path: &Path) -> Result<(Image, SourceFormat), IoError> {
 
     let (w, h) = decoder.dimensions();
     let n = check_size(path, w.into(), h.into())?;
-    // (samples per pixel, 16-bit, planes kept, layout)
     let (stride, wide, keep, layout) = match decoder.color_type() {
         ColorType::L8 => (1, false, 1, "gray"),
         ColorType::La8 => (2, false, 1, "gray+alpha"),
@@ -191,10 +292,48 @@ fn read_png(path: &Path) -> Result<(Image, SourceFormat), IoError> {
     if total != n as u64 * bytes_per_pixel as u64 {
         return Err(IoError::corrupt(path, "PNG", "inconsistent image size"));
     }
+    // The inflated stream holds the stored rows (palette and 1/2/4-bit samples before their
+    // expansion to 8 bits) and one filter byte per row.
+    let bits = u64::from(decoder.original_color_type().bits_per_pixel());
+    let inflated = (u64::from(w) * bits).div_ceil(8).saturating_add(1) * u64::from(h);
+    check_decodable(
+        path,
+        "PNG",
+        &format!("{w}×{h} {layout}"),
+        inflated,
+        file_bytes,
+        MAX_EXPANSION,
+    )?;
     let total = usize::try_from(total).map_err(|_| IoError::OutOfMemory {
         path: path.to_path_buf(),
         bytes: total,
     })?;
+    Ok(PngHeader {
+        decoder,
+        width: w,
+        height: h,
+        n,
+        stride,
+        wide,
+        keep,
+        layout,
+        total,
+    })
+}
+
+fn read_png(path: &Path) -> Result<(Image, SourceFormat), IoError> {
+    let PngHeader {
+        decoder,
+        width: w,
+        height: h,
+        n,
+        stride,
+        wide,
+        keep,
+        layout,
+        total,
+    } = png_header(path)?;
+    let bytes_per_pixel = stride * if wide { 2 } else { 1 };
     let mut buf = alloc(path, total, Some(0u8))?;
     no_panic(path, "PNG", || decoder.read_image(&mut buf))?.map_err(|e| png_error(path, e))?;
 
@@ -240,25 +379,61 @@ fn exr_error(path: &Path, e: exr::error::Error) -> IoError {
     }
 }
 
-fn read_exr(path: &Path) -> Result<(Image, SourceFormat), IoError> {
-    use exr::prelude::traits::*;
-    use exr::prelude::{f16, FlatSamples};
-
+/// The headers of an EXR file, checked (see [`exr_meta_from`]).
+fn exr_meta(path: &Path) -> Result<exr::meta::MetaData, IoError> {
     let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
-    let mut reader = BufReader::new(file);
+    let file_bytes = file_size(path, &file)?;
+    exr_meta_from(path, &mut BufReader::new(file), file_bytes)
+}
 
-    // Headers first: refuse absurd sizes before the decoder allocates sample buffers and
-    // offset tables (it does so for every header's data window).
+/// Reads the headers and refuses, before the decoder allocates anything they size: layers
+/// above [`MAX_PIXELS`] or empty; an offset table longer than the file; sample buffers or a
+/// block larger than the file's bytes could decompress to; files with only deep layers.
+fn exr_meta_from(
+    path: &Path,
+    reader: &mut BufReader<File>,
+    file_bytes: u64,
+) -> Result<exr::meta::MetaData, IoError> {
+    use exr::compression::Compression;
     let meta = no_panic(path, "EXR", || {
-        exr::meta::MetaData::read_from_buffered(&mut reader, false)
+        exr::meta::MetaData::read_from_buffered(reader, false)
     })?
     .map_err(|e| exr_error(path, e))?;
+    let mut table = 0u64;
     for header in meta.headers.iter() {
-        check_size(
-            path,
-            header.layer_size.width() as u64,
-            header.layer_size.height() as u64,
-        )?;
+        let (w, h) = (header.layer_size.width(), header.layer_size.height());
+        check_size(path, w as u64, h as u64)?;
+        if !header.deep {
+            let expansion = match header.compression {
+                Compression::Uncompressed => 1,
+                _ => MAX_EXPANSION,
+            };
+            let what = format!("a {w}×{h} layer of {} channels", header.channels.list.len());
+            let pixels = no_panic(path, "EXR", || header.total_pixel_bytes())?;
+            check_decodable(path, "EXR", &what, pixels as u64, file_bytes, expansion)?;
+            // The decoder reserves up to a block's size per chunk read (a tile may be larger
+            // than its layer, so this is not implied by the check above).
+            let block = no_panic(path, "EXR", || header.max_block_byte_size())?;
+            check_decodable(
+                path,
+                "EXR",
+                "one block",
+                block as u64,
+                file_bytes,
+                MAX_EXPANSION,
+            )?;
+        }
+        table = table.saturating_add((header.chunk_count as u64).saturating_mul(8));
+        if table > file_bytes {
+            return Err(IoError::corrupt(
+                path,
+                "EXR",
+                format!(
+                    "the offset tables list {} chunks, more than a {file_bytes}-byte file holds",
+                    table / 8
+                ),
+            ));
+        }
     }
     if !meta.headers.iter().any(|h| !h.deep) {
         return Err(IoError::Unsupported {
@@ -267,6 +442,17 @@ fn read_exr(path: &Path) -> Result<(Image, SourceFormat), IoError> {
             detail: "only deep-data layers".into(),
         });
     }
+    Ok(meta)
+}
+
+fn read_exr(path: &Path) -> Result<(Image, SourceFormat), IoError> {
+    use exr::prelude::traits::*;
+    use exr::prelude::{f16, FlatSamples};
+
+    let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
+    let file_bytes = file_size(path, &file)?;
+    let mut reader = BufReader::new(file);
+    exr_meta_from(path, &mut reader, file_bytes)?;
     reader
         .seek(SeekFrom::Start(0))
         .map_err(|e| IoError::read(path, "read", e))?;
@@ -996,6 +1182,78 @@ mod tests {
             ),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_header_claiming_more_samples_than_its_file_can_hold_is_refused() {
+        // Within MAX_PIXELS, but 16384² samples cannot come out of a few hundred bytes.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("claims.exr");
+        write_exr(&p, &test_image(4, 4, 3, 10, 0)).unwrap();
+        let mut b = fs::read(&p).unwrap();
+        let key = b"dataWindow\0box2i\0";
+        let at = b.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
+        b[at + 8..at + 12].copy_from_slice(&16383i32.to_le_bytes());
+        b[at + 12..at + 16].copy_from_slice(&16383i32.to_le_bytes());
+        fs::write(&p, &b).unwrap();
+        for e in [
+            read_image(&p).unwrap_err(),
+            read_image_info(&p).unwrap_err(),
+        ] {
+            let m = e.to_string();
+            assert!(matches!(e, IoError::Corrupt { .. }), "{m}");
+            assert!(
+                m.contains("claims.exr") && m.contains("16384×16384") && !m.contains('\n'),
+                "{m}"
+            );
+        }
+
+        let q = dir.path().join("claims.png");
+        let mut b = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&16384u32.to_be_bytes());
+        ihdr.extend_from_slice(&16384u32.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 0, 0, 0, 0]); // 8-bit gray
+        chunk(&mut b, b"IHDR", &ihdr);
+        chunk(
+            &mut b,
+            b"IDAT",
+            &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+        );
+        chunk(&mut b, b"IEND", &[]);
+        fs::write(&q, &b).unwrap();
+        let e = read_image_info(&q).unwrap_err();
+        assert!(matches!(e, IoError::Corrupt { .. }), "{e}");
+        assert!(e.to_string().contains("claims.png"), "{e}");
+    }
+
+    #[test]
+    fn maximally_compressed_images_are_within_the_bound() {
+        // Constant images are as compressible as images get; they must still be read.
+        let dir = tempfile::tempdir().unwrap();
+        let flat = |nc| {
+            Image::from_planes(
+                (0..nc)
+                    .map(|_| Plane {
+                        width: 2048,
+                        height: 2048,
+                        data: vec![0.0; 2048 * 2048],
+                    })
+                    .collect(),
+            )
+        };
+        for (name, nc) in [("flat.png", 1), ("flat.exr", 3)] {
+            let p = dir.path().join(name);
+            let img = flat(nc);
+            if name.ends_with("png") {
+                write_png8(&p, &img).unwrap();
+            } else {
+                write_exr(&p, &img).unwrap();
+            }
+            let info = read_image_info(&p).unwrap();
+            assert_eq!((info.width, info.height, info.planes), (2048, 2048, nc));
+            assert_eq!(read_image(&p).unwrap(), img, "{name}");
+        }
     }
 
     #[test]

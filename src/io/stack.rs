@@ -10,7 +10,9 @@
 //! `linear` solver needs them. A 16-bit PNG depth stores `value · scale` in `unit`
 //! (default scale 0.001: millimetres or millidiopters); EXR depth is read as is.
 
-use super::image::{read_image, read_image_with_format, srgb_to_linear};
+use super::image::{
+    read_image, read_image_info, read_image_with_format, srgb_to_linear, ImageInfo,
+};
 use super::IoError;
 use crate::math::Real;
 use crate::raster::{Image, Plane};
@@ -107,6 +109,16 @@ pub fn read_sidecar(dir: &Path) -> Result<Sidecar, IoError> {
     if sc.focal_slices.is_empty() {
         return Err(invalid(&path, "\"focal_slices\" is empty"));
     }
+    let most = crate::decompose::geometry::MAX_FOCAL_SLICES;
+    if sc.focal_slices.len() > most {
+        return Err(invalid(
+            &path,
+            format!(
+                "\"focal_slices\" lists {} slices, more than the limit of {most}",
+                sc.focal_slices.len()
+            ),
+        ));
+    }
     for (i, s) in sc.focal_slices.iter().enumerate() {
         if !s.diopters.is_finite() {
             return Err(invalid(
@@ -180,12 +192,84 @@ pub fn read_depth(path: &Path, unit: DepthUnit, png_scale: Real) -> Result<Plane
     Ok(plane)
 }
 
+/// What a focal stack directory holds, from its sidecar and its images' headers only.
+#[derive(Clone, Debug)]
+pub struct StackInfo {
+    pub sidecar: Sidecar,
+    /// Size and planes of the slices (the first slice's header).
+    pub image: ImageInfo,
+    /// Images the directory's stack decodes to: slices, all-in-focus, depth.
+    pub images: usize,
+}
+
+/// `path`, named by `what` in the sidecar `sc_path`, must be a regular file.
+fn named_file(sc_path: &Path, dir: &Path, file: &str, what: String) -> Result<PathBuf, IoError> {
+    let path = dir.join(file);
+    if path.is_file() {
+        return Ok(path);
+    }
+    let problem = match std::fs::metadata(&path) {
+        Ok(m) if m.is_dir() => "which is a directory",
+        Ok(_) => "which is not a regular file",
+        Err(_) => "which does not exist",
+    };
+    Err(invalid(
+        sc_path,
+        format!("{what} names {}, {problem}", path.display()),
+    ))
+}
+
+/// Reads a focal stack directory's sidecar and its images' headers (no pixels): checks that
+/// every named file exists and that the slices share one size, so that the work can be
+/// sized before anything is decoded.
+pub fn stack_info(dir: &Path) -> Result<StackInfo, IoError> {
+    let sidecar = read_sidecar(dir)?;
+    let sc_path = dir.join(SIDECAR);
+    let mut first: Option<(ImageInfo, PathBuf)> = None;
+    for e in &sidecar.focal_slices {
+        let path = named_file(&sc_path, dir, &e.file, format!("slice at {} D", e.diopters))?;
+        let info = read_image_info(&path)?;
+        match &first {
+            None => first = Some((info, path)),
+            Some((f, fpath)) if (f.width, f.height) != (info.width, info.height) => {
+                return Err(invalid(
+                    &path,
+                    format!(
+                        "image is {}×{} but {} is {}×{}",
+                        info.width,
+                        info.height,
+                        fpath.display(),
+                        f.width,
+                        f.height
+                    ),
+                ))
+            }
+            Some(_) => {}
+        }
+    }
+    let (image, _) = first.expect("read_sidecar refuses an empty focal_slices");
+    if let Some(d) = &sidecar.depth {
+        named_file(&sc_path, dir, &d.file, "depth".into())?;
+    }
+    if let Some(f) = &sidecar.all_in_focus {
+        named_file(&sc_path, dir, f, "all_in_focus".into())?;
+    }
+    let images = sidecar.focal_slices.len()
+        + usize::from(sidecar.depth.is_some())
+        + usize::from(sidecar.all_in_focus.is_some());
+    Ok(StackInfo {
+        sidecar,
+        image,
+        images,
+    })
+}
+
 /// Read the images of a focal stack directory; all must share one size and channel count.
 pub fn read_focal_stack(
     dir: &Path,
     color_space: Option<ColorSpace>,
 ) -> Result<FocalStack, IoError> {
-    let sidecar = read_sidecar(dir)?;
+    let StackInfo { sidecar, .. } = stack_info(dir)?;
     let sc_path = dir.join(SIDECAR);
     let space = color_space
         .or(sidecar.color_space)
@@ -199,16 +283,6 @@ pub fn read_focal_stack(
     let mut files: Vec<PathBuf> = Vec::with_capacity(entries.len());
     for e in &entries {
         let path = dir.join(&e.file);
-        if !path.is_file() {
-            return Err(invalid(
-                &sc_path,
-                format!(
-                    "slice at {} D names {}, which does not exist",
-                    e.diopters,
-                    path.display()
-                ),
-            ));
-        }
         let mut img = read_image(&path)?;
         if let Some(first) = slices.first() {
             let first: &Image = first;
@@ -240,12 +314,6 @@ pub fn read_focal_stack(
         None => None,
         Some(d) => {
             let p = dir.join(&d.file);
-            if !p.is_file() {
-                return Err(invalid(
-                    &sc_path,
-                    format!("depth names {}, which does not exist", p.display()),
-                ));
-            }
             let plane = read_depth(&p, d.unit, d.scale.unwrap_or(0.001))?;
             if plane.width != w || plane.height != h {
                 return Err(invalid(

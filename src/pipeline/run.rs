@@ -48,6 +48,10 @@ pub struct RunConfig {
     pub simulate_prefix: bool,
     /// The sequence's first frame [default: what the reader finds, else the range's first].
     pub sequence_start: Option<i64>,
+    /// The input flag and value when it names one file or directory (no `{:04}`): a range
+    /// of several frames then reads it for each, which the report warns about.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub single_input: Option<(String, String)>,
 }
 
 impl RunConfig {
@@ -62,6 +66,7 @@ impl RunConfig {
             start_from: None,
             simulate_prefix: false,
             sequence_start: None,
+            single_input: None,
         }
     }
 
@@ -451,6 +456,12 @@ where
     });
     let recomputed: std::collections::BTreeSet<i64> = plan.iter().map(|p| p.0).collect();
     report.open(Some(&|f| !recomputed.contains(&f)))?;
+    if let (Some((flag, input)), true) = (&cfg.single_input, requested.len() > 1) {
+        report.warn(format!(
+            "{flag} {input:?} has no {{:04}} placeholder: all {} frames read the same input",
+            requested.len()
+        ))?;
+    }
     // Frames a stateless resume skips keep their earlier entry, or get one saying so.
     for &f in &done {
         if !report.frames.iter().any(|e| e["frame"] == f) {
@@ -649,7 +660,7 @@ fn output_thread<W: Write>(
                 } => {
                     let t = Instant::now();
                     if let Some(o) = output {
-                        let files = writer.write(frame, o)?;
+                        let files = writer.write(frame, o).map_err(|e| in_frame(e, frame))?;
                         if let Some(fp) = stamp {
                             let dir = writer.frame_dir(frame);
                             let text = serde_json::to_vec_pretty(
@@ -674,9 +685,12 @@ fn output_thread<W: Write>(
                     // The report line before the checkpoint: a kill between the two leaves
                     // a line for a frame the resumed run recomputes (and re-logs), never a
                     // checkpointed frame without a line.
-                    report.push_frame(entry)?;
+                    report
+                        .push_frame(entry)
+                        .with_context(|| format!("frame {frame}"))?;
                     if let Some(ck) = checkpoint {
-                        ck.write(&ck_path)?;
+                        ck.write(&ck_path)
+                            .with_context(|| format!("frame {frame}"))?;
                     }
                 }
             }
@@ -687,6 +701,15 @@ fn output_thread<W: Write>(
         }
     }
     (report, Ok(()))
+}
+
+/// `e` with the frame named, unless its message already names it.
+fn in_frame(e: anyhow::Error, frame: i64) -> anyhow::Error {
+    if one_line(&e).contains(&format!("frame {frame}")) {
+        e
+    } else {
+        e.context(format!("frame {frame}"))
+    }
 }
 
 /// Removes `.NAME.PID.N.tmp` files (what an atomic write killed midway leaves) whose `NAME`

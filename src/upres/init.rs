@@ -59,34 +59,70 @@ fn random_rotation(rng: &mut SplitMix64) -> impl Fn(V3) -> V3 {
 /// size), on spheres of radius `radius`, at spacing `lambda_f`.
 pub fn initial_points(coarse: &Grid, radius: Real, lambda_f: Real, seed: u64) -> Vec<V3> {
     let dirs = fibonacci_sphere(samples_per_sphere(radius, lambda_f));
-    let pts = coarse.points();
-    let per: Vec<Vec<V3>> = (0..pts.len())
+    let per: Vec<Vec<V3>> = (0..coarse.points().len())
         .into_par_iter()
-        .map_init(Vec::new, |near: &mut Vec<(Real, V3)>, i| {
-            let c = pts[i];
-            if !c.is_finite() {
-                return Vec::new();
-            }
-            // Neighbours nearest first: they cover most samples, so the coverage test of an
-            // interior sample usually stops at the first few (the test itself is an `all`,
-            // independent of the order).
-            near.clear();
-            coarse.for_each_within(c, 2.0 * radius, |j, d2| {
-                if j != i {
-                    near.push((d2, pts[j]));
-                }
-            });
-            near.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-            let mut rng = SplitMix64::keyed(seed, i as u64);
-            let rot = random_rotation(&mut rng);
-            let r2 = radius * radius;
-            dirs.iter()
-                .map(|&d| c + rot(d) * radius)
-                .filter(|&p| near.iter().all(|&(_, q)| (p - q).norm2() >= r2))
-                .collect()
+        .map_init(Vec::new, |near, i| {
+            let mut kept = Vec::new();
+            uncovered_samples(coarse, radius, &dirs, seed, i, near, |p| kept.push(p));
+            kept
         })
         .collect();
     per.into_iter().flatten().collect()
+}
+
+/// How many points [`initial_points`] would give at spacing `lambda_f`, estimated without
+/// allocating them: the uncovered fraction of each sphere is measured with a pilot sampling
+/// of about 58 directions (spacing R/2) and scaled to the spheres' full sample count. Costs
+/// O(particles) time and memory whatever `lambda_f` is, so that a refusal can come before
+/// the surface is allocated.
+pub fn estimated_initial_points(coarse: &Grid, radius: Real, lambda_f: Real, seed: u64) -> Real {
+    let pilot = fibonacci_sphere(samples_per_sphere(radius, 0.5 * radius));
+    let kept: usize = (0..coarse.points().len())
+        .into_par_iter()
+        .map_init(Vec::new, |near, i| {
+            let mut n = 0usize;
+            uncovered_samples(coarse, radius, &pilot, seed, i, near, |_| n += 1);
+            n
+        })
+        .sum();
+    kept as Real * samples_per_sphere(radius, lambda_f) as Real / pilot.len() as Real
+}
+
+/// Calls `keep` for each direction of `dirs` (rotated per particle) that puts a point on
+/// particle `i`'s sphere outside every other particle's sphere.
+fn uncovered_samples(
+    coarse: &Grid,
+    radius: Real,
+    dirs: &[V3],
+    seed: u64,
+    i: usize,
+    near: &mut Vec<(Real, V3)>,
+    mut keep: impl FnMut(V3),
+) {
+    let pts = coarse.points();
+    let c = pts[i];
+    if !c.is_finite() {
+        return;
+    }
+    // Neighbours nearest first: they cover most samples, so the coverage test of an
+    // interior sample usually stops at the first few (the test itself is an `all`,
+    // independent of the order).
+    near.clear();
+    coarse.for_each_within(c, 2.0 * radius, |j, d2| {
+        if j != i {
+            near.push((d2, pts[j]));
+        }
+    });
+    near.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let mut rng = SplitMix64::keyed(seed, i as u64);
+    let rot = random_rotation(&mut rng);
+    let r2 = radius * radius;
+    for &d in dirs {
+        let p = c + rot(d) * radius;
+        if near.iter().all(|&(_, q)| (p - q).norm2() >= r2) {
+            keep(p);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -111,6 +147,45 @@ mod tests {
             .sum::<Real>()
             / pts.len() as Real;
         assert!(mean / lf > 0.8 && mean / lf <= 1.0, "mean spacing {mean}");
+    }
+
+    #[test]
+    fn estimated_initial_points_match_the_sampling_without_allocating_it() {
+        // A jittered ball of particles at spacing R/2 (a FLIP liquid's blob) plus a few
+        // isolated spray particles: the pilot estimate must be within a few per cent of the
+        // count the full sampling gives, at two λf.
+        let r = 1.0;
+        let mut rng = SplitMix64::keyed(7, 0);
+        let mut c = Vec::new();
+        for i in -8..=8 {
+            for j in -8..=8 {
+                for k in -8..=8 {
+                    let p = V3::new(i as Real, j as Real, k as Real) * 0.5;
+                    if p.norm() < 4.0 {
+                        let jitter = V3::new(rng.uniform(), rng.uniform(), rng.uniform());
+                        c.push(p + (jitter - V3::new(0.5, 0.5, 0.5)) * 0.2);
+                    }
+                }
+            }
+        }
+        for s in 0..5 {
+            c.push(V3::new(10.0 + 3.0 * s as Real, 0.0, 0.0));
+        }
+        let g = Grid::build(&c, r);
+        for lf in [0.25, 0.1] {
+            let exact = initial_points(&g, r, lf, 1).len() as Real;
+            let est = estimated_initial_points(&g, r, lf, 1);
+            assert!(
+                (est / exact - 1.0).abs() < 0.05,
+                "λf {lf}: {est} vs {exact}"
+            );
+        }
+        // A lone particle: exact.
+        let one = Grid::build(&[V3::ZERO], 2.0);
+        assert_eq!(
+            estimated_initial_points(&one, r, 0.2, 1),
+            samples_per_sphere(r, 0.2) as Real
+        );
     }
 
     #[test]

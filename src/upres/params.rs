@@ -73,6 +73,8 @@ pub struct Params {
     pub walls: Option<[Real; 6]>,
     pub obstacles: Vec<ObstacleSpec>,
     pub max_points: usize,
+    /// Refuse runs whose surface would need more than this many GB (10⁹ bytes).
+    pub max_memory_gb: Real,
     pub seed: u64,
     // wrinkles (§2.C, issue 5)
     pub model: super::wrinkle::Model,
@@ -123,6 +125,7 @@ impl Default for Params {
             walls: None,
             obstacles: Vec::new(),
             max_points: 20_000_000,
+            max_memory_gb: 8.0,
             seed: 1,
             // wrinkles
             model: super::wrinkle::Model::Waves,
@@ -170,6 +173,7 @@ impl Params {
         pos(self.curvature_radius, "curvature_radius");
         pos(self.delete_distance, "delete_distance");
         pos(self.frame_time, "frame_time");
+        pos(self.max_memory_gb, "max_memory_gb");
         if let Some(c) = self.wave_speed {
             if !(c >= 0.0 && c.is_finite()) {
                 p.push(format!("wave_speed must be ≥ 0 (got {c})"));

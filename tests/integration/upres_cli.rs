@@ -348,7 +348,7 @@ fn too_many_points_are_refused_with_a_memory_estimate() {
             "100000",
         ],
     );
-    assert_one_line_error(&r, 2, "GiB");
+    assert_one_line_error(&r, 2, "GB");
     assert!(
         r.stderr.contains("frame 4") && r.stderr.contains("--max-points"),
         "{}",
