@@ -9,6 +9,7 @@
 
 pub mod advect;
 pub mod band;
+pub mod compare;
 pub mod correspondence;
 pub mod curvature;
 pub mod ghost;
