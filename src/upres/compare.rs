@@ -112,7 +112,7 @@ fn smallest_eigenvector(a: [[Real; 3]; 3]) -> V3 {
     let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
     let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
     let p = (p2 / 6.0).sqrt();
-    if !(p > 0.0) {
+    if p.is_nan() || p <= 0.0 {
         return V3::new(0.0, 0.0, 1.0); // a multiple of the identity: any direction
     }
     let b = |i: usize, j: usize| (a[i][j] - if i == j { q } else { 0.0 }) / p;
