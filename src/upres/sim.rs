@@ -36,6 +36,9 @@ pub struct FrameStats {
     pub ghosts: usize,
     pub inserted: usize,
     pub deleted: usize,
+    /// Of `deleted`: outside the band or excluded by a boundary / the newer of a close pair.
+    pub deleted_band: usize,
+    pub deleted_close: usize,
     pub iterations: usize,
     pub initialised: bool,
     pub matching: Option<Matching>,
@@ -222,6 +225,8 @@ impl Upres {
         st.iterations = ms.iterations;
         st.inserted = ms.inserted;
         st.deleted = ms.deleted;
+        st.deleted_band = ms.deleted_band;
+        st.deleted_close = ms.deleted_close;
         st.regularisation_s = ms.seconds;
         st.regularisation_stages_s = ms.stage_seconds;
         self.prev = Some(coarse.clone());

@@ -54,6 +54,10 @@ pub struct MaintenanceStats {
     pub iterations: usize,
     pub inserted: usize,
     pub deleted: usize,
+    /// Of `deleted`: outside the band's levels, or excluded by a wall or obstacle.
+    pub deleted_band: usize,
+    /// Of `deleted`: the newer of two points closer than the deletion distance.
+    pub deleted_close: usize,
     pub ghosts: usize,
     pub seconds: Real,
     /// Seconds per sub-stage: band evaluation/projection, normals (incl. λc neighbourhoods),
@@ -281,6 +285,7 @@ impl Surface {
                 })
                 .collect();
             stats.deleted += self.len() - keep.len();
+            stats.deleted_band += self.len() - keep.len();
             self.keep(&keep);
             near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
@@ -320,6 +325,7 @@ impl Surface {
             let keep = maintain::survivors(&grid, ext.n_real, &self.serial, &cull, p.delete_dist);
             let deleted = self.len() - keep.len();
             stats.deleted += deleted;
+            stats.deleted_close += deleted;
             // Entries of this grid that survive (reals, and the ghosts of surviving reals):
             // insertion below searches it instead of a grid rebuilt from the survivors
             // (the same points at the same positions, so the same answers).
@@ -375,6 +381,7 @@ impl Surface {
             })
             .collect();
         stats.deleted += self.len() - keep.len();
+        stats.deleted_band += self.len() - keep.len();
         self.keep(&keep);
         ancestry = remap(&ancestry, &keep);
         // Eq. 2.9 with the evaluation just made (what `Band::project` would recompute);
