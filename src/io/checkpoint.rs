@@ -129,7 +129,12 @@ impl Checkpoint {
     /// Reads a checkpoint file.
     pub fn read(path: &Path) -> Result<Self, IoError> {
         let bytes = std::fs::read(path).map_err(|e| IoError::read(path, "read", e))?;
-        Self::from_bytes(&bytes).map_err(|detail| IoError::Corrupt {
+        Self::parse(path, &bytes)
+    }
+
+    /// [`Checkpoint::from_bytes`] with the error naming `path` (the file the bytes came from).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<Self, IoError> {
+        Self::from_bytes(bytes).map_err(|detail| IoError::Corrupt {
             path: path.to_path_buf(),
             format: "checkpoint",
             detail,

@@ -22,7 +22,7 @@
 //! [`TriMesh`] (callers warn when [`TriMesh::is_closed`] is false).
 
 use std::fs::File;
-use std::io::{BufReader, Seek};
+use std::io::{BufRead, BufReader, Seek};
 use std::path::Path;
 
 use ply_rs_bw::parser::{Parser, Reader};
@@ -39,30 +39,61 @@ pub type MeshData = (Vec<V3>, Vec<[u32; 3]>);
 /// Reads an obstacle mesh, choosing the format by extension (`.obj`, `.ply`;
 /// case-insensitive). See the module docs for what is accepted.
 pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
+    let (vertices, triangles) = match mesh_format(path)? {
+        MeshFormat::Obj => {
+            let bytes = std::fs::read(path).map_err(|e| IoError::read(path, "read", e))?;
+            parse_obj(path, &bytes)?
+        }
+        MeshFormat::Ply => {
+            let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
+            let file_len = file
+                .metadata()
+                .map_err(|e| IoError::read(path, "stat", e))?
+                .len();
+            read_ply_mesh_data(path, BufReader::new(file), file_len)?
+        }
+    };
+    TriMesh::new(vertices, triangles).map_err(|e| invalid(path, e.to_string()))
+}
+
+/// [`read_mesh`] on the bytes of a mesh file already in memory: the format is chosen by
+/// `path`'s extension, and `path` names the file in errors.
+pub fn parse_mesh(path: &Path, bytes: &[u8]) -> Result<TriMesh, IoError> {
+    let (vertices, triangles) = match mesh_format(path)? {
+        MeshFormat::Obj => parse_obj(path, bytes)?,
+        MeshFormat::Ply => {
+            read_ply_mesh_data(path, std::io::Cursor::new(bytes), bytes.len() as u64)?
+        }
+    };
+    TriMesh::new(vertices, triangles).map_err(|e| invalid(path, e.to_string()))
+}
+
+enum MeshFormat {
+    Obj,
+    Ply,
+}
+
+fn mesh_format(path: &Path) -> Result<MeshFormat, IoError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
-    let (vertices, triangles) = match ext.as_str() {
-        "obj" => {
-            let bytes = std::fs::read(path).map_err(|e| IoError::read(path, "read", e))?;
-            parse_obj(path, &bytes)?
-        }
-        "ply" => read_ply_mesh_data(path)?,
+    match ext.as_str() {
+        "obj" => Ok(MeshFormat::Obj),
+        "ply" => Ok(MeshFormat::Ply),
         _ => {
             let shown = if ext.is_empty() {
                 "(none)".to_string()
             } else {
                 format!("\".{}\"", one_line(&ext))
             };
-            return Err(invalid(
+            Err(invalid(
                 path,
                 format!("unsupported mesh file extension {shown} (expected .obj or .ply)"),
-            ));
+            ))
         }
-    };
-    TriMesh::new(vertices, triangles).map_err(|e| invalid(path, e.to_string()))
+    }
 }
 
 fn invalid(path: &Path, detail: String) -> IoError {
@@ -191,14 +222,13 @@ fn shown(w: &[u8]) -> String {
 
 const PLY: &str = "PLY";
 
-/// Reads the `vertex` and `face` elements of a PLY mesh.
-fn read_ply_mesh_data(path: &Path) -> Result<MeshData, IoError> {
-    let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
-    let file_len = file
-        .metadata()
-        .map_err(|e| IoError::read(path, "stat", e))?
-        .len();
-    let mut reader = Reader::new(BufReader::new(file));
+/// Reads the `vertex` and `face` elements of a PLY mesh: `file_len` bytes in `input`.
+fn read_ply_mesh_data<R: BufRead + Seek>(
+    path: &Path,
+    input: R,
+    file_len: u64,
+) -> Result<MeshData, IoError> {
+    let mut reader = Reader::new(input);
     let header = no_panic(path, || Parser::<Skip>::new().read_header(&mut reader))?
         .map_err(|e| IoError::corrupt(path, PLY, format!("header: {e}")))?;
     let header_len = reader

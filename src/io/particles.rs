@@ -55,31 +55,61 @@ impl ParticleFrame {
 /// unsupported extension, or a line/particle that is wrong (`particle 17: position is not
 /// finite (NaN, 0, 1)`, `line 4: expected 3 columns (as on line 1), found 2`).
 pub fn read_particles(path: &Path) -> Result<ParticleFrame, IoError> {
+    let frame = match particle_format(path)? {
+        Format::Ply => super::ply::read_ply_particles(path)?,
+        Format::Vtk => super::vtk::read_vtk_particles(path)?,
+        Format::Xyz => {
+            let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
+            read_xyz(path, BufReader::new(file))?
+        }
+    };
+    validate(path, &frame)?;
+    Ok(frame)
+}
+
+/// [`read_particles`] on the bytes of a frame file already in memory: the format is chosen
+/// by `path`'s extension, and `path` names the file in errors.
+pub fn parse_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoError> {
+    let frame = match particle_format(path)? {
+        Format::Ply => super::ply::parse_ply_particles(path, bytes)?,
+        Format::Vtk => super::vtk::parse_vtk_particles(path, bytes)?,
+        Format::Xyz => read_xyz(path, bytes)?,
+    };
+    validate(path, &frame)?;
+    Ok(frame)
+}
+
+/// The particle file formats, by extension.
+enum Format {
+    Ply,
+    Vtk,
+    Xyz,
+}
+
+fn particle_format(path: &Path) -> Result<Format, IoError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
-    let frame = match ext.as_str() {
-        "ply" => super::ply::read_ply_particles(path)?,
-        "vtk" => super::vtk::read_vtk_particles(path)?,
-        "xyz" | "txt" => read_xyz(path)?,
+    match ext.as_str() {
+        "ply" => Ok(Format::Ply),
+        "vtk" => Ok(Format::Vtk),
+        "xyz" | "txt" => Ok(Format::Xyz),
         _ => {
             let shown = if ext.is_empty() {
                 "(none)".to_string()
             } else {
                 format!("\".{}\"", super::error::one_line(&ext))
             };
-            return Err(IoError::Invalid {
+            Err(IoError::Invalid {
                 path: path.to_path_buf(),
                 detail: format!(
                     "unsupported particle file extension {shown} (expected .ply, .vtk, .xyz or .txt)"
                 ),
-            });
+            })
         }
-    };
-    validate(path, &frame)?;
-    Ok(frame)
+    }
 }
 
 /// Checks lengths agree and that every position and velocity is finite.
@@ -120,9 +150,7 @@ pub(crate) fn validate(path: &Path, frame: &ParticleFrame) -> Result<(), IoError
 }
 
 /// Reads whitespace-separated `x y z` or `x y z vx vy vz` text (see the module docs).
-fn read_xyz(path: &Path) -> Result<ParticleFrame, IoError> {
-    let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
-    let mut reader = BufReader::new(file);
+fn read_xyz(path: &Path, mut reader: impl BufRead) -> Result<ParticleFrame, IoError> {
     let invalid = |detail: String| IoError::Invalid {
         path: path.to_path_buf(),
         detail,

@@ -16,7 +16,7 @@
 //! 10¹² vertices in a small file is refused without allocating for the claim.
 
 use std::fs::File;
-use std::io::{BufReader, Seek};
+use std::io::{BufRead, BufReader, Seek};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
@@ -40,7 +40,22 @@ pub fn read_ply_particles(path: &Path) -> Result<ParticleFrame, IoError> {
         .metadata()
         .map_err(|e| IoError::read(path, "stat", e))?
         .len();
-    let mut reader = Reader::new(BufReader::new(file));
+    read_ply_particles_from(path, BufReader::new(file), file_len)
+}
+
+/// [`read_ply_particles`] on the bytes of a PLY file already in memory (`path` only names
+/// the file in errors).
+pub fn parse_ply_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoError> {
+    read_ply_particles_from(path, std::io::Cursor::new(bytes), bytes.len() as u64)
+}
+
+/// The reader behind both entry points: `file_len` bytes in `input`.
+fn read_ply_particles_from<R: BufRead + Seek>(
+    path: &Path,
+    input: R,
+    file_len: u64,
+) -> Result<ParticleFrame, IoError> {
+    let mut reader = Reader::new(input);
 
     let header = no_panic(path, || Parser::<Skip>::new().read_header(&mut reader))?
         .map_err(|e| IoError::corrupt(path, FORMAT, format!("header: {e}")))?;
