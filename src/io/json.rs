@@ -8,13 +8,17 @@
 
 use serde::de::DeserializeOwned;
 
-/// The message of a failed deserialisation, prefixed by the key path when there is one.
+use super::error::one_line;
+
+/// The message of a failed deserialisation, prefixed by the key path when there is one, on
+/// one line: a key is quoted as the file spells it, and JSON escapes (`"a\rb"`, `"\u2028"`)
+/// would otherwise put line breaks into the message.
 fn with_path(path: &serde_path_to_error::Path, e: &serde_json::Error) -> String {
     let p = path.to_string();
     if p.is_empty() || p == "." {
-        e.to_string()
+        one_line(e)
     } else {
-        format!("{p}: {e}")
+        one_line(&format!("{p}: {e}"))
     }
 }
 
@@ -67,6 +71,36 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(text).unwrap();
         let msg = from_value::<Outer>(v).unwrap_err();
         assert!(msg.starts_with("obstacles[1].radius: "), "{msg}");
+    }
+
+    /// Found by fuzzing (smoke_scene, gaze_track): an unknown key spelled with JSON escapes
+    /// put its line breaks into the message.
+    #[test]
+    fn keys_with_escaped_line_breaks_give_one_line_messages() {
+        for key in [
+            r"bound\ry",
+            r"a\nb",
+            r"\fo",
+            r"x\u2028y",
+            r"x\u0085y",
+            r"x\u000by",
+        ] {
+            let text = format!("{{\"dt\": 0.1, \"obstacles\": [{{\"{key}\": 1}}]}}");
+            let (cat, msg) = from_str::<Outer>(&text).unwrap_err();
+            assert_eq!(cat, serde_json::error::Category::Data, "{msg}");
+            assert!(
+                !msg.contains(|c: char| c.is_control() || c == '\u{2028}'),
+                "{msg:?}"
+            );
+            assert!(msg.starts_with("obstacles[0]."), "{msg}");
+            assert!(msg.contains("unknown field"), "{msg}");
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let msg = from_value::<Outer>(v).unwrap_err();
+            assert!(
+                !msg.contains(|c: char| c.is_control() || c == '\u{2028}'),
+                "{msg:?}"
+            );
+        }
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! `linear` solver needs them. A 16-bit PNG depth stores `value · scale` in `unit`
 //! (default scale 0.001: millimetres or millidiopters); EXR depth is read as is.
 
+use super::error::one_line;
 use super::image::{read_image, read_image_with_format, srgb_to_linear};
 use super::IoError;
 use crate::math::Real;
@@ -78,10 +79,12 @@ pub struct FocalStack {
     pub all_in_focus: Option<Image>,
 }
 
+/// The detail on one line: it can quote the sidecar (a key, a file name), whose JSON
+/// escapes can hold line breaks.
 fn invalid(path: &Path, detail: impl Into<String>) -> IoError {
     IoError::Invalid {
         path: path.to_path_buf(),
-        detail: detail.into(),
+        detail: one_line(&detail.into()),
     }
 }
 
@@ -103,14 +106,20 @@ pub fn read_sidecar(dir: &Path) -> Result<Sidecar, IoError> {
             cause: e,
         },
     })?;
-    let sc: Sidecar = serde_json::from_str(&text).map_err(|e| invalid(&path, e.to_string()))?;
+    parse_sidecar(&path, &text)
+}
+
+/// Parses the text of a `stack.json` sidecar and checks it (`path` names the file in
+/// errors).
+pub fn parse_sidecar(path: &Path, text: &str) -> Result<Sidecar, IoError> {
+    let sc: Sidecar = serde_json::from_str(text).map_err(|e| invalid(path, e.to_string()))?;
     if sc.focal_slices.is_empty() {
-        return Err(invalid(&path, "\"focal_slices\" is empty"));
+        return Err(invalid(path, "\"focal_slices\" is empty"));
     }
     for (i, s) in sc.focal_slices.iter().enumerate() {
         if !s.diopters.is_finite() {
             return Err(invalid(
-                &path,
+                path,
                 format!("slice {i} ({}): diopters must be finite", s.file),
             ));
         }
@@ -283,4 +292,50 @@ pub fn read_focal_stack(
         depth,
         all_in_focus,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn assert_one_line(e: &IoError, path: &Path) {
+        let m = e.to_string();
+        assert!(m.starts_with(&format!("{}: ", path.display())), "{m}");
+        assert!(
+            !m.contains(|c: char| c.is_control() || c == '\u{2028}'),
+            "{m:?}"
+        );
+    }
+
+    /// Found by fuzzing (stack_json): an unknown key with an escaped form feed or line
+    /// break was quoted into the message as it is.
+    #[test]
+    fn sidecar_errors_quoting_the_file_stay_on_one_line() {
+        let p = Path::new("stack/stack.json");
+        for text in [
+            r#"{"\fo": 1}"#,
+            r#"{"focal_slices": [{"file": "a.png", "diopters": 1, "x\ny": 2}]}"#,
+            r#"{"focal_slices": [], "color_space": "s\u2028rgb"}"#,
+        ] {
+            let e = parse_sidecar(p, text).unwrap_err();
+            assert!(matches!(e, IoError::Invalid { .. }), "{e}");
+            assert_one_line(&e, p);
+        }
+        assert!(
+            parse_sidecar(p, r#"{"focal_slices": [{"file": "a.png", "diopters": 1}]}"#).is_ok()
+        );
+    }
+
+    #[test]
+    fn a_slice_file_name_with_a_line_break_is_named_on_one_line() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join(SIDECAR),
+            r#"{"focal_slices": [{"file": "slice\n00.png", "diopters": 1}]}"#,
+        )
+        .unwrap();
+        let e = read_focal_stack(dir.path(), None).unwrap_err();
+        assert_one_line(&e, &dir.path().join(SIDECAR));
+        assert!(e.to_string().contains("which does not exist"), "{e}");
+    }
 }

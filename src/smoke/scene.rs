@@ -691,7 +691,8 @@ pub fn load_obstacles(
 ) -> Result<Vec<SceneObstacle>, String> {
     let mut out = Vec::new();
     for (k, o) in scene.obstacles.iter().enumerate() {
-        let e = |m: String| format!("obstacles[{k}]: {m}");
+        // One line even when the mesh's file name (from the scene) holds a line break.
+        let e = |m: String| format!("obstacles[{k}]: {}", crate::io::error::one_line(&m));
         let vec = |v: &Option<Vec<Real>>, w: &str| v3(v.as_deref().unwrap_or(&[]), w).map_err(e);
         let mut file_hash = 0;
         let shape = match o.kind {
@@ -748,6 +749,38 @@ pub fn load_obstacles(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the mutation tests (smoke_scene): a mesh file name with an escaped line
+    /// break, and unknown keys spelled with escapes, gave multi-line messages.
+    #[test]
+    fn messages_quoting_the_scene_stay_on_one_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Scene::parse(
+            r#"{"obstacles": [{"type": "mesh", "file": "cube\u2028.obj"}, {"type": "mesh", "file": "a\nb.obj"}]}"#,
+            "s.json",
+        )
+        .unwrap();
+        for k in 0..2 {
+            let one = Scene {
+                obstacles: vec![s.obstacles[k].clone()],
+                ..s.clone()
+            };
+            let e = load_obstacles(&one, dir.path(), &mut Vec::new()).unwrap_err();
+            assert!(
+                e.starts_with("obstacles[0]: ") && e.contains("cannot read mesh"),
+                "{e}"
+            );
+            assert!(
+                !e.contains(|c: char| c.is_control() || c == '\u{2028}'),
+                "{e:?}"
+            );
+        }
+        let e = Scene::parse(r#"{"coverage": {"bound\ry_distance": 0.3}}"#, "s.json").unwrap_err();
+        assert!(
+            e.starts_with("s.json: invalid scene: coverage.bound y_distance: unknown field"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn unknown_key_is_named_and_malformed_json_gives_line_and_column() {
