@@ -26,6 +26,10 @@ mod chunks_cli;
 mod farm_slurm;
 #[path = "integration/hardening_cli.rs"]
 mod hardening_cli;
+#[path = "integration/mutation.rs"]
+mod mutation;
+#[path = "integration/parsers.rs"]
+mod parsers;
 #[path = "integration/smoke_dictionary.rs"]
 mod smoke_dictionary;
 #[path = "integration/smoke_sim_cli.rs"]
