@@ -115,7 +115,8 @@ impl Checkpoint {
                     ck.ints
                         .insert(name, raw.chunks_exact(8).map(u64_of).collect());
                 }
-                _ => return Err(format!("entry {name}: unknown kind {kind}")),
+                // The name is quoted with escapes: it is only known to be UTF-8.
+                _ => return Err(format!("entry {name:?}: unknown kind {kind}")),
             }
         }
         Ok(ck)
@@ -134,11 +135,7 @@ impl Checkpoint {
 
     /// [`Checkpoint::from_bytes`] with the error naming `path` (the file the bytes came from).
     pub fn parse(path: &Path, bytes: &[u8]) -> Result<Self, IoError> {
-        Self::from_bytes(bytes).map_err(|detail| IoError::Corrupt {
-            path: path.to_path_buf(),
-            format: "checkpoint",
-            detail,
-        })
+        Self::from_bytes(bytes).map_err(|detail| IoError::corrupt(path, "checkpoint", detail))
     }
 
     /// A float array by name, or an error naming it.
@@ -169,6 +166,29 @@ impl Checkpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by fuzzing (checkpoint): an entry of unknown kind whose name holds control
+    /// characters put them into the message.
+    #[test]
+    fn unknown_kind_names_the_entry_on_one_line() {
+        let name = "pos\u{1}\u{b}\n\0";
+        let mut c = Checkpoint::default();
+        c.ints.insert(name.into(), vec![1]);
+        let mut b = c.to_bytes();
+        // magic, entry count, name length, name, then the kind byte.
+        let kind_at = 8 + 8 + 8 + name.len();
+        assert_eq!(b[kind_at], 1);
+        b[kind_at] = 5;
+        let n = b.len() - 8;
+        let sum = super::super::hash::fnv1a(&b[..n]);
+        b[n..].copy_from_slice(&sum.to_le_bytes());
+        let p = Path::new("run/checkpoint.bin");
+        let m = Checkpoint::parse(p, &b).unwrap_err().to_string();
+        assert_eq!(
+            m,
+            r#"run/checkpoint.bin: truncated or corrupt checkpoint (entry "pos\u{1}\u{b}\n\0": unknown kind 5)"#
+        );
+    }
 
     #[test]
     fn round_trip_is_bit_exact_and_truncation_is_reported() {
