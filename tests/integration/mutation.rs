@@ -492,8 +492,9 @@ fn write_seed_corpus() {
 }
 
 /// The inputs cargo-fuzz found (minimised by hand): each must now be refused within the
-/// contract. Before the fix, an unknown key spelled with JSON escapes of line breaks put
-/// them into the message (io::json for scenes, gaze tracks and configs; io::stack).
+/// contract. Before the fixes, an unknown key spelled with JSON escapes of line breaks put
+/// them into the message (io::json for scenes, gaze tracks and configs; io::stack), and so
+/// did a checkpoint entry's name (io::checkpoint).
 #[test]
 fn inputs_found_by_fuzzing_keep_the_contract() {
     let scratch = Scratch::new();
@@ -511,6 +512,16 @@ fn inputs_found_by_fuzzing_keep_the_contract() {
             Ok(Outcome::Refused(m)) => assert!(m.contains("unknown field"), "{name}: {m}"),
             other => panic!("{name}: {input}: {other:?}"),
         }
+    }
+    // A checkpoint entry of unknown kind whose name holds control characters (the name was
+    // put into the message as it is).
+    let mut c = iterfx::io::checkpoint::Checkpoint::default();
+    c.ints.insert("posil\u{1}\u{b}\0\0".into(), vec![7]);
+    let mut b = c.to_bytes();
+    b[8 + 8 + 8 + 9] = 5;
+    match target("checkpoint").check(&scratch, &crate::parsers::fix_trailing_fnv(&b)) {
+        Ok(Outcome::Refused(m)) => assert!(m.ends_with("unknown kind 5)"), "{m}"),
+        other => panic!("checkpoint: {other:?}"),
     }
 }
 
