@@ -335,7 +335,6 @@ struct Tally {
     inputs: usize,
     accepted: usize,
     refused: usize,
-    skipped: usize,
     peak: usize,
     largest: usize,
     slowest: f64,
@@ -380,7 +379,6 @@ fn run_one(
     match outcome {
         Outcome::Accepted => tally.accepted += 1,
         Outcome::Refused(_) => tally.refused += 1,
-        Outcome::Skipped(_) => tally.skipped += 1,
     }
     Ok(outcome)
 }
@@ -414,16 +412,15 @@ fn mutation_test(name: &str) {
         }
     }
     eprintln!(
-        "{name}: {} inputs, {} accepted, {} refused, {} skipped; peak {} KiB, largest request {} KiB, slowest {:.1} ms",
+        "{name}: {} inputs, {} accepted, {} refused; peak {} KiB, largest request {} KiB, slowest {:.1} ms",
         tally.inputs,
         tally.accepted,
         tally.refused,
-        tally.skipped,
         tally.peak >> 10,
         tally.largest >> 10,
         tally.slowest * 1e3
     );
-    // The mutants must exercise both outcomes, and mostly be run (not skipped).
+    // The mutants must exercise both outcomes.
     assert!(
         tally.refused > MUTATIONS / 10,
         "{name}: only {} refused",
@@ -432,11 +429,6 @@ fn mutation_test(name: &str) {
     assert!(
         tally.accepted > seeds.len(),
         "{name}: no mutant was accepted"
-    );
-    assert!(
-        tally.skipped < MUTATIONS / 20,
-        "{name}: {} skipped",
-        tally.skipped
     );
 }
 
@@ -522,6 +514,18 @@ fn inputs_found_by_fuzzing_keep_the_contract() {
     match target("checkpoint").check(&scratch, &crate::parsers::fix_trailing_fnv(&b)) {
         Ok(Outcome::Refused(m)) => assert!(m.ends_with("unknown kind 5)"), "{m}"),
         other => panic!("checkpoint: {other:?}"),
+    }
+    // Image headers claiming 16384² from 69 bytes and 9.5 KB (2 GB each before io::image
+    // bounded the samples by what the file can inflate to): refused within the bounds.
+    for (name, file) in [
+        ("png_image", "png_claims_16384x16383_rgba16.png"),
+        ("exr_image", "exr_zip_16384x16384_one_chunk.exr"),
+    ] {
+        let data = std::fs::read(crate::util::fixture(&format!("fuzz/{file}"))).unwrap();
+        match run_one(target(name), &scratch, &data, &mut Tally::default()) {
+            Ok(Outcome::Refused(m)) => assert!(m.contains("file can hold"), "{name}: {m}"),
+            other => panic!("{name}: {other:?}"),
+        }
     }
 }
 

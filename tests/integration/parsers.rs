@@ -26,8 +26,6 @@ pub enum Outcome {
     Accepted,
     /// The parser refused it with this (contract-abiding) message.
     Refused(String),
-    /// The input was not run: it hits a known, unfixed problem (see [`KNOWN_IMAGE_CLAIM`]).
-    Skipped(&'static str),
 }
 
 /// A broken contract: what was wrong, with the message that broke it.
@@ -328,37 +326,7 @@ fn xyz_particles(_: &Scratch, data: &[u8]) -> Checked {
 // ---------------------------------------------------------------------------------------
 // Images and depth maps: io::image::read_image_with_format, io::stack::read_depth (files)
 
-/// Images claiming more pixels than this are not run: `io::image` allocates the whole
-/// decode buffer (up to `MAX_PIXELS` = 2²⁸ pixels × 8 bytes) from the header alone, before
-/// any pixel data is read, so a 100-byte file can make it allocate gigabytes. That is a
-/// known finding (docs/fuzzing.md) in code this harness may not change; the limit keeps
-/// the fuzzers looking for other problems. 2²² pixels × 8 bytes × 4 planes < 256 MB.
-pub const KNOWN_IMAGE_CLAIM: u64 = 1 << 22;
-
-/// The pixel count a PNG's IHDR or an EXR's headers claim (largest layer), if readable.
-pub fn claimed_pixels(data: &[u8]) -> Option<u64> {
-    if data.starts_with(b"\x89PNG\r\n\x1a\n") && data.len() >= 24 && &data[12..16] == b"IHDR" {
-        let be = |o: usize| u32::from_be_bytes([data[o], data[o + 1], data[o + 2], data[o + 3]]);
-        return Some(be(16) as u64 * be(20) as u64);
-    }
-    if data.starts_with(&[0x76, 0x2f, 0x31, 0x01]) {
-        let meta =
-            exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(data), false).ok()?;
-        return meta
-            .headers
-            .iter()
-            .map(|h| (h.layer_size.width() as u64).saturating_mul(h.layer_size.height() as u64))
-            .max();
-    }
-    None
-}
-
 fn image(scratch: &Scratch, name: &str, data: &[u8]) -> Checked {
-    if claimed_pixels(data).is_some_and(|n| n > KNOWN_IMAGE_CLAIM) {
-        return Ok(Outcome::Skipped(
-            "image claims more pixels than KNOWN_IMAGE_CLAIM",
-        ));
-    }
     let path = scratch.file(name, data);
     let r = iterfx::io::image::read_image_with_format(&path);
     if let Ok((img, fmt)) = &r {
@@ -395,11 +363,6 @@ fn exr_image(scratch: &Scratch, data: &[u8]) -> Checked {
 /// A depth map (PNG or EXR by its magic), read in both units.
 fn depth(scratch: &Scratch, data: &[u8]) -> Checked {
     use iterfx::io::stack::{read_depth, DepthUnit};
-    if claimed_pixels(data).is_some_and(|n| n > KNOWN_IMAGE_CLAIM) {
-        return Ok(Outcome::Skipped(
-            "image claims more pixels than KNOWN_IMAGE_CLAIM",
-        ));
-    }
     let name = if data.starts_with(&[0x76, 0x2f, 0x31, 0x01]) {
         "depth.exr"
     } else {
