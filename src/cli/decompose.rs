@@ -15,7 +15,9 @@ use crate::decompose::synth;
 use crate::io::image::{
     linear_to_srgb, read_image_info, read_image_with_format, write_exr, write_png16,
 };
-use crate::io::stack::{read_depth, read_focal_stack, stack_info, ColorSpace, DepthUnit};
+use crate::io::stack::{
+    read_depth, read_focal_stack, read_focal_stack_from, stack_info, ColorSpace, DepthUnit,
+};
 use crate::math::Real;
 use crate::pipeline::{
     self, usage, FrameContext, FramePattern, FrameRange, Report, Stepped, Stepping,
@@ -352,7 +354,7 @@ fn load_frame(p: &Params, src: &Source, frame: i64) -> Result<FrameData> {
                     check_memory(p, &geom, info.images * info.image.planes, &dir)?;
                 }
             }
-            let st = read_focal_stack(&dir, p.color_space)?;
+            let st = read_focal_stack_from(&dir, info, p.color_space)?;
             let fov = match p.fov_deg {
                 Some(v) => v,
                 None => {

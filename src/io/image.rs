@@ -1126,15 +1126,29 @@ mod tests {
         out.extend_from_slice(&crc.to_be_bytes());
     }
 
-    #[test]
-    fn huge_png_header_is_refused_before_allocation() {
+    /// The bytes of a small EXR written by `write_exr` with its dataWindow set to
+    /// `side`² (the header then claims samples its bytes do not hold).
+    fn exr_claiming(side: i32, nc: usize) -> Vec<u8> {
         let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("huge.png");
+        let p = dir.path().join("small.exr");
+        write_exr(&p, &test_image(4, 4, nc, 10, 0)).unwrap();
+        let mut b = fs::read(&p).unwrap();
+        // dataWindow is a box2i: xmin, ymin, xmax, ymax (i32 little endian).
+        let key = b"dataWindow\0box2i\0";
+        let at = b.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
+        b[at + 8..at + 12].copy_from_slice(&(side - 1).to_le_bytes());
+        b[at + 12..at + 16].copy_from_slice(&(side - 1).to_le_bytes());
+        b
+    }
+
+    /// A PNG whose IHDR says `side`² with `ihdr_tail` (bit depth, colour type, …) and one
+    /// empty zlib IDAT.
+    fn png_claiming(side: u32, ihdr_tail: [u8; 5]) -> Vec<u8> {
         let mut b = b"\x89PNG\r\n\x1a\n".to_vec();
         let mut ihdr = Vec::new();
-        ihdr.extend_from_slice(&100_000u32.to_be_bytes());
-        ihdr.extend_from_slice(&100_000u32.to_be_bytes());
-        ihdr.extend_from_slice(&[16, 2, 0, 0, 0]); // 16-bit RGB
+        ihdr.extend_from_slice(&side.to_be_bytes());
+        ihdr.extend_from_slice(&side.to_be_bytes());
+        ihdr.extend_from_slice(&ihdr_tail);
         chunk(&mut b, b"IHDR", &ihdr);
         chunk(
             &mut b,
@@ -1142,7 +1156,14 @@ mod tests {
             &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
         );
         chunk(&mut b, b"IEND", &[]);
-        fs::write(&p, &b).unwrap();
+        b
+    }
+
+    #[test]
+    fn huge_png_header_is_refused_before_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("huge.png");
+        fs::write(&p, png_claiming(100_000, [16, 2, 0, 0, 0])).unwrap(); // 16-bit RGB
         let e = read_image(&p).unwrap_err();
         assert!(
             matches!(
@@ -1162,14 +1183,7 @@ mod tests {
     fn huge_exr_header_is_refused_before_allocation() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("huge.exr");
-        write_exr(&p, &test_image(4, 4, 1, 10, 0)).unwrap();
-        let mut b = fs::read(&p).unwrap();
-        // dataWindow is a box2i: xmin, ymin, xmax, ymax (i32 little endian).
-        let key = b"dataWindow\0box2i\0";
-        let at = b.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
-        b[at + 8..at + 12].copy_from_slice(&99_999i32.to_le_bytes());
-        b[at + 12..at + 16].copy_from_slice(&99_999i32.to_le_bytes());
-        fs::write(&p, &b).unwrap();
+        fs::write(&p, exr_claiming(100_000, 1)).unwrap();
         let e = read_image(&p).unwrap_err();
         assert!(
             matches!(
@@ -1189,13 +1203,7 @@ mod tests {
         // Within MAX_PIXELS, but 16384² samples cannot come out of a few hundred bytes.
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("claims.exr");
-        write_exr(&p, &test_image(4, 4, 3, 10, 0)).unwrap();
-        let mut b = fs::read(&p).unwrap();
-        let key = b"dataWindow\0box2i\0";
-        let at = b.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
-        b[at + 8..at + 12].copy_from_slice(&16383i32.to_le_bytes());
-        b[at + 12..at + 16].copy_from_slice(&16383i32.to_le_bytes());
-        fs::write(&p, &b).unwrap();
+        fs::write(&p, exr_claiming(16384, 3)).unwrap();
         for e in [
             read_image(&p).unwrap_err(),
             read_image_info(&p).unwrap_err(),
@@ -1209,19 +1217,7 @@ mod tests {
         }
 
         let q = dir.path().join("claims.png");
-        let mut b = b"\x89PNG\r\n\x1a\n".to_vec();
-        let mut ihdr = Vec::new();
-        ihdr.extend_from_slice(&16384u32.to_be_bytes());
-        ihdr.extend_from_slice(&16384u32.to_be_bytes());
-        ihdr.extend_from_slice(&[8, 0, 0, 0, 0]); // 8-bit gray
-        chunk(&mut b, b"IHDR", &ihdr);
-        chunk(
-            &mut b,
-            b"IDAT",
-            &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
-        );
-        chunk(&mut b, b"IEND", &[]);
-        fs::write(&q, &b).unwrap();
+        fs::write(&q, png_claiming(16384, [8, 0, 0, 0, 0])).unwrap(); // 8-bit gray
         let e = read_image_info(&q).unwrap_err();
         assert!(matches!(e, IoError::Corrupt { .. }), "{e}");
         assert!(e.to_string().contains("claims.png"), "{e}");

@@ -278,7 +278,16 @@ pub fn read_focal_stack(
     dir: &Path,
     color_space: Option<ColorSpace>,
 ) -> Result<FocalStack, IoError> {
-    let StackInfo { sidecar, .. } = stack_info(dir)?;
+    read_focal_stack_from(dir, stack_info(dir)?, color_space)
+}
+
+/// [`read_focal_stack`] for a directory whose [`stack_info`] the caller already has.
+pub fn read_focal_stack_from(
+    dir: &Path,
+    info: StackInfo,
+    color_space: Option<ColorSpace>,
+) -> Result<FocalStack, IoError> {
+    let sidecar = info.sidecar;
     let sc_path = dir.join(SIDECAR);
     let space = color_space
         .or(sidecar.color_space)
