@@ -142,6 +142,10 @@ pub struct Args {
     #[arg(long, value_name = "BOOL", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub advect_density: Option<bool>,
+    /// Largest coarse displacement per advection sub-step, × λc: points near faster particles are carried through the frame in sub-steps (0: one step, as the paper and the reference) [default: 0.75].
+    #[arg(long, value_name = "F", help_heading = "Surface")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub advect_step: Option<Real>,
     /// Normal and normal-regularisation radius, × λc [default: 1; reference 0.75].
     #[arg(long, value_name = "F", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -18,46 +18,140 @@ use crate::geom::V3;
 use crate::math::Real;
 use crate::spatial::{Grid, Lazy};
 
-/// Moves `points` by the weighted coarse displacements. `coarse_prev` is a grid over the
-/// previous frame's particles and `disp[k]` the displacement of its particle `k`;
-/// `density` false leaves out the density division (ρ_k = 1).
-pub fn advect(
-    points: &mut [V3],
-    coarse_prev: &Grid,
+/// The weighted mean displacement at `x` (Eq. 2.4) over the particles of `grid`, and the
+/// largest displacement among them; `None` when no moving particle is in range.
+fn mean_displacement(
+    x: V3,
+    grid: &Grid,
     disp: &[Option<V3>],
     radius: Real,
-    density: bool,
-) {
-    // Densities of Eq. 2.2 among the coarse particles, only for those near the surface.
-    let rho = Lazy::new(coarse_prev.points().len());
-    let pts = coarse_prev.points();
-    let density = |k: usize| {
+    density: &dyn Fn(usize) -> Real,
+    near: &mut Vec<(u32, Real)>,
+) -> Option<(V3, Real)> {
+    let mut sw = 0.0;
+    let mut d = V3::ZERO;
+    let mut largest: Real = 0.0;
+    near.clear();
+    grid.collect_within(x, radius, near);
+    for &(k, d2) in near.iter() {
+        let k = k as usize;
+        if let Some(dk) = disp[k] {
+            let w = tri(d2.sqrt(), radius) / density(k);
+            sw += w;
+            d += dk * w;
+            largest = largest.max(dk.norm2());
+        }
+    }
+    (sw > 0.0).then(|| (d * (1.0 / sw), largest.sqrt()))
+}
+
+/// Densities of Eq. 2.2 among the particles of `grid`, computed on first use (only the
+/// particles near the surface are ever asked for); all 1 without `density`.
+fn densities(grid: &Grid, radius: Real, density: bool) -> impl Fn(usize) -> Real + Sync + '_ {
+    let rho = Lazy::new(if density { grid.points().len() } else { 0 });
+    move |k: usize| {
         if !density {
             return 1.0;
         }
         rho.get(k, || {
             let mut s = 0.0;
-            coarse_prev.for_each_within(pts[k], radius, |_, d2| s += tri(d2.sqrt(), radius));
+            grid.for_each_within(grid.points()[k], radius, |_, d2| {
+                s += tri(d2.sqrt(), radius)
+            });
             s
         })
+    }
+}
+
+/// Largest number of advection sub-steps per frame.
+pub const MAX_SUBSTEPS: usize = 64;
+
+/// Moves `points` by the weighted coarse displacements. `prev` holds the previous frame's
+/// particles and `disp[k]` the displacement of particle `k` (`None`: it has no counterpart);
+/// `density` false leaves out the density division (ρ_k = 1).
+///
+/// `max_step`: where the particles within `radius` of a point move farther than this in
+/// the frame, the point is carried through the frame in `k` sub-steps instead of one (`k`
+/// the smallest power of two with displacement / k ≤ `max_step`, at most [`MAX_SUBSTEPS`]):
+/// each particle moves along its straight path, `X_k^{n−1} + s·(X_k^n − X_k^{n−1})`, and the
+/// point takes the weighted mean of their displacements at its current position at each
+/// `s = j/k`. One step averages the displacements found where the point *was*, which cuts
+/// the corner where a sheet turns (a run-up along a wall); sub-steps follow the turn. Points
+/// in slower regions get the single step, bit-identical to `max_step = None`.
+pub fn advect(
+    points: &mut [V3],
+    prev: &[V3],
+    disp: &[Option<V3>],
+    radius: Real,
+    density: bool,
+    max_step: Option<Real>,
+) {
+    let cell = 0.5 * radius;
+    let grid0 = Grid::build(prev, cell);
+    let rho0 = densities(&grid0, radius, density);
+    let substeps = |largest: Real| -> usize {
+        match max_step {
+            Some(h) if largest > h => ((largest / h).ceil() as usize)
+                .next_power_of_two()
+                .min(MAX_SUBSTEPS),
+            _ => 1,
+        }
     };
-    points.par_iter_mut().for_each_init(Vec::new, |near, x| {
-        let mut sw = 0.0;
-        let mut d = V3::ZERO;
-        near.clear();
-        coarse_prev.collect_within(*x, radius, near);
-        for &(k, d2) in near.iter() {
-            let k = k as usize;
-            if let Some(dk) = disp[k] {
-                let w = tri(d2.sqrt(), radius) / density(k);
-                sw += w;
-                d += dk * w;
+    // One step everywhere; remember the points that need more.
+    let need: Vec<usize> = points
+        .par_iter_mut()
+        .map_init(Vec::new, |near, x| {
+            match mean_displacement(*x, &grid0, disp, radius, &rho0, near) {
+                Some((d, largest)) => {
+                    let k = substeps(largest);
+                    if k == 1 {
+                        *x += d;
+                    }
+                    k
+                }
+                None => 1,
             }
-        }
-        if sw > 0.0 {
-            *x += d * (1.0 / sw);
-        }
-    });
+        })
+        .collect();
+    let most = need.iter().copied().max().unwrap_or(1);
+    if most == 1 {
+        return;
+    }
+    // Particle positions at s = j/most, j = 1 … most−1 (j = 0 is `grid0`).
+    let grids: Vec<Grid> = (1..most)
+        .map(|j| {
+            let s = j as Real / most as Real;
+            let at: Vec<V3> = prev
+                .iter()
+                .zip(disp)
+                .map(|(&x, d)| x + d.unwrap_or(V3::ZERO) * s)
+                .collect();
+            Grid::build(&at, cell)
+        })
+        .collect();
+    let rhos: Vec<_> = grids
+        .iter()
+        .map(|g| densities(g, radius, density))
+        .collect();
+    points
+        .par_iter_mut()
+        .zip(&need)
+        .filter(|(_, &k)| k > 1)
+        .for_each_init(Vec::new, |near, (x, &k)| {
+            let stride = most / k;
+            let inv = 1.0 / k as Real;
+            for j in 0..k {
+                let slot = j * stride;
+                let (g, rho): (&Grid, &dyn Fn(usize) -> Real) = if slot == 0 {
+                    (&grid0, &rho0)
+                } else {
+                    (&grids[slot - 1], &rhos[slot - 1])
+                };
+                if let Some((d, _)) = mean_displacement(*x, g, disp, radius, rho, near) {
+                    *x += d * inv;
+                }
+            }
+        });
 }
 
 #[cfg(test)]
@@ -69,24 +163,46 @@ mod tests {
         let coarse: Vec<V3> = (0..50)
             .map(|i| V3::new((i % 5) as Real, ((i / 5) % 5) as Real, (i / 25) as Real) * 0.5)
             .collect();
-        let g = Grid::build(&coarse, 2.0);
         let t = V3::new(0.1, -0.2, 0.05);
         let disp = vec![Some(t); coarse.len()];
         let mut pts = vec![V3::new(0.3, 0.7, 0.2), V3::new(1.9, 1.1, 0.6)];
         let orig = pts.clone();
-        advect(&mut pts, &g, &disp, 1.0, true);
+        advect(&mut pts, &coarse, &disp, 1.0, true, None);
         for (p, o) in pts.iter().zip(&orig) {
             assert!((*p - *o - t).norm() < 1e-14);
         }
     }
 
     #[test]
+    fn sub_steps_keep_a_translation_exact_and_leave_slow_regions_bit_identical() {
+        let coarse: Vec<V3> = (0..125)
+            .map(|i| V3::new((i % 5) as Real, ((i / 5) % 5) as Real, (i / 25) as Real) * 0.5)
+            .collect();
+        let t = V3::new(0.9, -0.4, 0.2);
+        let disp = vec![Some(t); coarse.len()];
+        let pts0 = vec![V3::new(0.3, 0.7, 0.2), V3::new(1.9, 1.1, 0.6)];
+        // |t| ≈ 1.0: a step of 0.2 needs 8 sub-steps, each t/8 wherever the point is.
+        let mut pts = pts0.clone();
+        advect(&mut pts, &coarse, &disp, 1.0, true, Some(0.2));
+        for (p, o) in pts.iter().zip(&pts0) {
+            assert!((*p - *o - t).norm() < 1e-12, "{p:?}");
+        }
+        // A step larger than every displacement: the single step, bit for bit.
+        let slow: Vec<Option<V3>> = (0..coarse.len())
+            .map(|k| Some(V3::new(0.01 * k as Real, 0.0, -0.002 * k as Real)))
+            .collect();
+        let (mut a, mut b) = (pts0.clone(), pts0.clone());
+        advect(&mut a, &coarse, &slow, 1.0, true, None);
+        advect(&mut b, &coarse, &slow, 1.0, true, Some(5.0));
+        assert_eq!(a, b);
+    }
+
+    #[test]
     fn deleted_particles_do_not_slow_points_down() {
         let coarse = vec![V3::ZERO, V3::new(0.2, 0.0, 0.0)];
-        let g = Grid::build(&coarse, 1.0);
         let t = V3::new(0.0, 0.1, 0.0);
         let mut pts = vec![V3::new(0.1, 0.0, 0.0), V3::new(5.0, 0.0, 0.0)];
-        advect(&mut pts, &g, &[Some(t), None], 1.0, true);
+        advect(&mut pts, &coarse, &[Some(t), None], 1.0, true, None);
         assert!((pts[0] - V3::new(0.1, 0.1, 0.0)).norm() < 1e-14);
         assert_eq!(pts[1], V3::new(5.0, 0.0, 0.0));
     }
@@ -102,15 +218,14 @@ mod tests {
             V3::new(0.2, 0.0, 0.0),
             V3::new(0.2, 0.0, 0.0),
         ];
-        let g = Grid::build(&coarse, 0.5);
         let (t1, t2) = (V3::new(0.0, 1.0, 0.0), V3::new(0.0, 0.0, 1.0));
         let disp = [Some(t1), Some(t2), Some(t2), Some(t2)];
         let q = V3::new(0.1, 0.0, 0.0);
         let mut plain = vec![q];
-        advect(&mut plain, &g, &disp, 1.0, false);
+        advect(&mut plain, &coarse, &disp, 1.0, false, None);
         assert!((plain[0] - q - (t1 + t2 * 3.0) * 0.25).norm() < 1e-14);
         let mut dens = vec![q];
-        advect(&mut dens, &g, &disp, 1.0, true);
+        advect(&mut dens, &coarse, &disp, 1.0, true, None);
         let (a, b) = (1.0 / 3.4, 3.0 / 3.8);
         let want = (t1 * a + t2 * b) * (1.0 / (a + b));
         assert!((dens[0] - q - want).norm() < 1e-14);

@@ -174,6 +174,26 @@ impl Band {
         (f, grad)
     }
 
+    /// [`Band::level_and_direction`] through another point's candidate cache, left as it is:
+    /// the cached list where it covers `y`, a grid query where it does not (bit-identical
+    /// results either way).
+    pub fn level_and_direction_seen(&self, y: V3, near: &Near, margin: Real) -> (Real, V3) {
+        let slack = 0.9 * margin;
+        if !near.filled || (y - near.anchor).norm2() > slack * slack {
+            return self.level_and_direction(y);
+        }
+        let mut f = 0.0;
+        let mut grad = V3::ZERO;
+        let pts = self.grid.points();
+        self.grid
+            .for_each_listed(y, self.p.radius, &near.list, |j, d2| {
+                let fi = (-self.a * d2).exp() * self.inv_psi(j);
+                f += fi;
+                grad += (y - pts[j]) * (-2.0 * self.a * fi);
+            });
+        (self.rescale(f), (-grad).normalized())
+    }
+
     /// [`Band::level_and_direction`] through a candidate cache (bit-identical results).
     pub fn level_and_direction_near(&self, y: V3, near: &mut Near, margin: Real) -> (Real, V3) {
         let (f, grad) = self.metaball_near(y, near, margin);

@@ -45,8 +45,12 @@ pub fn survivors(
 
 /// New points: `(parent, position)` in acceptance order. Each current real point `k`
 /// proposes `x + λf·d` with `d` its normalised tangent push `push[k]` (zero: `fallback(k)`,
-/// a unit tangent); a candidate with no other point within λf is kept, then candidates are
-/// accepted in order against each other.
+/// a unit tangent); a candidate with no other point within λf is moved where `place(k, ·)`
+/// puts it (the band projection; `None`: it cannot be held and is dropped), tested again there,
+/// then candidates are accepted in order against each other. Testing the placed position
+/// keeps a candidate that the projection would move next to an existing point (at a
+/// curved rim the tangent plane leaves the band) from being inserted only to be deleted by
+/// the next iteration's deletion, a churn of points that never settles.
 ///
 /// `grid` is over an extended set (reals, then ghosts) that may still hold points deleted
 /// since it was built: `parents[k]` is the grid index of current point `k` (increasing),
@@ -59,7 +63,9 @@ pub fn insertions_among(
     alive: Option<&[bool]>,
     push: &[V3],
     fallback: impl Fn(usize) -> V3 + Sync,
+    place: impl Fn(usize, V3) -> Option<V3> + Sync,
     lambda_f: Real,
+    delete_dist: Real,
 ) -> Vec<(u32, V3)> {
     use rayon::prelude::*;
     let pos = grid.points();
@@ -72,10 +78,14 @@ pub fn insertions_among(
             if d == V3::ZERO {
                 return None;
             }
-            let c = pos[i] + d * lambda_f;
             let occupied =
-                grid.any_within(c, lambda_f, |j, _| j != i && alive.is_none_or(|a| a[j]));
-            (!occupied).then_some((k as u32, c))
+                |c: V3, r: Real| grid.any_within(c, r, |j, _| j != i && alive.is_none_or(|a| a[j]));
+            let c = pos[i] + d * lambda_f;
+            if occupied(c, lambda_f) {
+                return None;
+            }
+            let c = place(k, c)?;
+            (!occupied(c, delete_dist)).then_some((k as u32, c))
         })
         .collect();
     if cand.is_empty() {
@@ -117,7 +127,16 @@ mod tests {
         let pos = [V3::ZERO, V3::new(0.3, 0.0, 0.0)];
         let g = Grid::build(&pos, lf);
         let push = [V3::new(1.0, 0.0, 0.0), V3::new(-1.0, 0.0, 0.0)];
-        let ins = insertions_among(&g, &[0, 1], None, &push, |_| V3::ZERO, lf);
+        let ins = insertions_among(
+            &g,
+            &[0, 1],
+            None,
+            &push,
+            |_| V3::ZERO,
+            |_, c| Some(c),
+            lf,
+            0.75 * lf,
+        );
         assert_eq!(ins.len(), 1);
         assert_eq!(ins[0].0, 0);
         assert!((ins[0].1 - V3::new(0.1, 0.0, 0.0)).norm() < 1e-15);
@@ -154,12 +173,30 @@ mod tests {
         let alive = ext.alive(&keep);
         let kept_push: Vec<V3> = keep.iter().map(|&k| push[k as usize]).collect();
         let grid = Grid::build(&ext.pos, lf);
-        let masked = insertions_among(&grid, &keep, Some(&alive), &kept_push, |_| V3::ZERO, lf);
+        let masked = insertions_among(
+            &grid,
+            &keep,
+            Some(&alive),
+            &kept_push,
+            |_| V3::ZERO,
+            |_, c| Some(c),
+            lf,
+            0.75 * lf,
+        );
         let survivors: Vec<V3> = keep.iter().map(|&k| pos[k as usize]).collect();
         let ext2 = Extended::build(&survivors, &[&walls], 2.0 * lf);
         let grid2 = Grid::build(&ext2.pos, lf);
         let all: Vec<u32> = (0..survivors.len() as u32).collect();
-        let rebuilt = insertions_among(&grid2, &all, None, &kept_push, |_| V3::ZERO, lf);
+        let rebuilt = insertions_among(
+            &grid2,
+            &all,
+            None,
+            &kept_push,
+            |_| V3::ZERO,
+            |_, c| Some(c),
+            lf,
+            0.75 * lf,
+        );
         assert!(!rebuilt.is_empty() && rebuilt.len() < survivors.len());
         assert_eq!(masked, rebuilt);
     }

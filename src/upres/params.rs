@@ -46,6 +46,9 @@ pub struct Params {
     pub band_radius: Real,
     pub advect_radius: Real,
     pub advect_density: bool,
+    /// Largest coarse displacement per advection sub-step, × λc; 0 = one step per frame
+    /// (the paper and the reference implementation). See [`super::advect::advect`].
+    pub advect_step: Real,
     pub normal_radius: Real,
     pub tangent_radius: Real,
     pub laplacian_radius: Real,
@@ -98,6 +101,7 @@ impl Default for Params {
             band_radius: 2.0,
             advect_radius: 2.0,
             advect_density: true,
+            advect_step: 0.75,
             normal_radius: 1.0,
             tangent_radius: 1.0,
             laplacian_radius: 2.0,
@@ -174,6 +178,12 @@ impl Params {
         pos(self.delete_distance, "delete_distance");
         pos(self.frame_time, "frame_time");
         pos(self.max_memory_gb, "max_memory_gb");
+        if !(self.advect_step >= 0.0 && self.advect_step.is_finite()) {
+            p.push(format!(
+                "advect_step must be ≥ 0 (0: one advection step per frame; got {})",
+                self.advect_step
+            ));
+        }
         if let Some(c) = self.wave_speed {
             if !(c >= 0.0 && c.is_finite()) {
                 p.push(format!("wave_speed must be ≥ 0 (got {c})"));
@@ -237,6 +247,7 @@ impl Params {
             lambda_f: l.lambda_f,
             advect_radius: self.advect_radius * l.lambda_c,
             advect_density: self.advect_density,
+            advect_step: (self.advect_step > 0.0).then_some(self.advect_step * l.lambda_c),
             normal_radius: self.normal_radius * l.lambda_c,
             tangent_radius: self.tangent_radius * l.lambda_f,
             delete_dist: self.delete_distance * l.lambda_f,

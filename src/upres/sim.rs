@@ -167,12 +167,9 @@ impl Upres {
                 let d = displacements(prev, coarse, self.params.frame_time * frames)?;
                 st.matching = Some(d.matching);
                 let disp: Vec<Option<V3>> = d.of_previous.iter().map(|o| o.map(V3)).collect();
-                let grid = Grid::build(
-                    &v3s(&prev.positions),
-                    0.5 * self.surface_params.advect_radius,
-                );
                 let before = wrinkles.then(|| self.surface.pos.clone());
-                self.surface.advect(&grid, &disp, &self.surface_params);
+                self.surface
+                    .advect(&v3s(&prev.positions), &disp, &self.surface_params);
                 if let Some(before) = before {
                     deform = wrinkle::deformations(
                         &before,
@@ -446,6 +443,7 @@ impl Upres {
 mod tests {
     use super::*;
     use crate::upres::band::Band;
+    use crate::upres::ghost::Walls;
     use crate::upres::params::Params;
 
     /// Particles on a jittered lattice of spacing λc/2 inside a ball.
@@ -582,6 +580,118 @@ mod tests {
         }
     }
 
+    /// A one-particle-thick sheet of spacing λc/2 running along the floor (y = F) into the
+    /// wall x = XW and up it at `v` per frame, the wall_splash run-up in its simplest form,
+    /// with FLIP-like jitter (0.1 of the spacing, fresh every frame).
+    fn run_up(f: usize, v: Real, lc: Real) -> Vec<[Real; 3]> {
+        let (h, xw, floor, corner) = (0.5 * lc, 0.9375, 0.0625, 0.75);
+        let mut rng = crate::upres::testpts::Rng::new(7 + f as u64);
+        let mut out = Vec::new();
+        for i in 0..38 {
+            for k in 0..26 {
+                let s = (i as Real + 0.5) * h + v * f as Real;
+                let off = 0.5 * h;
+                let (x, y) = if s < corner - off {
+                    (xw - (corner - s), floor + off)
+                } else {
+                    (xw - off, floor + off + (s - (corner - off)))
+                };
+                let z = 0.3 + (k as Real + 0.5) * h;
+                let j = 0.1 * h;
+                out.push([
+                    (x + rng.sym(j)).min(xw - 0.1 * h),
+                    (y + rng.sym(j)).max(floor + 0.1 * h),
+                    z + rng.sym(j),
+                ]);
+            }
+        }
+        out
+    }
+
+    /// Fraction of the sheet's particles on the wall (above 2λc, below the previous frame's
+    /// tip, away from the side edges) that have a surface point on the room side, within
+    /// 0.5λc along the wall and 1.5λc in front of the particle.
+    fn wall_coverage(sheet: &[[Real; 3]], prev_tip: Real, surface: &[V3], lc: Real) -> Real {
+        let on_wall: Vec<&[Real; 3]> = sheet
+            .iter()
+            .filter(|p| p[1] > 0.0625 + 2.0 * lc && p[1] < prev_tip)
+            .filter(|p| p[2] > 0.3 + lc && p[2] < 0.7 - lc)
+            .collect();
+        assert!(on_wall.len() > 50, "the case needs a sheet on the wall");
+        let covered = on_wall
+            .iter()
+            .filter(|p| {
+                surface.iter().any(|s| {
+                    let (dy, dz) = (s.y() - p[1], s.z() - p[2]);
+                    let dx = p[0] - s.x();
+                    dy * dy + dz * dz <= 0.25 * lc * lc && dx > 0.0 && dx < 1.5 * lc
+                })
+            })
+            .count();
+        covered as Real / on_wall.len() as Real
+    }
+
+    #[test]
+    fn a_sheet_running_up_a_wall_is_covered_within_a_frame() {
+        // At the reference's settings the surface lagged behind wall_splash's run-up. Two
+        // causes, two checks. (a) Inserted points (placed λf along the tangent plane, off the
+        // band where the sheet turns) and regularised points were culled at their level
+        // before Eq. 2.9 could bring them back: with one advection step and the reference's
+        // settings the sheet's wall part was bare (0–3 % covered at 3λc/frame); candidates
+        // placed by the projection and culling on the level after projection cover 81–97 %
+        // of it (this scene, the same run-up with other jitter; ≥ 75 % asserted). (b) One advection step
+        // averages the displacements found where a point was, cutting the corner where the
+        // sheet turns up the wall (78–89 % with the paper defaults); sub-steps follow the
+        // turn and cover all of it, at 3 and 5λc per frame.
+        let lc = 1.0 / 32.0;
+        let walls = Walls {
+            min: [0.0625; 3],
+            max: [0.9375; 3],
+        };
+        let mantaflow: Params =
+            serde_json::from_str(include_str!("../../configs/upres-mantaflow.json")).unwrap();
+        assert_eq!(
+            mantaflow.advect_step, 0.0,
+            "the reference advects in one step"
+        );
+        let paper = Params::default();
+        assert!(paper.advect_step > 0.0);
+        let substepped = Params {
+            advect_step: paper.advect_step,
+            ..mantaflow.clone()
+        };
+        for (name, params, v, want) in [
+            ("reference settings", &mantaflow, 3.0, 0.75),
+            ("reference settings + sub-steps", &substepped, 3.0, 0.99),
+            ("reference settings + sub-steps", &substepped, 5.0, 0.99),
+            ("paper defaults", &paper, 3.0, 0.99),
+            ("paper defaults", &paper, 5.0, 0.99),
+        ] {
+            let mut sim = Upres::new(params, lc);
+            let mut prev_tip = Real::NEG_INFINITY;
+            for f in 0..6 {
+                let sheet = run_up(f, v * lc, lc);
+                sim.step(&frame(sheet.clone()), &[&walls]).unwrap();
+                let tip = sheet
+                    .iter()
+                    .map(|p| p[1])
+                    .fold(Real::NEG_INFINITY, Real::max);
+                // While the sheet still runs from the floor (its trailing edge, once it has
+                // left the floor, is an edge like the tip and the sides).
+                let attached = sheet.iter().any(|p| p[1] < 0.0625 + lc);
+                if prev_tip > 0.0625 + 3.0 * lc && attached {
+                    let c = wall_coverage(&sheet, prev_tip, &sim.surface.pos, lc);
+                    assert!(
+                        c >= want,
+                        "{name}, {v}λc/frame, frame {f}: {:.1} % of the wall sheet covered",
+                        100.0 * c
+                    );
+                }
+                prev_tip = tip;
+            }
+        }
+    }
+
     #[test]
     fn lambda_f_from_half_to_a_twentieth_of_lambda_c() {
         let lc = 0.1;
@@ -637,6 +747,7 @@ mod tests {
         let f = frame(pts);
         let mut peak: Real = 0.0;
         let mut n0 = 0;
+        let mut counts = Vec::new();
         for k in 0..2000 {
             let st = sim.step(&f, &[]).unwrap();
             if k == 0 {
@@ -648,17 +759,26 @@ mod tests {
                 .all(|d| d.is_finite() && d.abs() <= w_max * (1.0 + 1e-12)));
             assert!(sim.waves.v.iter().all(|v| v.is_finite()));
             peak = peak.max(sim.wave().iter().fold(0.0, |a: Real, d| a.max(d.abs())));
-            if k == 1000 {
-                n0 = st.surface_points;
-            }
-            if k > 1000 {
-                // Settled after the first frames: the count holds still on a static pool.
-                assert!(
-                    (st.surface_points as Real / n0 as Real - 1.0).abs() < 0.05,
-                    "frame {k}"
-                );
-            }
+            counts.push(st.surface_points as Real);
         }
-        assert!(peak > 0.0, "waves were seeded");
+        assert!(n0 > 0 && peak > 0.0, "waves were seeded");
+        // Settled after the first frames: on a static pool the count does not drift (the
+        // means of frames 1000–1499 and 1500–1999 agree within 3 %) and stays near its mean
+        // (within 25 % on every frame). At this coarse λf (0.79λc, a rim radius of about λc)
+        // insertion and deletion trade a few points at the rim every frame (±15 % of about
+        // 63); the surface is covered: its ≈ 0.85 area units at λf ≈ 0.079 need about 60
+        // points. (Culling candidates before projecting them held a still count of 28
+        // points, the top half bare.)
+        let mean = |s: &[Real]| s.iter().sum::<Real>() / s.len() as Real;
+        let (a, b) = (mean(&counts[1000..1500]), mean(&counts[1500..]));
+        assert!((a / b - 1.0).abs() < 0.03, "drift: mean {a} then {b}");
+        let m = mean(&counts[1000..]);
+        assert!(m > 50.0, "mean count {m}");
+        for (k, &n) in counts.iter().enumerate().skip(1000) {
+            assert!(
+                (n / m - 1.0).abs() < 0.25,
+                "frame {k}: {n} points, mean {m}"
+            );
+        }
     }
 }

@@ -30,6 +30,8 @@ pub struct SurfaceParams {
     /// Divide each coarse particle's advection weight by its density (Eqs. 2.2–2.3, paper);
     /// false = the reference implementation's plain triangular weights.
     pub advect_density: bool,
+    /// Largest coarse displacement per advection sub-step (`None`: one step per frame).
+    pub advect_step: Option<Real>,
     /// Normal/normal-regularisation radius (paper λc; reference 0.75λc).
     pub normal_radius: Real,
     /// Tangent regularisation radius (paper λf; reference 2.1λf).
@@ -139,6 +141,78 @@ pub fn subset(nb: &Neighbours, k: usize) -> Neighbours {
     Neighbours::from_rows(rows)
 }
 
+/// One band evaluation of a point (Eq. 2.9): where it lands, the level and outward gradient
+/// direction the cull and Algorithm 2.1 use, and whether it is outside the domain.
+#[derive(Clone, Copy, Debug)]
+struct Constrained {
+    pos: V3,
+    level: Real,
+    direction: V3,
+    outside: bool,
+}
+
+impl Constrained {
+    fn kept(&self, lo: Real, hi: Real) -> bool {
+        self.level >= lo && self.level <= hi && !self.outside
+    }
+}
+
+/// Which level [`constrain`] reports for a projected point.
+#[derive(Clone, Copy, Debug)]
+enum Recheck {
+    /// The level before projection (the projected point still moves).
+    Never,
+    /// The level after projection, evaluated again only where the level before projection
+    /// is outside `[lo, hi]` (elsewhere the projection only moves the point toward [0, 1],
+    /// so it is kept either way; its direction is the one before projection).
+    Outside(Real, Real),
+    /// Level and direction after projection, for every projected point.
+    Always,
+}
+
+/// Projects `x` onto the band when its level is outside [0, 1] (Eq. 2.9), with `eval` the
+/// band's level and direction at a position; `recheck` says which level is reported.
+fn constrain(
+    band: &Band,
+    x: V3,
+    mut eval: impl FnMut(V3) -> (Real, V3),
+    recheck: Recheck,
+    bounds: &[&dyn Mirror],
+) -> Constrained {
+    let (l, g) = eval(x);
+    let w = band.params().outer - band.params().inner;
+    let out = |y: V3| bounds.iter().any(|b| b.excludes(y));
+    let y = if l < 0.0 {
+        x - g * (w * l)
+    } else if l > 1.0 && l.is_finite() {
+        x - g * (w * (l - 1.0))
+    } else {
+        return Constrained {
+            pos: x,
+            level: l,
+            direction: g,
+            outside: out(x),
+        };
+    };
+    let again = match recheck {
+        Recheck::Never => false,
+        Recheck::Outside(lo, hi) => !(lo..=hi).contains(&l),
+        Recheck::Always => true,
+    };
+    let (level, direction) = if again { eval(y) } else { (l, g) };
+    let tested = if matches!(recheck, Recheck::Never) {
+        x
+    } else {
+        y
+    };
+    Constrained {
+        pos: y,
+        level,
+        direction,
+        outside: out(tested),
+    }
+}
+
 impl Surface {
     /// Initial points around `coarse` (§2.3.2), before any maintenance.
     pub fn seeded(band: &Band, p: &SurfaceParams) -> Self {
@@ -166,13 +240,14 @@ impl Surface {
     }
 
     /// Eq. 2.4 with the previous frame's coarse particles and their displacements.
-    pub fn advect(&mut self, coarse_prev: &Grid, disp: &[Option<V3>], p: &SurfaceParams) {
+    pub fn advect(&mut self, coarse_prev: &[V3], disp: &[Option<V3>], p: &SurfaceParams) {
         advect::advect(
             &mut self.pos,
             coarse_prev,
             disp,
             p.advect_radius,
             p.advect_density,
+            p.advect_step,
         );
     }
 
@@ -238,7 +313,6 @@ impl Surface {
         };
         let reach = p.normal_radius.max(2.0 * p.tangent_radius);
         let (lo, hi) = p.level_range;
-        let w = band.params().outer - band.params().inner;
         // Per point, the coarse particles near it (band radius + margin), reused by every
         // band evaluation of this call until the point has moved about the margin: the
         // evaluations are bit-identical to fresh grid queries.
@@ -256,41 +330,43 @@ impl Surface {
             st.stage_seconds[k] += clock.elapsed().as_secs_f64();
             clock = Instant::now();
         };
-        for _ in 0..iterations {
-            // One band evaluation per iteration: cull points whose level left the allowed
-            // range (or with no coarse particle in reach, level +∞) or that left the domain,
-            // project the rest (Eq. 2.9), and keep the gradient as Algorithm 2.1's start.
-            // One parallel loop: level, direction, the projected position, and whether
-            // the point left the domain.
-            let eval: Vec<(Real, V3, V3, bool)> = self
+        for it in 0..iterations {
+            // One band evaluation per iteration: project the points outside the band
+            // (Eq. 2.9), cull those whose level is outside the allowed range (or with no
+            // coarse particle in reach, level +∞) or that left the domain, and keep the
+            // gradient as Algorithm 2.1's start. The first evaluation after advection culls
+            // on the advected level (the flow left those points); later ones cull on the
+            // level after projection (regularisation and insertion moved those points, and
+            // Eq. 2.9 is what brings them back).
+            let recheck = if it == 0 {
+                Recheck::Never
+            } else {
+                Recheck::Outside(lo, hi)
+            };
+            let eval: Vec<Constrained> = self
                 .pos
                 .par_iter()
                 .zip(near.par_iter_mut())
                 .map(|(&x, c)| {
-                    let (l, g) = band.level_and_direction_near(x, c, margin);
-                    let y = if l < 0.0 {
-                        x - g * (w * l)
-                    } else if l > 1.0 {
-                        x - g * (w * (l - 1.0))
-                    } else {
-                        x
-                    };
-                    (l, g, y, bounds.iter().any(|b| b.excludes(x)))
+                    constrain(
+                        band,
+                        x,
+                        |y| band.level_and_direction_near(y, c, margin),
+                        recheck,
+                        bounds,
+                    )
                 })
                 .collect();
             let keep: Vec<u32> = (0..self.len() as u32)
-                .filter(|&i| {
-                    let (l, _, _, out) = eval[i as usize];
-                    l >= lo && l <= hi && !out
-                })
+                .filter(|&i| eval[i as usize].kept(lo, hi))
                 .collect();
             stats.deleted += self.len() - keep.len();
             stats.deleted_band += self.len() - keep.len();
             self.keep(&keep);
             near = take(&mut near, &keep);
             ancestry = remap(&ancestry, &keep);
-            let init: Vec<V3> = keep.iter().map(|&k| eval[k as usize].1).collect();
-            self.pos = keep.iter().map(|&k| eval[k as usize].2).collect();
+            let init: Vec<V3> = keep.iter().map(|&k| eval[k as usize].direction).collect();
+            self.pos = keep.iter().map(|&k| eval[k as usize].pos).collect();
             lap(0, &mut stats);
             // Normals (Algorithm 2.1) and the normal step (Eqs. 2.10–2.11).
             let (frame, nb_c) = self.normals_from(&init, bounds, p);
@@ -338,18 +414,30 @@ impl Surface {
             // computed in the previous tangent regularization step"), for the survivors.
             let push = remap(&push, &keep);
             let normal = &self.normal;
+            // Candidates are evaluated through their parent's coarse candidates (they are
+            // λf from it), without changing that cache.
+            let parents_near = &near;
+            let place = |k: usize, c: V3| {
+                let seen = &parents_near[k];
+                let e = constrain(
+                    band,
+                    c,
+                    |y| band.level_and_direction_seen(y, seen, margin),
+                    Recheck::Outside(lo, hi),
+                    bounds,
+                );
+                e.kept(lo, hi).then_some(e.pos)
+            };
             let new = maintain::insertions_among(
                 &grid,
                 &keep,
                 alive.as_deref(),
                 &push,
                 |k| normal[k].tangent_frame().0,
+                place,
                 p.lambda_f,
+                p.delete_dist,
             );
-            let new: Vec<(u32, V3)> = new
-                .into_iter()
-                .filter(|(_, c)| !bounds.iter().any(|b| b.excludes(*c)))
-                .collect();
             stats.inserted += new.len();
             for (parent, c) in new {
                 self.pos.push(c);
@@ -361,49 +449,41 @@ impl Surface {
             }
             lap(5, &mut stats);
         }
-        // Final constraint; points the last steps carried out of reach of the band (no
-        // gradient to project along) or out of the domain are dropped, so every output
-        // point has a band normal.
-        let eval: Vec<(Real, V3)> = self
+        // Final constraint: the last iteration's steps moved the points, so project them
+        // and cull on the level after projection; points out of reach of the band (no
+        // gradient to project along) or out of the domain are dropped too, so every output
+        // point has a band normal, which Algorithm 2.1 of the output normals starts from.
+        let eval: Vec<Constrained> = self
             .pos
             .par_iter()
             .zip(near.par_iter_mut())
-            .map(|(&x, c)| band.level_and_direction_near(x, c, margin))
+            .map(|(&x, c)| {
+                constrain(
+                    band,
+                    x,
+                    |y| band.level_and_direction_near(y, c, margin),
+                    if iterations > 0 {
+                        Recheck::Always
+                    } else {
+                        Recheck::Never
+                    },
+                    bounds,
+                )
+            })
             .collect();
         let keep: Vec<u32> = (0..self.len() as u32)
-            .into_par_iter()
             .filter(|&i| {
-                let (l, g) = eval[i as usize];
-                l >= lo
-                    && l <= hi
-                    && g != V3::ZERO
-                    && !bounds.iter().any(|b| b.excludes(self.pos[i as usize]))
+                let e = &eval[i as usize];
+                e.kept(lo, hi) && e.direction != V3::ZERO
             })
             .collect();
         stats.deleted += self.len() - keep.len();
         stats.deleted_band += self.len() - keep.len();
         self.keep(&keep);
         ancestry = remap(&ancestry, &keep);
-        // Eq. 2.9 with the evaluation just made (what `Band::project` would recompute);
-        // a point the projection moves gets its gradient evaluated again where it lands.
         let eval = remap(&eval, &keep);
-        let mut near = take(&mut near, &keep);
-        self.band_dir = self
-            .pos
-            .par_iter_mut()
-            .zip(&eval)
-            .zip(near.par_iter_mut())
-            .map(|((x, &(l, g)), c)| {
-                if l < 0.0 {
-                    *x -= g * (w * l);
-                } else if l > 1.0 {
-                    *x -= g * (w * (l - 1.0));
-                } else {
-                    return (*x, g);
-                }
-                (*x, band.level_and_direction_near(*x, c, margin).1)
-            })
-            .collect();
+        self.pos = eval.iter().map(|e| e.pos).collect();
+        self.band_dir = eval.iter().map(|e| (e.pos, e.direction)).collect();
         lap(0, &mut stats);
         stats.seconds = t0.elapsed().as_secs_f64();
         (ancestry, stats)
