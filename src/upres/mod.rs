@@ -17,6 +17,7 @@ pub mod init;
 pub mod kernel;
 pub mod laplacian;
 pub mod maintain;
+pub mod mantaflow;
 pub mod normals;
 pub mod params;
 pub mod preview;
