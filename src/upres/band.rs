@@ -78,6 +78,15 @@ pub struct Near {
     list: Vec<u32>,
 }
 
+impl Near {
+    /// Whether the list holds every particle within the band radius of `y` (filled within
+    /// 0.9·margin of it).
+    fn covers(&self, y: V3, margin: Real) -> bool {
+        let slack = 0.9 * margin;
+        self.filled && (y - self.anchor).norm2() <= slack * slack
+    }
+}
+
 /// The band of one coarse frame: coarse positions, their ψ and a grid over them.
 #[derive(Clone, Debug)]
 pub struct Band {
@@ -154,23 +163,26 @@ impl Band {
     /// sums, term for term in the same order, while `y` stays within `margin` of where the
     /// cache was filled.
     pub fn metaball_near(&self, y: V3, near: &mut Near, margin: Real) -> (Real, V3) {
-        let slack = 0.9 * margin;
-        if !near.filled || (y - near.anchor).norm2() > slack * slack {
+        if !near.covers(y, margin) {
             near.list.clear();
             self.grid
                 .sorted_within(y, self.p.radius + margin, &mut near.list);
             near.anchor = y;
             near.filled = true;
         }
+        self.metaball_listed(y, &near.list)
+    }
+
+    /// Eq. 2.5 and its gradient over the listed candidates (grid-internal positions).
+    fn metaball_listed(&self, y: V3, list: &[u32]) -> (Real, V3) {
         let mut f = 0.0;
         let mut grad = V3::ZERO;
         let pts = self.grid.points();
-        self.grid
-            .for_each_listed(y, self.p.radius, &near.list, |j, d2| {
-                let fi = (-self.a * d2).exp() * self.inv_psi(j);
-                f += fi;
-                grad += (y - pts[j]) * (-2.0 * self.a * fi);
-            });
+        self.grid.for_each_listed(y, self.p.radius, list, |j, d2| {
+            let fi = (-self.a * d2).exp() * self.inv_psi(j);
+            f += fi;
+            grad += (y - pts[j]) * (-2.0 * self.a * fi);
+        });
         (f, grad)
     }
 
@@ -178,19 +190,10 @@ impl Band {
     /// the cached list where it covers `y`, a grid query where it does not (bit-identical
     /// results either way).
     pub fn level_and_direction_seen(&self, y: V3, near: &Near, margin: Real) -> (Real, V3) {
-        let slack = 0.9 * margin;
-        if !near.filled || (y - near.anchor).norm2() > slack * slack {
+        if !near.covers(y, margin) {
             return self.level_and_direction(y);
         }
-        let mut f = 0.0;
-        let mut grad = V3::ZERO;
-        let pts = self.grid.points();
-        self.grid
-            .for_each_listed(y, self.p.radius, &near.list, |j, d2| {
-                let fi = (-self.a * d2).exp() * self.inv_psi(j);
-                f += fi;
-                grad += (y - pts[j]) * (-2.0 * self.a * fi);
-            });
+        let (f, grad) = self.metaball_listed(y, &near.list);
         (self.rescale(f), (-grad).normalized())
     }
 

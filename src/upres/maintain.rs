@@ -10,8 +10,10 @@
 //!
 //! Insertion (Poisson-disk style): each point proposes a candidate at distance λf along its
 //! tangent push direction (Eq. 2.12's direction away from its neighbours); the candidate is
-//! accepted when no existing point lies within λf of it. Candidates are then accepted in
-//! index order against each other, so two points never fill the same hole twice.
+//! accepted when no existing point lies within λf of it and, once the band projection
+//! (Eq. 2.9) has placed it, none within the deletion distance of where it lands (a
+//! candidate the band cannot hold is dropped). Candidates are then accepted in index order
+//! against each other, so two points never fill the same hole twice.
 
 use crate::geom::V3;
 use crate::math::Real;
