@@ -45,6 +45,14 @@ pub fn survivors(
         .collect()
 }
 
+/// The two distances of insertion: the test sphere's radius and offset λf, and the
+/// deletion distance a placed candidate must keep from every point.
+#[derive(Clone, Copy, Debug)]
+pub struct Spacing {
+    pub lambda_f: Real,
+    pub delete_dist: Real,
+}
+
 /// New points: `(parent, position)` in acceptance order. Each current real point `k`
 /// proposes `x + λf·d` with `d` its normalised tangent push `push[k]` (zero: `fallback(k)`,
 /// a unit tangent); a candidate with no other point within λf is moved where `place(k, ·)`
@@ -66,9 +74,12 @@ pub fn insertions_among(
     push: &[V3],
     fallback: impl Fn(usize) -> V3 + Sync,
     place: impl Fn(usize, V3) -> Option<V3> + Sync,
-    lambda_f: Real,
-    delete_dist: Real,
+    spacing: Spacing,
 ) -> Vec<(u32, V3)> {
+    let Spacing {
+        lambda_f,
+        delete_dist,
+    } = spacing;
     use rayon::prelude::*;
     let pos = grid.points();
     let cand: Vec<(u32, V3)> = (0..parents.len())
@@ -111,6 +122,13 @@ pub fn insertions_among(
 mod tests {
     use super::*;
 
+    fn spacing(lambda_f: Real) -> Spacing {
+        Spacing {
+            lambda_f,
+            delete_dist: 0.75 * lambda_f,
+        }
+    }
+
     #[test]
     fn the_newer_of_two_close_points_is_deleted() {
         let pos = [V3::ZERO, V3::new(0.05, 0.0, 0.0), V3::new(1.0, 0.0, 0.0)];
@@ -136,12 +154,34 @@ mod tests {
             &push,
             |_| V3::ZERO,
             |_, c| Some(c),
-            lf,
-            0.75 * lf,
+            spacing(lf),
         );
         assert_eq!(ins.len(), 1);
         assert_eq!(ins[0].0, 0);
         assert!((ins[0].1 - V3::new(0.1, 0.0, 0.0)).norm() < 1e-15);
+    }
+
+    #[test]
+    fn a_candidate_is_tested_where_placement_puts_it() {
+        // One point pushing +x into free space: the candidate at 1λf is free. Placed onto
+        // a second point's doorstep (0.5λf from it, inside the deletion distance) it is
+        // refused; placed 0.8λf away it is kept there; dropped by placement it is not made.
+        let lf = 0.1;
+        let pos = [V3::ZERO, V3::new(0.1, 0.15, 0.0)];
+        let g = Grid::build(&pos, lf);
+        let push = [V3::new(1.0, 0.0, 0.0), V3::new(0.0, 1.0, 0.0)];
+        let run = |place: &(dyn Fn(usize, V3) -> Option<V3> + Sync)| {
+            insertions_among(&g, &[0, 1], None, &push, |_| V3::ZERO, place, spacing(lf))
+        };
+        let near_b = V3::new(0.1, 0.1, 0.0);
+        let ok = V3::new(0.1, 0.07, 0.0);
+        let only_first = |k: usize, c: V3, to: V3| if k == 0 { Some(to) } else { Some(c) };
+        assert_eq!(run(&|_, c| Some(c)).len(), 2);
+        let refused = run(&|k, c| only_first(k, c, near_b));
+        assert_eq!(refused.iter().map(|e| e.0).collect::<Vec<_>>(), vec![1]);
+        let kept = run(&|k, c| only_first(k, c, ok));
+        assert_eq!(kept[0], (0, ok));
+        assert!(run(&|k, c| (k != 0).then_some(c)).iter().all(|e| e.0 != 0));
     }
 
     #[test]
@@ -182,8 +222,7 @@ mod tests {
             &kept_push,
             |_| V3::ZERO,
             |_, c| Some(c),
-            lf,
-            0.75 * lf,
+            spacing(lf),
         );
         let survivors: Vec<V3> = keep.iter().map(|&k| pos[k as usize]).collect();
         let ext2 = Extended::build(&survivors, &[&walls], 2.0 * lf);
@@ -196,8 +235,7 @@ mod tests {
             &kept_push,
             |_| V3::ZERO,
             |_, c| Some(c),
-            lf,
-            0.75 * lf,
+            spacing(lf),
         );
         assert!(!rebuilt.is_empty() && rebuilt.len() < survivors.len());
         assert_eq!(masked, rebuilt);

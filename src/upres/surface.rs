@@ -435,8 +435,10 @@ impl Surface {
                 &push,
                 |k| normal[k].tangent_frame().0,
                 place,
-                p.lambda_f,
-                p.delete_dist,
+                maintain::Spacing {
+                    lambda_f: p.lambda_f,
+                    delete_dist: p.delete_dist,
+                },
             );
             stats.inserted += new.len();
             for (parent, c) in new {
