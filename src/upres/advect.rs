@@ -97,8 +97,9 @@ pub fn advect(
             _ => 1,
         }
     };
-    // One step everywhere; remember the points that need more.
-    let need: Vec<usize> = points
+    // One step everywhere; the points that need more keep this first sub-step's mean
+    // displacement (the mean at s = 0 is the same for every k).
+    let need: Vec<(usize, V3)> = points
         .par_iter_mut()
         .map_init(Vec::new, |near, x| {
             match mean_displacement(*x, &grid0, disp, radius, &rho0, near) {
@@ -107,17 +108,17 @@ pub fn advect(
                     if k == 1 {
                         *x += d;
                     }
-                    k
+                    (k, d)
                 }
-                None => 1,
+                None => (1, V3::ZERO),
             }
         })
         .collect();
-    let most = need.iter().copied().max().unwrap_or(1);
+    let most = need.iter().map(|n| n.0).max().unwrap_or(1);
     if most == 1 {
         return;
     }
-    // Particle positions at s = j/most, j = 1 … most−1 (j = 0 is `grid0`).
+    // Particle positions at s = j/most, j = 1 … most−1 (s = 0 was `grid0`).
     let grids: Vec<Grid> = (1..most)
         .map(|j| {
             let s = j as Real / most as Real;
@@ -136,18 +137,16 @@ pub fn advect(
     points
         .par_iter_mut()
         .zip(&need)
-        .filter(|(_, &k)| k > 1)
-        .for_each_init(Vec::new, |near, (x, &k)| {
+        .filter(|(_, n)| n.0 > 1)
+        .for_each_init(Vec::new, |near, (x, &(k, d0))| {
             let stride = most / k;
             let inv = 1.0 / k as Real;
-            for j in 0..k {
-                let slot = j * stride;
-                let (g, rho): (&Grid, &dyn Fn(usize) -> Real) = if slot == 0 {
-                    (&grid0, &rho0)
-                } else {
-                    (&grids[slot - 1], &rhos[slot - 1])
-                };
-                if let Some((d, _)) = mean_displacement(*x, g, disp, radius, rho, near) {
+            *x += d0 * inv;
+            for j in 1..k {
+                let slot = j * stride - 1;
+                if let Some((d, _)) =
+                    mean_displacement(*x, &grids[slot], disp, radius, &rhos[slot], near)
+                {
                     *x += d * inv;
                 }
             }
@@ -158,11 +157,40 @@ pub fn advect(
 mod tests {
     use super::*;
 
+    /// `n` particles on a 5×5×… lattice of spacing 0.5.
+    fn lattice(n: usize) -> Vec<V3> {
+        (0..n)
+            .map(|i| V3::new((i % 5) as Real, ((i / 5) % 5) as Real, (i / 25) as Real) * 0.5)
+            .collect()
+    }
+
+    #[test]
+    fn two_sub_steps_follow_the_particles_to_mid_frame() {
+        // Radius 1, plain triangular weights. A at x = 0 moves +1, B at x = 1 stays; the
+        // point at 0.25. One step: weights 0.75 and 0.25, mean 0.75 → x = 1. Two sub-steps
+        // (max step 0.6 < 1): s = 0 as before, half of it → 0.625; at s = 1/2 A is at 0.5,
+        // weights 0.875 and 0.625, mean 0.875/1.5, half of it → 0.625 + 0.875/3.
+        let coarse = [V3::ZERO, V3::new(1.0, 0.0, 0.0)];
+        let disp = [Some(V3::new(1.0, 0.0, 0.0)), Some(V3::ZERO)];
+        let start = V3::new(0.25, 0.0, 0.0);
+        let (mut one, mut two) = ([start], [start]);
+        advect(&mut one, &coarse, &disp, 1.0, false, None);
+        advect(&mut two, &coarse, &disp, 1.0, false, Some(0.6));
+        assert!((one[0].x() - 1.0).abs() < 1e-15, "{:?}", one[0]);
+        assert!(
+            (two[0].x() - (0.625 + 0.875 / 3.0)).abs() < 1e-15,
+            "{:?}",
+            two[0]
+        );
+        // 1/0.55 = 1.8 sub-steps round up to the same two.
+        let mut again = [start];
+        advect(&mut again, &coarse, &disp, 1.0, false, Some(0.55));
+        assert_eq!(again, two);
+    }
+
     #[test]
     fn rigid_translation_moves_every_point_by_the_same_vector() {
-        let coarse: Vec<V3> = (0..50)
-            .map(|i| V3::new((i % 5) as Real, ((i / 5) % 5) as Real, (i / 25) as Real) * 0.5)
-            .collect();
+        let coarse = lattice(50);
         let t = V3::new(0.1, -0.2, 0.05);
         let disp = vec![Some(t); coarse.len()];
         let mut pts = vec![V3::new(0.3, 0.7, 0.2), V3::new(1.9, 1.1, 0.6)];
@@ -175,9 +203,7 @@ mod tests {
 
     #[test]
     fn sub_steps_keep_a_translation_exact_and_leave_slow_regions_bit_identical() {
-        let coarse: Vec<V3> = (0..125)
-            .map(|i| V3::new((i % 5) as Real, ((i / 5) % 5) as Real, (i / 25) as Real) * 0.5)
-            .collect();
+        let coarse = lattice(125);
         let t = V3::new(0.9, -0.4, 0.2);
         let disp = vec![Some(t); coarse.len()];
         let pts0 = vec![V3::new(0.3, 0.7, 0.2), V3::new(1.9, 1.1, 0.6)];

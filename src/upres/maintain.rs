@@ -56,7 +56,8 @@ pub struct Spacing {
 /// New points: `(parent, position)` in acceptance order. Each current real point `k`
 /// proposes `x + λf·d` with `d` its normalised tangent push `push[k]` (zero: `fallback(k)`,
 /// a unit tangent); a candidate with no other point within λf is moved where `place(k, ·)`
-/// puts it (the band projection; `None`: it cannot be held and is dropped), tested again there,
+/// puts it (the band projection; `None`: it cannot be held and is dropped), tested again there
+/// at the deletion distance,
 /// then candidates are accepted in order against each other. Testing the placed position
 /// keeps a candidate that the projection would move next to an existing point (at a
 /// curved rim the tangent plane leaves the band) from being inserted only to be deleted by

@@ -156,36 +156,25 @@ mod tests {
 
     #[test]
     fn waves_per_frame_are_the_plugins_per_call() {
-        // The plugin per call (= per frame), in cells: a crest travels dt·c, the seed phase
-        // turns dt·c·f, h and ∂h/∂t are divided by 1 + dt·γ, ∂h/∂t is clamped to
-        // ±F·W, and seeding ramps between centre ∓ radius.
-        let pl = PluginSettings::example();
+        // The plugin's example scene per call (= per frame), in cells, worked out by hand
+        // from its parameters (dt 0.005, waveSpeed 32, waveDamping 0.05, waveSeedFrequency
+        // 4, waveMaxAmplitude 0.5, waveMaxFrequency 128, seeding 0.5 × max, step 0.05,
+        // thresholds 0.025 ± 0.01): a crest travels dt·c = 0.16 cells, the seed phase turns
+        // dt·c·f = 0.64 rad, h and ∂h/∂t are divided by 1 + dt·γ = 1.00025, ∂h/∂t is
+        // clamped to ±dt·F·W = 0.32 cells, seeding ramps between 0.015 and 0.035.
         let cell = 1.0 / 32.0;
         let params: Params = serde_json::from_str(CONFIG).unwrap();
         let sim = Upres::new(&params, cell);
         let w = &sim.wave_params;
         let close = |a: Real, b: Real| (a - b).abs() <= 1e-12 * b.abs();
-        assert!(
-            close(w.speed / cell, pl.dt * pl.wave_speed),
-            "{}",
-            w.speed / cell
-        ); // 0.16
-        assert!(close(
-            w.speed * w.seed_freq,
-            pl.dt * pl.wave_speed * pl.wave_seed_frequency
-        )); // 0.64 rad
-            // One wave step per frame (c·Δt = 0.41λf is inside the bound), so the per-frame
-            // damping factor is 1/(1 + γ), the plugin's 1/(1 + dt·γ_plugin).
+        assert!(close(w.speed / cell, 0.16), "{}", w.speed / cell);
+        assert!(close(w.speed * w.seed_freq, 0.64));
+        // One wave step per frame (c·Δt = 0.41λf is inside the bound), so the per-frame
+        // damping factor is 1/(1 + γ).
         assert_eq!(sim.substeps(), 1);
-        assert!(close(
-            1.0 / (1.0 + w.damping),
-            1.0 / (1.0 + pl.dt * pl.wave_damping)
-        ));
-        assert!(close(
-            w.max_freq * w.max_amplitude / cell,
-            pl.dt * pl.wave_max_frequency * pl.wave_max_amplitude
-        ));
-        assert!(close(w.max_amplitude / cell, pl.wave_max_amplitude));
+        assert!(close(1.0 / (1.0 + w.damping), 1.0 / 1.00025));
+        assert!(close(w.max_freq * w.max_amplitude / cell, 0.32));
+        assert!(close(w.max_amplitude / cell, 0.5));
         assert!(close(w.seed_max / cell, 0.25));
         assert!(close(w.seed_step / cell, 0.0125));
         assert!(close(w.c_min / cell, 0.015));

@@ -148,6 +148,8 @@ struct Constrained {
     pos: V3,
     level: Real,
     direction: V3,
+    /// Where `level` and `direction` were evaluated (`x`, or `pos` when evaluated again).
+    at: V3,
     outside: bool,
 }
 
@@ -191,6 +193,7 @@ fn constrain(
             pos: x,
             level: l,
             direction: g,
+            at: x,
             outside: out(x),
         };
     };
@@ -199,7 +202,7 @@ fn constrain(
         Recheck::Outside(lo, hi) => !(lo..=hi).contains(&l),
         Recheck::Always => true,
     };
-    let (level, direction) = if again { eval(y) } else { (l, g) };
+    let ((level, direction), at) = if again { (eval(y), y) } else { ((l, g), x) };
     let tested = if matches!(recheck, Recheck::Never) {
         x
     } else {
@@ -209,6 +212,7 @@ fn constrain(
         pos: y,
         level,
         direction,
+        at,
         outside: out(tested),
     }
 }
@@ -485,7 +489,9 @@ impl Surface {
         ancestry = remap(&ancestry, &keep);
         let eval = remap(&eval, &keep);
         self.pos = eval.iter().map(|e| e.pos).collect();
-        self.band_dir = eval.iter().map(|e| (e.pos, e.direction)).collect();
+        // The gradients by where they were evaluated: `compute_normals` reuses one only for
+        // a point still there.
+        self.band_dir = eval.iter().map(|e| (e.at, e.direction)).collect();
         lap(0, &mut stats);
         stats.seconds = t0.elapsed().as_secs_f64();
         (ancestry, stats)
