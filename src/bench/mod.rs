@@ -6,6 +6,7 @@
 pub mod decompose;
 pub mod smoke;
 pub mod upres;
+pub mod upres_reference;
 
 use std::path::{Path, PathBuf};
 

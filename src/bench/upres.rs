@@ -20,6 +20,8 @@
 //!    hard-wired to the grid, so the whole frame is not rerun on the kd-tree; the per-frame
 //!    figure is the sum of the measured queries, not a measured frame.
 
+pub use super::upres_reference::ReferenceOptions;
+use super::upres_reference::{self, ReferenceReport};
 use super::{median, MachineInfo};
 use crate::geom::V3;
 use crate::io::particles::{read_particles, ParticleFrame};
@@ -47,6 +49,17 @@ const MANTAFLOW_JSON: &str = include_str!(concat!(
     "/configs/upres-mantaflow.json"
 ));
 
+/// The walls of double_drop and wall_splash (two solid cell layers of the 32³ grid).
+const WALLS: [Real; 6] = [0.0625, 0.0625, 0.0625, 0.9375, 0.9375, 0.9375];
+
+/// The reference implementation's settings (`configs/upres-mantaflow.json`), walls included.
+pub(super) fn mantaflow_params() -> anyhow::Result<Params> {
+    let mut p: Params =
+        serde_json::from_str(MANTAFLOW_JSON).context("configs/upres-mantaflow.json")?;
+    p.walls.get_or_insert(WALLS);
+    Ok(p)
+}
+
 /// The double_drop frames next to the repository (`../shared/data/double_drop`).
 pub fn default_data_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/double_drop")
@@ -67,6 +80,8 @@ pub struct BenchOptions {
     pub quick: bool,
     /// Repeats of each stage-table configuration and of each neighbour query.
     pub repeats: usize,
+    /// The equal-quality comparison with the reference implementation's output.
+    pub reference: ReferenceOptions,
 }
 
 impl Default for BenchOptions {
@@ -78,6 +93,7 @@ impl Default for BenchOptions {
             stage_frames: (0, 30),
             quick: false,
             repeats: 3,
+            reference: ReferenceOptions::default(),
         }
     }
 }
@@ -98,6 +114,8 @@ pub struct BenchReport {
     pub neighbours: Vec<NeighbourRow>,
     /// Estimated neighbour-search seconds per frame with either structure.
     pub neighbour_frame: Vec<NeighbourFrame>,
+    /// The reference settings against the reference implementation's surfaces.
+    pub reference: ReferenceReport,
     pub observations: Vec<String>,
     pub files: Vec<PathBuf>,
     pub total_s: Real,
@@ -251,19 +269,19 @@ pub struct NeighbourFrame {
 
 /// A surface at the end of one frame.
 #[derive(Clone, Debug, Default)]
-struct Snap {
-    pos: Vec<V3>,
+pub(super) struct Snap {
+    pub(super) pos: Vec<V3>,
     normal: Vec<V3>,
     wave: Vec<Real>,
 }
 
 /// A run: per-frame statistics, wall times and surfaces.
-struct Run {
-    stats: Vec<FrameStats>,
-    wall: Vec<Real>,
-    snaps: Vec<Snap>,
+pub(super) struct Run {
+    pub(super) stats: Vec<FrameStats>,
+    pub(super) wall: Vec<Real>,
+    pub(super) snaps: Vec<Snap>,
     /// Process CPU seconds (all threads) over the frames after the first.
-    cpu_later: Option<Real>,
+    pub(super) cpu_later: Option<Real>,
 }
 
 /// CPU seconds (user + system, all threads) of this process so far, from
@@ -278,16 +296,18 @@ pub fn process_cpu_s() -> Option<Real> {
 }
 
 fn walls_of(p: &Params) -> Walls {
-    let w = p
-        .walls
-        .unwrap_or([0.0625, 0.0625, 0.0625, 0.9375, 0.9375, 0.9375]);
+    let w = p.walls.unwrap_or(WALLS);
     Walls {
         min: [w[0], w[1], w[2]],
         max: [w[3], w[4], w[5]],
     }
 }
 
-fn run_sequence(p: &Params, frames: &[ParticleFrame], keep: bool) -> anyhow::Result<Run> {
+pub(super) fn run_sequence(
+    p: &Params,
+    frames: &[ParticleFrame],
+    keep: bool,
+) -> anyhow::Result<Run> {
     let walls = walls_of(p);
     let bounds: Vec<&dyn Mirror> = vec![&walls];
     let mut sim = Upres::new(p, LAMBDA_C);
@@ -800,10 +820,10 @@ fn neighbour_bench(
     }
 }
 
-fn load_frames(dir: &Path, range: (i64, i64)) -> anyhow::Result<Vec<ParticleFrame>> {
+pub(super) fn load_frames(dir: &Path, range: (i64, i64)) -> anyhow::Result<Vec<ParticleFrame>> {
     if !dir.is_dir() {
         return Err(anyhow!(
-            "double_drop data not found at {} (frame_0000.ply …); pass --data DIR",
+            "particle frames not found at {} (frame_0000.ply …); pass --data DIR",
             dir.display()
         ));
     }
@@ -840,7 +860,8 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     let load_average_start = load_average();
     let quick = opts.quick;
     let (frames_sweep, frames_stage) = if quick {
-        ((0, 3), (0, 2))
+        let f0 = opts.frames.0;
+        ((f0, f0 + 3), (f0, f0 + 2))
     } else {
         (opts.frames, opts.stage_frames)
     };
@@ -860,10 +881,8 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     let sweep_frames = slice(frames_sweep);
     let stage_frames = slice(frames_stage);
 
-    let walls = [0.0625, 0.0625, 0.0625, 0.9375, 0.9375, 0.9375];
-    let mut mantaflow: Params =
-        serde_json::from_str(MANTAFLOW_JSON).context("configs/upres-mantaflow.json")?;
-    mantaflow.walls.get_or_insert(walls);
+    let walls = WALLS;
+    let mut mantaflow = mantaflow_params()?;
     let mut paper = Params {
         walls: Some(walls),
         ..Params::default()
@@ -898,8 +917,16 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         }
     }
 
-    // 2. Speed–accuracy sweep around the paper defaults.
+    // 2. Equal quality against the reference implementation, and the speed there.
     let sweep_pool = &pools.last().expect("a pool").1;
+    let reference = upres_reference::run(&opts.reference, repeats, sweep_pool)?;
+    log::info!(
+        "against the reference: equal quality {}, {:.4} s/frame",
+        reference.equal_quality,
+        reference.median_s
+    );
+
+    // 3. Speed–accuracy sweep around the paper defaults.
     let (iterations, densities, caps): (Vec<usize>, Vec<Real>, Vec<usize>) = if quick {
         (vec![1, 3], vec![6.0, 8.0], vec![8])
     } else {
@@ -1047,7 +1074,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         sweep.push(sweep_row(&v, run, m, (ra, da)));
     }
 
-    // 3. Grid vs kd-tree on the last sweep frame's surfaces.
+    // 4. Grid vs kd-tree on the last sweep frame's surfaces.
     let mut neighbours = Vec::new();
     let mut neighbour_frame = Vec::new();
     let base_run = &cache.iter().find(|(p, _)| *p == base).expect("base run").1;
@@ -1107,6 +1134,7 @@ pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         sweep,
         neighbours,
         neighbour_frame,
+        reference,
         observations: Vec::new(),
         files: Vec::new(),
         total_s: 0.0,
@@ -1244,6 +1272,10 @@ fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow
         )?;
     }
     put("upres_neighbours.csv", csv.as_bytes())?;
+    put(
+        "upres_reference.csv",
+        upres_reference::csv(&report.reference).as_bytes(),
+    )?;
 
     let (surface, waves) = error_plots(report);
     out.plot("upres_error_vs_time.png", &surface)?;
@@ -1600,6 +1632,7 @@ pub fn markdown(r: &BenchReport) -> String {
         k += 2;
     }
     s.push('\n');
+    s.push_str(&upres_reference::markdown(&r.reference));
     let _ = writeln!(s, "#### Observations\n");
     for o in &r.observations {
         let _ = writeln!(s, "- {o}");

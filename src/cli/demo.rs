@@ -91,6 +91,15 @@ pub struct BenchArgs {
     /// Directory with the double_drop frames frame_0000.ply … (upres) [default: ../shared/data/double_drop next to the crate].
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
+    /// Coarse frames frame_0000.ply … of the equal-quality comparison with the reference implementation (upres) [default: the wall_splash frames 0-10 in tests/fixtures].
+    #[arg(long, value_name = "DIR")]
+    pub reference_data: Option<PathBuf>,
+    /// The reference implementation's surfaces surf_0000.ply … for those frames (upres) [default: the plugin's wall_splash surfaces in tests/fixtures].
+    #[arg(long, value_name = "DIR")]
+    pub reference: Option<PathBuf>,
+    /// Frames of the equal-quality comparison (upres) [default: 0-10].
+    #[arg(long, value_name = "A-B")]
+    pub reference_frames: Option<String>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -131,6 +140,12 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         BenchWhat::Upres => {
             use crate::bench::upres::{self, BenchOptions};
             let d = BenchOptions::default();
+            let r = d.reference.clone();
+            let reference = upres::ReferenceOptions {
+                data_dir: a.reference_data.clone().unwrap_or(r.data_dir),
+                reference_dir: a.reference.clone().unwrap_or(r.reference_dir),
+                frames: range(&a.reference_frames, r.frames, "--reference-frames")?,
+            };
             let opts = BenchOptions {
                 data_dir: a.data.clone().unwrap_or(d.data_dir),
                 out_dir: a.output.clone(),
@@ -138,6 +153,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 stage_frames: range(&a.stage_frames, d.stage_frames, "--stage-frames")?,
                 quick: a.quick,
                 repeats: a.repeats.unwrap_or(d.repeats),
+                reference,
             };
             let report = upres::run(&opts)?;
             println!("{}", upres::markdown(&report));

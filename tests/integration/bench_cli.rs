@@ -1,27 +1,24 @@
-//! `iterfx bench upres --quick`: the harness runs on double_drop and writes its files.
+//! `iterfx bench upres --quick` on the repository's fixtures: the harness writes its files,
+//! its numbers are sane, and the reference settings are at equal quality with the reference
+//! implementation's own surfaces (wall_splash frames 0, 5, 10).
 
 use std::path::PathBuf;
 
 #[test]
-fn bench_upres_quick_writes_csv_json_and_plots() {
-    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/double_drop");
-    if !data.join("frame_0003.ply").is_file() {
-        eprintln!(
-            "skipping bench_upres_quick: double_drop data not found at {}",
-            data.display()
-        );
-        return;
-    }
+fn bench_upres_quick_measures_equal_quality_and_writes_its_files() {
+    let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/upres");
+    let data = fixtures.join("double_drop");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("bench");
     let r = crate::util::run(
         crate::util::bin()
-            .args(["bench", "upres", "--quick", "--data"])
+            .args(["bench", "upres", "--quick", "--frames", "4-11", "--data"])
             .arg(&data)
             .arg("-o")
             .arg(&out),
     );
     assert_eq!(r.code, 0, "stderr: {}", r.stderr);
+    assert!(r.stdout.contains("Against the reference implementation"));
     assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
     assert!(r.stdout.contains("Speed–accuracy") && r.stdout.contains("kd-tree"));
 
@@ -102,6 +99,62 @@ fn bench_upres_quick_writes_csv_json_and_plots() {
         assert!(json.get(key).is_some(), "upres_summary.json lacks {key}");
     }
     assert!(!json["sweep"].as_array().unwrap().is_empty());
+
+    // The stage rows account for the frame (every stage non-negative, less than a quarter
+    // of the time outside them) and the surfaces have a plausible size (the quick runs use
+    // density 8 on double_drop frames 4-7: a few thousand points).
+    for row in json["stages"].as_array().unwrap() {
+        let f = |k: &str| row[k].as_f64().unwrap();
+        let stages = [
+            "advection_s",
+            "regularisation_s",
+            "curvature_s",
+            "laplacian_s",
+            "wave_s",
+            "other_s",
+        ];
+        assert!(stages.iter().all(|&k| f(k) >= 0.0), "{row}");
+        assert!(f("other_s") < 0.25 * f("total_s"), "{row}");
+        assert!((1000.0..20000.0).contains(&f("points_mean")), "{row}");
+    }
+    // More maintenance iterations bring the surface closer to the converged reference.
+    let dist = |label: &str| {
+        json["sweep"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["axis"] == "iterations" && r["label"] == label)
+            .unwrap()["metrics"]["dist_mean_lf"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(
+        dist("3 it.") < dist("1 it."),
+        "{} vs {}",
+        dist("3 it."),
+        dist("1 it.")
+    );
+
+    // Equal quality against the plugin on every frame it left a surface for.
+    let reference = &json["reference"];
+    let frames = reference["frames"].as_array().unwrap();
+    let compared: Vec<i64> = frames
+        .iter()
+        .map(|f| f["frame"].as_i64().unwrap())
+        .collect();
+    assert_eq!(compared, [0, 5, 10]);
+    for (f, plugin_points) in frames.iter().zip([5814, 4954, 4803]) {
+        assert_eq!(f["reference_points"], plugin_points);
+        assert!(f["coverage"].as_f64().unwrap() >= 0.98, "{f}");
+        assert!(f["to_reference"].as_f64().unwrap() <= 0.08, "{f}");
+        assert!(f["from_reference"].as_f64().unwrap() <= 0.08, "{f}");
+        let ours = f["points"].as_f64().unwrap() / plugin_points as f64;
+        assert!((0.8..2.0).contains(&ours), "{f}");
+    }
+    assert_eq!(reference["equal_quality"], true);
+    assert!(reference["median_s"].as_f64().unwrap() > 0.0);
+    let csv = std::fs::read_to_string(out.join("upres_reference.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
     for png in ["upres_error_vs_time.png", "upres_wave_error_vs_time.png"] {
         assert!(
             std::fs::metadata(out.join(png)).unwrap().len() > 1000,
