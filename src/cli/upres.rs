@@ -114,6 +114,10 @@ pub struct Args {
     #[arg(long, value_name = "N", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub iterations: Option<usize>,
+    /// Stop a frame's maintenance iterations early once one moved no point farther than this × λf and inserted and deleted none: a speed–accuracy knob for calm sequences (0: always run --iterations, as the paper and the reference) [default: 0].
+    #[arg(long, value_name = "F", help_heading = "Surface")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub converge: Option<Real>,
     /// Maintenance iterations on the first frame [default: 30].
     #[arg(long, value_name = "N", help_heading = "Surface")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -60,6 +60,10 @@ pub struct Params {
     pub level_max: Real,
     pub max_neighbours: Option<usize>,
     pub iterations: usize,
+    /// Stop a frame's maintenance iterations early once an iteration moved no point more
+    /// than this × λf and inserted and deleted none (0: always `iterations`). See
+    /// [`super::surface::SurfaceParams::converge`].
+    pub converge: Real,
     pub init_iterations: usize,
     pub laplacian: LaplacianKind,
     pub wave_speed: Option<Real>,
@@ -113,6 +117,7 @@ impl Default for Params {
             level_max: 1.2,
             max_neighbours: None,
             iterations: 5,
+            converge: 0.0,
             init_iterations: 30,
             laplacian: LaplacianKind::Affine,
             wave_speed: None,
@@ -184,6 +189,12 @@ impl Params {
                 self.advect_step
             ));
         }
+        if !(self.converge >= 0.0 && self.converge.is_finite()) {
+            p.push(format!(
+                "converge must be ≥ 0 (× λf; 0: always run every iteration; got {})",
+                self.converge
+            ));
+        }
         if let Some(c) = self.wave_speed {
             if !(c >= 0.0 && c.is_finite()) {
                 p.push(format!("wave_speed must be ≥ 0 (got {c})"));
@@ -248,6 +259,7 @@ impl Params {
             advect_radius: self.advect_radius * l.lambda_c,
             advect_density: self.advect_density,
             advect_step: (self.advect_step > 0.0).then_some(self.advect_step * l.lambda_c),
+            converge: (self.converge > 0.0).then_some(self.converge * l.lambda_f),
             normal_radius: self.normal_radius * l.lambda_c,
             tangent_radius: self.tangent_radius * l.lambda_f,
             delete_dist: self.delete_distance * l.lambda_f,

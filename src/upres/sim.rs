@@ -541,6 +541,54 @@ mod tests {
     }
 
     #[test]
+    fn converged_maintenance_stops_early_and_keeps_the_surface() {
+        // A ball at rest: after the first frame's 30 iterations there is nothing left to do,
+        // so with `converge` the frames stop after an iteration or two and hold the surface
+        // that all six iterations hold. (The reference implementation's regularisation: with
+        // the paper's tangent step the points of so small a ball never settle.)
+        let lc = 0.1;
+        let run = |converge: Real| {
+            let params = Params {
+                density: 12.0,
+                iterations: 6,
+                converge,
+                normal_radius: 0.75,
+                tangent_radius: 2.1,
+                delete_distance: 0.67,
+                normal_factor: 0.75,
+                tangent_factor: 0.25,
+                ..Params::default()
+            };
+            let mut sim = Upres::new(&params, lc);
+            let pts = blob(V3::ZERO, 0.3, lc);
+            let its: Vec<usize> = (0..6)
+                .map(|_| sim.step(&frame(pts.clone()), &[]).unwrap().iterations)
+                .collect();
+            (its, sim.surface.pos.clone(), sim.lengths.lambda_f)
+        };
+        let (full, a, lf) = run(0.0);
+        let (early, b, _) = run(0.05);
+        assert_eq!(full, [30, 6, 6, 6, 6, 6]);
+        // The first frame's iterations stop too once the seeded points have settled.
+        assert!((6..30).contains(&early[0]), "{early:?}");
+        assert!(early[1..].iter().all(|&n| n <= 2), "{early:?}");
+        // Same points to within half a spacing, on the same sphere (mean and spread of the
+        // radius), and the same count within 2 %.
+        let c = crate::upres::compare::compare(&b, &a, 0.5 * lf, lc, lf);
+        assert!(c.coverage > 0.99 && c.precision > 0.99, "{c:?}");
+        assert!((b.len() as Real / a.len() as Real - 1.0).abs() < 0.02);
+        let radius = |s: &[V3]| {
+            let r: Vec<Real> = s.iter().map(|x| x.norm()).collect();
+            let m = r.iter().sum::<Real>() / r.len() as Real;
+            let sd = (r.iter().map(|x| (x - m).powi(2)).sum::<Real>() / r.len() as Real).sqrt();
+            (m, sd)
+        };
+        let ((ma, sa), (mb, sb)) = (radius(&a), radius(&b));
+        assert!((ma - mb).abs() < 0.05 * lf, "mean radius {ma} vs {mb}");
+        assert!((sa - sb).abs() < 0.05 * lf, "radius spread {sa} vs {sb}");
+    }
+
+    #[test]
     fn very_fast_motion_is_followed() {
         // Three coarse lengths per frame: much faster than the band is thick.
         let lc = 0.1;

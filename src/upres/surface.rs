@@ -32,6 +32,11 @@ pub struct SurfaceParams {
     pub advect_density: bool,
     /// Largest coarse displacement per advection sub-step (`None`: one step per frame).
     pub advect_step: Option<Real>,
+    /// Convergence-based early stop of [`Surface::maintain`]: after an iteration in which
+    /// no point moved farther than this (band projection, both regularisation steps) and no
+    /// point was inserted or deleted, the remaining iterations are skipped (`None`: always
+    /// run them all, as the paper and the reference implementation).
+    pub converge: Option<Real>,
     /// Normal/normal-regularisation radius (paper λc; reference 0.75λc).
     pub normal_radius: Real,
     /// Tangent regularisation radius (paper λf; reference 2.1λf).
@@ -311,10 +316,7 @@ impl Surface {
         self.band_dir.clear();
         self.band_id = Some(band.id());
         let mut ancestry: Vec<u32> = (0..self.len() as u32).collect();
-        let mut stats = MaintenanceStats {
-            iterations,
-            ..Default::default()
-        };
+        let mut stats = MaintenanceStats::default();
         let reach = p.normal_radius.max(2.0 * p.tangent_radius);
         let (lo, hi) = p.level_range;
         // Per point, the coarse particles near it (band radius + margin), reused by every
@@ -335,6 +337,10 @@ impl Surface {
             clock = Instant::now();
         };
         for it in 0..iterations {
+            stats.iterations += 1;
+            // Where each point started the iteration (only for the early stop).
+            let mut start = p.converge.map(|_| self.pos.clone());
+            let changed = stats.inserted + stats.deleted;
             // One band evaluation per iteration: project the points outside the band
             // (Eq. 2.9), cull those whose level is outside the allowed range (or with no
             // coarse particle in reach, level +∞) or that left the domain, and keep the
@@ -368,6 +374,7 @@ impl Surface {
             stats.deleted_band += self.len() - keep.len();
             self.keep(&keep);
             near = take(&mut near, &keep);
+            start = start.map(|s| remap(&s, &keep));
             ancestry = remap(&ancestry, &keep);
             let init: Vec<V3> = keep.iter().map(|&k| eval[k as usize].direction).collect();
             self.pos = keep.iter().map(|&k| eval[k as usize].pos).collect();
@@ -412,6 +419,7 @@ impl Surface {
             let alive = (deleted > 0).then(|| ext.alive(&keep));
             self.keep(&keep);
             near = take(&mut near, &keep);
+            start = start.map(|s| remap(&s, &keep));
             ancestry = remap(&ancestry, &keep);
             lap(4, &mut stats);
             // Insertion along the tangent push of the tangent step (the paper: "as it was
@@ -454,6 +462,16 @@ impl Surface {
                 near.push(Near::default());
             }
             lap(5, &mut stats);
+            if let (Some(eps), Some(start)) = (p.converge, &start) {
+                let still = stats.inserted + stats.deleted == changed
+                    && start
+                        .par_iter()
+                        .zip(&self.pos[..start.len()])
+                        .all(|(&a, &b)| (b - a).norm2() <= eps * eps);
+                if still {
+                    break;
+                }
+            }
         }
         // Final constraint: the last iteration's steps moved the points, so project them
         // and cull on the level after projection; points out of reach of the band (no
