@@ -1,5 +1,5 @@
 //! Files in and out: typed errors that name the path, atomic writes, PNG and EXR images,
-//! particle frames (PLY, legacy VTK, XYZ text), obstacle meshes (OBJ, PLY), point-set PLY
+//! particle frames (PLY, legacy VTK, classic BGEO, XYZ text), obstacle meshes (OBJ, PLY), point-set PLY
 //! output and checkpoints.
 //!
 //! Every fallible function here returns [`IoError`], whose message is one line that starts
@@ -7,6 +7,7 @@
 //! under its final name is complete (what `--resume` relies on).
 
 pub mod atomic;
+pub mod bgeo;
 pub mod checkpoint;
 pub mod error;
 pub mod hash;

@@ -9,6 +9,11 @@
 //!   POLYDATA` or `UNSTRUCTURED_GRID` with `POINTS n float|double`; optional point-data
 //!   arrays (`SCALARS`, `VECTORS` or `FIELD`) named `id`/`ids`/`particle_id` (ids) and
 //!   `v`/`vel`/`velocity` (3 components, velocities), names case-insensitive.
+//! - `.bgeo`, `.bgeo.gz`, `.bhclassic` — see [`crate::io::bgeo`]: Houdini's classic binary
+//!   geometry (version 5), plain or gzip-compressed: the points' `P` (x, y, z), optional
+//!   point attributes `v`/`vel`/`velocity` (3 floats, velocities) and `id` (1 int,
+//!   non-negative). `.bgeo.sc` (Blosc) and Houdini 12+ JSON geometry are refused with a hint
+//!   on how to convert them.
 //! - `.xyz`, `.txt` — whitespace-separated text, one particle per line: 3 columns `x y z` or 6
 //!   columns `x y z vx vy vz` (every line the same). `#` starts a comment (whole line or the
 //!   rest of a line); blank lines are skipped. No ids.
@@ -47,8 +52,8 @@ impl ParticleFrame {
     }
 }
 
-/// Reads one particle frame, choosing the format by extension (`.ply`, `.vtk`, `.xyz`,
-/// `.txt`).
+/// Reads one particle frame, choosing the format by extension (`.ply`, `.vtk`, `.bgeo`,
+/// `.bgeo.gz`, `.xyz`, `.txt`; see the module docs).
 ///
 /// Errors name the file: [`IoError::NotFound`], [`IoError::Corrupt`] for malformed or
 /// truncated files, [`IoError::Invalid`] for missing attributes, non-finite values, an
@@ -58,6 +63,7 @@ pub fn read_particles(path: &Path) -> Result<ParticleFrame, IoError> {
     let frame = match particle_format(path)? {
         Format::Ply => super::ply::read_ply_particles(path)?,
         Format::Vtk => super::vtk::read_vtk_particles(path)?,
+        Format::Bgeo => super::bgeo::read_bgeo_particles(path)?,
         Format::Xyz => {
             let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
             read_xyz(path, BufReader::new(file))?
@@ -73,6 +79,7 @@ pub fn parse_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoErr
     let frame = match particle_format(path)? {
         Format::Ply => super::ply::parse_ply_particles(path, bytes)?,
         Format::Vtk => super::vtk::parse_vtk_particles(path, bytes)?,
+        Format::Bgeo => super::bgeo::parse_bgeo_particles(path, bytes)?,
         Format::Xyz => read_xyz(path, bytes)?,
     };
     validate(path, &frame)?;
@@ -83,10 +90,27 @@ pub fn parse_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoErr
 enum Format {
     Ply,
     Vtk,
+    Bgeo,
     Xyz,
 }
 
+/// Double extensions of BGEO files (`Path::extension` sees only the last part).
+const BGEO_SUFFIXES: [&str; 5] = [
+    ".bgeo",
+    ".bgeo.gz",
+    ".bgeo.sc",
+    ".bhclassic",
+    ".bhclassic.gz",
+];
+
 fn particle_format(path: &Path) -> Result<Format, IoError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    if BGEO_SUFFIXES.iter().any(|s| name.ends_with(s)) {
+        return Ok(Format::Bgeo);
+    }
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -105,7 +129,7 @@ fn particle_format(path: &Path) -> Result<Format, IoError> {
             Err(IoError::Invalid {
                 path: path.to_path_buf(),
                 detail: format!(
-                    "unsupported particle file extension {shown} (expected .ply, .vtk, .xyz or .txt)"
+                    "unsupported particle file extension {shown} (expected .ply, .vtk, .bgeo, .bgeo.gz, .xyz or .txt)"
                 ),
             })
         }
