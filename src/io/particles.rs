@@ -338,7 +338,54 @@ mod tests {
         let p = write(dir.path(), "a.obj", "v 0 0 0\n");
         let m = read_particles(&p).unwrap_err().to_string();
         assert!(
-            m.contains("unsupported particle file extension \".obj\""),
+            m.ends_with(
+                "unsupported particle file extension \".obj\" \
+                 (expected .ply, .vtk, .bgeo, .bgeo.gz, .xyz or .txt)"
+            ),
+            "{m}"
+        );
+        // `.gz` alone is not a particle format.
+        let m = parse_particles(Path::new("a.gz"), b"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("unsupported particle file extension \".gz\""),
+            "{m}"
+        );
+    }
+
+    /// BGEO is recognised by its double extensions, case-insensitively.
+    #[test]
+    fn bgeo_extensions() {
+        // A 41-byte classic BGEO header with no points and no attributes.
+        let mut empty = b"BgeoV".to_vec();
+        for v in [5i32, 0, 0, 0, 0, 0, 0, 0, 0] {
+            empty.extend_from_slice(&v.to_be_bytes());
+        }
+        for name in [
+            "f.bgeo",
+            "f.BGEO",
+            "f.bgeo.gz",
+            "f.Bgeo.GZ",
+            "f.bhclassic",
+            "f.v2.bhclassic.gz",
+        ] {
+            let f = parse_particles(Path::new(name), &empty).unwrap_or_else(|e| panic!("{e}"));
+            assert!(f.is_empty(), "{name}");
+        }
+        let m = parse_particles(Path::new("f.bgeo.SC"), &empty)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.starts_with("f.bgeo.SC: unsupported BGEO content (Blosc"),
+            "{m}"
+        );
+        // The same bytes under another name are not BGEO.
+        let m = parse_particles(Path::new("f.geo"), &empty)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("unsupported particle file extension \".geo\""),
             "{m}"
         );
     }

@@ -579,3 +579,113 @@ fn obstacles_keep_points_outside_and_an_unreadable_mesh_is_an_error() {
     assert!(r.stderr.contains("frame 0"), "{}", r.stderr);
     assert!(!out2.join("surface_0000.ply").exists());
 }
+
+/// A classic BGEO file (version 5, points only) with optional `v` (vector) and `id` (int)
+/// point attributes and an unrelated `density` float between them, gzip-compressed when
+/// `gz` is set.
+fn bgeo_bytes(pts: &[[f64; 3]], vel: Option<[f32; 3]>, ids: Option<&[i32]>, gz: bool) -> Vec<u8> {
+    let mut attrs: Vec<(&str, u16, i32)> = Vec::new();
+    if vel.is_some() {
+        attrs.push(("v", 3, 5));
+    }
+    attrs.push(("density", 1, 0));
+    if ids.is_some() {
+        attrs.push(("id", 1, 1));
+    }
+    let mut b = b"BgeoV".to_vec();
+    for v in [5, pts.len() as i32, 0, 0, 0, attrs.len() as i32, 0, 0, 0] {
+        b.extend_from_slice(&v.to_be_bytes());
+    }
+    for (name, size, code) in &attrs {
+        b.extend_from_slice(&(name.len() as u16).to_be_bytes());
+        b.extend_from_slice(name.as_bytes());
+        b.extend_from_slice(&size.to_be_bytes());
+        b.extend_from_slice(&code.to_be_bytes());
+        b.resize(b.len() + 4 * *size as usize, 0);
+    }
+    for (i, p) in pts.iter().enumerate() {
+        for c in [p[0] as f32, p[1] as f32, p[2] as f32, 1.0] {
+            b.extend_from_slice(&c.to_be_bytes());
+        }
+        if let Some(v) = vel {
+            for c in v {
+                b.extend_from_slice(&c.to_be_bytes());
+            }
+        }
+        b.extend_from_slice(&1000f32.to_be_bytes());
+        if let Some(ids) = ids {
+            b.extend_from_slice(&ids[i].to_be_bytes());
+        }
+    }
+    b.extend_from_slice(&[0x00, 0xff]);
+    if !gz {
+        return b;
+    }
+    use std::io::Write;
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    e.write_all(&b).unwrap();
+    e.finish().unwrap()
+}
+
+#[test]
+fn a_bgeo_sequence_runs_with_velocities_then_ids() {
+    let d = tempfile::tempdir().unwrap();
+    let lc = 0.1;
+    let a = blob([0.0; 3], 0.25, lc);
+    let n = a.len();
+    let ids: Vec<i32> = (0..n as i32).collect();
+    // Frame 0: plain, with velocity and ids. Frames 1 and 2: gzip inside `.bgeo`, ids only,
+    // stored in reverse order and moved by 0.02 along x per frame.
+    let shifted = |k: f64| -> Vec<[f64; 3]> {
+        a.iter()
+            .rev()
+            .map(|p| [p[0] + 0.02 * k, p[1], p[2]])
+            .collect()
+    };
+    let rev: Vec<i32> = ids.iter().rev().copied().collect();
+    let frames = [
+        bgeo_bytes(&a, Some([0.02, 0.0, 0.0]), Some(&ids), false),
+        bgeo_bytes(&shifted(1.0), None, Some(&rev), true),
+        bgeo_bytes(&shifted(2.0), None, Some(&rev), true),
+    ];
+    assert_eq!(frames[1][..2], [0x1f, 0x8b]);
+    for (k, b) in frames.iter().enumerate() {
+        fs::write(d.path().join(format!("frame_{k:04}.bgeo")), b).unwrap();
+    }
+    let pat = d.path().join("frame_{:04}.bgeo").display().to_string();
+    let out = d.path().join("out");
+    let r = upres(
+        &out,
+        &["--input", &pat, "--frames", "0-2", "--lambda-c", "0.1"],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    for k in 0..3 {
+        let (names, cols) = read_columns(&out.join(format!("surface_{k:04}.ply")));
+        assert_eq!(names[..3], ["x", "y", "z"]);
+        assert!(cols[0].len() > 100, "frame {k}: {} points", cols[0].len());
+        // The surface follows the blob: its mean x moves with the particles.
+        let mean_x = cols[0].iter().map(|&x| x as f64).sum::<f64>() / cols[0].len() as f64;
+        assert!(
+            (mean_x - 0.02 * k as f64).abs() < 0.01,
+            "frame {k}: mean x {mean_x}"
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"][1]["stats"]["matching"], "velocity");
+    assert_eq!(report["frames"][2]["stats"]["matching"], "id");
+
+    // A truncated frame stops the run with a one-line error naming the file.
+    let cut = &frames[2][..frames[2].len() / 2];
+    fs::write(d.path().join("frame_0002.bgeo"), cut).unwrap();
+    let r = upres(
+        &d.path().join("out2"),
+        &["--input", &pat, "--frames", "0-2", "--lambda-c", "0.1"],
+    );
+    assert_one_line_error(
+        &r,
+        1,
+        "frame_0002.bgeo: truncated or corrupt BGEO (gzip stream",
+    );
+    assert!(r.stderr.contains("frame 2"), "{}", r.stderr);
+}
