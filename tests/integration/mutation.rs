@@ -455,6 +455,7 @@ macro_rules! mutation_tests {
 mutation_tests! {
     mutate_ply_particles => "ply_particles",
     mutate_vtk_particles => "vtk_particles",
+    mutate_bgeo_particles => "bgeo_particles",
     mutate_xyz_particles => "xyz_particles",
     mutate_png_image => "png_image",
     mutate_exr_image => "exr_image",
@@ -570,6 +571,16 @@ fn seeds(name: &str) -> Seeds {
     match name {
         "ply_particles" => ply_particle_seeds(),
         "vtk_particles" => vtk_seeds(),
+        "bgeo_particles" => {
+            use crate::upres_cli::bgeo_bytes;
+            let pts = [[0.0, 0.5, 1.0], [2.0, -3.0, 0.25], [1e-3, 7.0, -1.0]];
+            vec![
+                ("vel_id.bgeo".into(), bgeo_bytes(&pts, Some([0.1, 0.2, 0.3]), Some(&[4, 0, 9]), false)),
+                ("id_only.bgeo".into(), bgeo_bytes(&pts[..2], None, Some(&[1, 2]), false)),
+                ("gzip.bgeo".into(), bgeo_bytes(&pts, Some([1.0, 0.0, -1.0]), None, true)),
+                ("empty.bgeo".into(), bgeo_bytes(&[], None, None, false)),
+            ]
+        }
         "xyz_particles" => vec![
             text("three.xyz", "0 0 0\n1 2 3\n-1e-3 0.5 7\n"),
             text(

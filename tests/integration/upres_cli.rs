@@ -583,7 +583,12 @@ fn obstacles_keep_points_outside_and_an_unreadable_mesh_is_an_error() {
 /// A classic BGEO file (version 5, points only) with optional `v` (vector) and `id` (int)
 /// point attributes and an unrelated `density` float between them, gzip-compressed when
 /// `gz` is set.
-fn bgeo_bytes(pts: &[[f64; 3]], vel: Option<[f32; 3]>, ids: Option<&[i32]>, gz: bool) -> Vec<u8> {
+pub(crate) fn bgeo_bytes(
+    pts: &[[f64; 3]],
+    vel: Option<[f32; 3]>,
+    ids: Option<&[i32]>,
+    gz: bool,
+) -> Vec<u8> {
     let mut attrs: Vec<(&str, u16, i32)> = Vec::new();
     if vel.is_some() {
         attrs.push(("v", 3, 5));
