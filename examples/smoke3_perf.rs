@@ -1,6 +1,7 @@
 //! Timings of the 3D reduced model pieces on the target scene (domain 1×2×1, k = 4 and 8,
 //! φ = 1/4): stencil build, velocity per point, rhs, Gauss–Seidel sweeps, transport and
-//! cascade. Run with `cargo run --release --example smoke3_perf` (RAYON_NUM_THREADS=1 for
+//! cascade, and each projection solver against a converged solve (velocity error in the
+//! BᵀB norm, i.e. the L² velocity error over the domain). Run with `cargo run --release --example smoke3_perf` (RAYON_NUM_THREADS=1 for
 //! CPU time).
 
 use iterfx::geom::vec3::V3;
@@ -9,7 +10,7 @@ use iterfx::smoke::cascade::CascadeParams;
 use iterfx::smoke::lattice3::Lattice3Spec;
 use iterfx::smoke::model::{ForceSample, Model};
 use iterfx::smoke::model3::Model3;
-use iterfx::smoke::project::GsParams;
+use iterfx::smoke::project::{GsParams, Solver};
 use std::time::Instant;
 
 fn main() {
@@ -74,6 +75,7 @@ fn main() {
         &rhs,
         &mut cc,
         GsParams {
+            solver: Solver::GaussSeidel,
             max_sweeps: 10,
             tol: 0.0,
             parallel: true,
@@ -90,6 +92,63 @@ fn main() {
             .map(|v| format!("{v:.2e}"))
             .collect::<Vec<_>>()
     );
+    // Each solver against a converged solve: relative velocity error ‖B(c − c*)‖ / ‖Bc*‖.
+    let solve = |solver: Solver, n: usize, tol: Real| {
+        let mut c = vec![0.0; m.len()];
+        let t = Instant::now();
+        let rep = m.project(
+            &rhs,
+            &mut c,
+            GsParams {
+                solver,
+                max_sweeps: n,
+                tol,
+                parallel: true,
+                residual_every: if solver == Solver::GaussSeidel { 0 } else { 1 },
+            },
+        );
+        (c, rep, t.elapsed().as_secs_f64())
+    };
+    let (star, rep, secs) = solve(Solver::Cg, 1000, 1e-9);
+    println!(
+        "converged (cg): {} iterations, residual {:.1e}, {secs:.3} s",
+        rep.sweeps,
+        rep.residuals.last().copied().unwrap_or(Real::NAN)
+    );
+    let energy = |d: &[Real]| -> Real {
+        m.gram_apply(d)
+            .iter()
+            .zip(d)
+            .map(|(a, b)| a * b)
+            .sum::<Real>()
+    };
+    let scale = energy(&star);
+    println!("| solver | sweeps / iterations | residual | velocity error | s (median of 3) |");
+    println!("|---|---:|---:|---:|---:|");
+    for (solver, counts) in [
+        (Solver::GaussSeidel, vec![10, 30]),
+        (Solver::Cg, vec![4, 6, 8, 12]),
+        (Solver::CgJacobi, vec![10, 20]),
+    ] {
+        for n in counts {
+            let mut times = Vec::new();
+            let mut out = None;
+            for _ in 0..3 {
+                let (c, rep, secs) = solve(solver, n, 0.0);
+                times.push(secs);
+                out = Some((c, rep));
+            }
+            times.sort_by(|a, b| a.total_cmp(b));
+            let (c, rep) = out.expect("three runs");
+            let d: Vec<Real> = c.iter().zip(&star).map(|(a, b)| a - b).collect();
+            println!(
+                "| {solver:?} | {n} | {:.2e} | {:.2e} | {:.3} |",
+                rep.residuals.last().copied().unwrap_or(Real::NAN),
+                (energy(&d) / scale).sqrt(),
+                times[1]
+            );
+        }
+    }
     let t = Instant::now();
     let (moved, trep) = m.transport(&cc, 0.02).expect("transport");
     println!(

@@ -42,7 +42,7 @@ use crate::smoke::dictionary::Dictionary;
 use crate::smoke::lattice::LatticeSpec;
 use crate::smoke::model::{ForceSample, Model};
 use crate::smoke::model2::Model2;
-use crate::smoke::project::GsParams;
+use crate::smoke::project::{GsParams, Solver};
 use crate::smoke::scene::Scene;
 use crate::smoke::sim::{divergence, FrameStats, Sim, StageTimes};
 use crate::smoke::transport::Method;
@@ -91,6 +91,8 @@ pub struct BenchConfig {
     /// Levels of the sweep study's model.
     pub sweep_levels: u32,
     pub sweeps: Vec<usize>,
+    /// CG iterations of the sweep study (both preconditioners).
+    pub cg_iterations: Vec<usize>,
     /// Velocity samples per axis (cell centres of the domain).
     pub grid: usize,
     /// Converged solves: relative residual tolerance and sweep cap (sweep study; the
@@ -110,6 +112,9 @@ pub struct SweepRow {
     pub active_bases: usize,
     /// "cold" (from zero) or "warm" (from the previous substep's force coefficients).
     pub start: String,
+    /// `gauss-seidel`, `cg` or `cg-jacobi` (the scene key's values).
+    pub solver: String,
+    /// Sweeps, or CG iterations.
     pub sweeps: usize,
     /// ‖BᵀB c − rhs‖ / ‖rhs‖ over the active bases after the sweeps.
     pub residual: Real,
@@ -255,8 +260,9 @@ pub fn buoyancy_samples(scene: &Scene, pos: &[V3]) -> Vec<ForceSample> {
     pos.iter().map(|&x| ForceSample { x, f, w: 1.0 }).collect()
 }
 
-fn fixed(sweeps: usize) -> GsParams {
+fn fixed(solver: Solver, sweeps: usize) -> GsParams {
     GsParams {
+        solver,
         max_sweeps: sweeps,
         tol: 0.0,
         parallel: true,
@@ -264,12 +270,25 @@ fn fixed(sweeps: usize) -> GsParams {
     }
 }
 
+/// The scene-key name of a solver.
+pub fn solver_name(s: Solver) -> &'static str {
+    match s {
+        Solver::GaussSeidel => "gauss-seidel",
+        Solver::Cg => "cg",
+        Solver::CgJacobi => "cg-jacobi",
+    }
+}
+
+/// The converged solve: CG with the symmetric Gauss–Seidel preconditioner (its recurrence
+/// residual is free, so it is checked after every iteration); Gauss–Seidel itself stalls
+/// near 1e-4 at φ = 1/4.
 fn converged(tol: Real, max: usize) -> GsParams {
     GsParams {
+        solver: Solver::Cg,
         max_sweeps: max,
         tol,
         parallel: true,
-        residual_every: 25,
+        residual_every: 1,
     }
 }
 
@@ -389,11 +408,18 @@ fn sweep_study(
         seconds,
     };
     let mut rows = Vec::new();
+    let runs: Vec<(Solver, usize)> = cfg
+        .sweeps
+        .iter()
+        .map(|&s| (Solver::GaussSeidel, s))
+        .chain(cfg.cg_iterations.iter().map(|&s| (Solver::Cg, s)))
+        .chain(cfg.cg_iterations.iter().map(|&s| (Solver::CgJacobi, s)))
+        .collect();
     for (start, c0) in [("cold", vec![0.0; n]), ("warm", sim.c_force.clone())] {
-        for &s in &cfg.sweeps {
+        for &(solver, s) in &runs {
             let ((c, rep), seconds) = timed(cfg.repeats, || {
                 let mut c = c0.clone();
-                let rep = model.project(&rhs, &mut c, fixed(s));
+                let rep = model.project(&rhs, &mut c, fixed(solver, s));
                 (c, rep)
             });
             rows.push(SweepRow {
@@ -401,6 +427,7 @@ fn sweep_study(
                 levels: cfg.sweep_levels,
                 active_bases: active,
                 start: start.to_string(),
+                solver: solver_name(solver).to_string(),
                 sweeps: s,
                 residual: rep.residuals.last().copied().unwrap_or(0.0),
                 velocity_error: relative_l2(&sample(model, &c, pts), &u_ref),
@@ -448,7 +475,7 @@ fn projection_study(
         let ((c10, rep10), s10) = timed(cfg.repeats, || {
             let rhs = model.rhs(&samples);
             let mut c = vec![0.0; n];
-            let rep = model.project(&rhs, &mut c, fixed(10));
+            let rep = model.project(&rhs, &mut c, fixed(Solver::GaussSeidel, 10));
             (c, rep)
         });
         let u10 = sample(model, &c10, pts);
@@ -577,6 +604,11 @@ fn run_in_pool(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         } else {
             vec![1, 2, 3, 5, 10, 20, 50, 100]
         },
+        cg_iterations: if quick {
+            vec![1, 2, 4]
+        } else {
+            vec![1, 2, 3, 4, 6, 8, 12, 20]
+        },
         grid: if quick { 24 } else { 128 },
         converged_tol: 1e-10,
         converged_max_sweeps: if quick { 2000 } else { 20000 },
@@ -656,7 +688,7 @@ fn run_in_pool(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
 
 /// Columns of `smoke_gs_sweeps.csv`.
 pub const SWEEPS_HEADER: &str =
-    "phi,levels,active_bases,start,sweeps,residual,velocity_error,seconds";
+    "phi,levels,active_bases,start,solver,sweeps,residual,velocity_error,seconds";
 /// Columns of `smoke_projection.csv`.
 pub const PROJECTION_HEADER: &str = "phi,levels,bases,reference,converged_sweeps,converged_residual,converged_error,sweeps10_residual,sweeps10_error,sweeps10_seconds,build_seconds";
 /// Columns of `smoke_runs.csv`.
@@ -669,11 +701,12 @@ fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow
     for r in &report.sweeps {
         writeln!(
             csv,
-            "{},{},{},{},{},{:.6e},{:.6e},{:.6e}",
+            "{},{},{},{},{},{},{:.6e},{:.6e},{:.6e}",
             r.phi,
             r.levels,
             r.active_bases,
             r.start,
+            r.solver,
             r.sweeps,
             r.residual,
             r.velocity_error,
@@ -809,7 +842,7 @@ pub fn plots(r: &BenchReport) -> (LinePlot, LinePlot) {
             let rows: Vec<&SweepRow> = r
                 .sweeps
                 .iter()
-                .filter(|x| x.phi == phi && x.start == start)
+                .filter(|x| x.phi == phi && x.start == start && x.solver == "gauss-seidel")
                 .collect();
             let name = format!("phi = {}, {start}", phi_name(phi));
             gs.series.push(Series::new(
@@ -885,15 +918,16 @@ pub fn markdown(r: &BenchReport) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "| φ | start | sweeps | residual | velocity error | ms per projection |"
+        "| φ | start | solver | sweeps / iterations | residual | velocity error | ms per projection |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for x in &r.sweeps {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.2e} | {:.2e} | {:.2} |",
+            "| {} | {} | {} | {} | {:.2e} | {:.2e} | {:.2} |",
             phi_name(x.phi),
             x.start,
+            x.solver,
             x.sweeps,
             x.residual,
             x.velocity_error,
@@ -1042,7 +1076,7 @@ mod tests {
             let mut e = vec![energy(&m, &rhs, &c)];
             let mut res = Vec::new();
             for _ in 0..40 {
-                let rep = m.project(&rhs, &mut c, fixed(1));
+                let rep = m.project(&rhs, &mut c, fixed(Solver::GaussSeidel, 1));
                 res.push(rep.residuals.last().copied().unwrap());
                 e.push(energy(&m, &rhs, &c));
             }

@@ -330,6 +330,7 @@ mod tests {
             &rhs,
             &mut c,
             GsParams {
+                solver: crate::smoke::project::Solver::GaussSeidel,
                 max_sweeps: 400,
                 tol: 1e-12,
                 parallel: true,

@@ -26,7 +26,7 @@ use super::cascade::CascadeParams;
 use super::interact3::{Dictionary3, Stencils};
 use super::lattice3::{Lattice3, Lattice3Spec};
 use super::model::{ForceSample, Model, ModelError, TransportReport, Warp};
-use super::project::{GsParams, GsReport, Stop};
+use super::project::{GsParams, GsReport};
 use super::transport::MoveReport;
 use crate::geom::vec3::V3;
 use crate::math::Real;
@@ -417,27 +417,6 @@ impl Model3 {
         Ok((out, rep))
     }
 
-    fn rel_residual(&self, rhs: &[Real], c: &[Real], norm: Real) -> Real {
-        let r2: Vec<Real> = (0..self.lat.len())
-            .into_par_iter()
-            .map(|i| {
-                if self.active[i] {
-                    let r = rhs[i] - self.gram_dot(i, c);
-                    r * r
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        r2.iter().sum::<Real>().sqrt() / norm
-    }
-
-    #[inline]
-    fn update(&self, rhs: &[Real], c: &[Real], i: usize) -> Real {
-        let (li, _, ai) = self.lat.locate(i);
-        c[i] + (rhs[i] - self.gram_dot(i, c)) / self.st.diag[li][ai]
-    }
-
     /// Eq. 3.25 on layer totals with constant forcing: ζ ← ζ(1 − τ) + τ_{l−1} ζ_{l−1} + f.
     pub fn step_layers(&self, zeta: &mut [Real], forcing: &[Real]) {
         let old = zeta.to_vec();
@@ -460,6 +439,25 @@ impl Model3 {
                     .map_or(0.0, |s| s.iter().sum())
             })
             .collect()
+    }
+}
+
+impl super::project::ActiveGram for Model3 {
+    fn bases(&self) -> usize {
+        self.lat.len()
+    }
+    fn is_active(&self, i: usize) -> bool {
+        self.active[i]
+    }
+    fn diag(&self, i: usize) -> Real {
+        let (li, _, ai) = self.lat.locate(i);
+        self.st.diag[li][ai]
+    }
+    fn row_dot(&self, i: usize, c: &[Real]) -> Real {
+        self.gram_dot(i, c)
+    }
+    fn groups(&self) -> &[Vec<usize>] {
+        &self.groups
     }
 }
 
@@ -560,75 +558,7 @@ impl Model for Model3 {
     }
 
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
-        let n = self.lat.len();
-        let bad = GsReport {
-            residuals: Vec::new(),
-            sweeps: 0,
-            stop: Stop::NotFinite,
-        };
-        if rhs.len() != n || c.len() != n {
-            return bad;
-        }
-        let rhs: Vec<Real> = rhs
-            .iter()
-            .zip(&self.active)
-            .map(|(v, &a)| if a { *v } else { 0.0 })
-            .collect();
-        for (v, &a) in c.iter_mut().zip(&self.active) {
-            if !a || !v.is_finite() {
-                *v = 0.0;
-            }
-        }
-        let norm = rhs.iter().map(|v| v * v).sum::<Real>().sqrt();
-        if !norm.is_finite() {
-            return bad;
-        }
-        if norm == 0.0 {
-            c.iter_mut().for_each(|v| *v = 0.0);
-            return GsReport {
-                residuals: vec![0.0],
-                sweeps: 0,
-                stop: Stop::ZeroRhs,
-            };
-        }
-        let mut residuals = vec![self.rel_residual(&rhs, c, norm)];
-        let mut stop = Stop::MaxSweeps;
-        let mut sweeps = 0;
-        if residuals[0] <= gs.tol {
-            stop = Stop::Converged;
-        }
-        while stop == Stop::MaxSweeps && sweeps < gs.max_sweeps {
-            for g in &self.groups {
-                if gs.parallel {
-                    let snap: &[Real] = c;
-                    let new: Vec<Real> =
-                        g.par_iter().map(|&i| self.update(&rhs, snap, i)).collect();
-                    for (&i, v) in g.iter().zip(new) {
-                        c[i] = v;
-                    }
-                } else {
-                    for &i in g {
-                        c[i] = self.update(&rhs, c, i);
-                    }
-                }
-            }
-            sweeps += 1;
-            if !gs.check_after(sweeps) {
-                continue;
-            }
-            let r = self.rel_residual(&rhs, c, norm);
-            residuals.push(r);
-            if !r.is_finite() {
-                stop = Stop::NotFinite;
-            } else if r <= gs.tol {
-                stop = Stop::Converged;
-            }
-        }
-        GsReport {
-            residuals,
-            sweeps,
-            stop,
-        }
+        super::project::solve(self, rhs, c, gs)
     }
 
     fn transport_by(
@@ -727,6 +657,7 @@ mod tests {
     use super::*;
     use crate::smoke::basis::Tiling;
     use crate::smoke::interact3::{pair_values, same_colour, ALPHA_R, ALPHA_T};
+    use crate::smoke::project::Stop;
     use crate::smoke::template::gauss_legendre;
 
     /// Two layers k = 1, 2 on [0, 1.5]³, φ = 1/4 (81 + 1536 bases), built once.
@@ -1053,6 +984,7 @@ mod tests {
         let want = coeffs(m.len());
         let rhs = m.gram_apply(&want);
         let params = GsParams {
+            solver: crate::smoke::project::Solver::GaussSeidel,
             max_sweeps: 400,
             tol: 1e-12,
             parallel: true,

@@ -6,6 +6,15 @@
 //! updated in parallel, which equals the sequential sweep bit for bit because same-group
 //! Gram entries are structural zeros in [`Interactions`]. The relative residual
 //! ‖f − BᵀB c‖ / ‖f‖ is reported after every sweep.
+//!
+//! [`Solver::Cg`] and [`Solver::CgJacobi`] solve the same active block by conjugate
+//! gradients instead (not in the thesis): BᵀB is symmetric positive semi-definite, and CG
+//! minimises the error in the norm (c − c*)ᵀBᵀB(c − c*) = ‖B(c − c*)‖², which is the
+//! velocity error itself, so the near-null space that makes Gauss–Seidel crawl at φ = 1/4
+//! costs it nothing. `Cg` is preconditioned by one symmetric multicolour Gauss–Seidel sweep
+//! (the colour groups forward, then backward: symmetric, so CG stays CG), `CgJacobi` by the
+//! diagonal. Dot products are summed in fixed chunks, so results do not depend on the
+//! thread count. Every solver works through [`ActiveGram`], which both models implement.
 
 use super::dictionary::Interactions;
 use super::lattice::Lattice;
@@ -13,10 +22,28 @@ use super::template::gauss_legendre;
 use crate::math::Real;
 use rayon::prelude::*;
 
-/// Gauss–Seidel parameters.
+/// The linear solver of the projection.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Solver {
+    /// Multicolour Gauss–Seidel (the thesis).
+    #[default]
+    GaussSeidel,
+    /// Conjugate gradients preconditioned by a symmetric Gauss–Seidel sweep; one iteration
+    /// costs about three sweeps (a Gram product and the two half-sweeps).
+    Cg,
+    /// Conjugate gradients preconditioned by the diagonal; one iteration costs about one
+    /// sweep.
+    CgJacobi,
+}
+
+/// Projection solver parameters (named for the thesis' solver, which is the default).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GsParams {
-    /// Most sweeps (default 10, the thesis' "no more than 10 Gauss–Seidel iterations").
+    /// Which solver (default Gauss–Seidel).
+    pub solver: Solver,
+    /// Most sweeps, or CG iterations (default 10, the thesis' "no more than 10 Gauss–Seidel
+    /// iterations").
     pub max_sweeps: usize,
     /// Stop when the relative residual falls below this (default 1e-10).
     pub tol: Real,
@@ -37,6 +64,7 @@ impl GsParams {
 impl Default for GsParams {
     fn default() -> Self {
         GsParams {
+            solver: Solver::GaussSeidel,
             max_sweeps: 10,
             tol: 1e-10,
             parallel: true,
@@ -60,8 +88,10 @@ pub enum Stop {
 #[derive(Clone, Debug, PartialEq)]
 pub struct GsReport {
     /// Relative residual before the first sweep and after every checked sweep
-    /// ([`GsParams::residual_every`]; the last sweep is always checked).
+    /// ([`GsParams::residual_every`]; the last sweep is always checked). For CG, the
+    /// recurrence residual (no extra Gram product).
     pub residuals: Vec<Real>,
+    /// Sweeps, or CG iterations, done.
     pub sweeps: usize,
     pub stop: Stop,
 }
@@ -136,33 +166,101 @@ pub fn gram_apply(inter: &Interactions, c: &[Real]) -> Vec<Real> {
         .collect()
 }
 
-fn rel_residual(
-    inter: &Interactions,
-    rhs: &[Real],
-    c: &[Real],
-    norm: Real,
-    active: Option<&[bool]>,
-) -> Real {
-    let g = gram_apply(inter, c);
-    let on = |i: usize| active.is_none_or(|a| a[i]);
-    let r2: Real = rhs
-        .iter()
-        .zip(&g)
-        .enumerate()
-        .filter(|&(i, _)| on(i))
-        .map(|(_, (f, v))| (f - v) * (f - v))
-        .sum();
-    r2.sqrt() / norm
+/// The active block of BᵀB, as the solvers see it.
+pub trait ActiveGram: Sync {
+    /// Number of bases (active or not).
+    fn bases(&self) -> usize;
+    fn is_active(&self, i: usize) -> bool;
+    /// (BᵀB)_ii.
+    fn diag(&self, i: usize) -> Real;
+    /// (BᵀB c)_i over every j (the solvers keep inactive coefficients at zero).
+    fn row_dot(&self, i: usize, c: &[Real]) -> Real;
+    /// Colour groups of the active bases in sweep order: no Gram entry between two bases
+    /// of a group.
+    fn groups(&self) -> &[Vec<usize>];
 }
 
-#[inline]
-fn update(inter: &Interactions, rhs: &[Real], c: &[Real], i: usize) -> Real {
-    let row = &inter.rows[i];
-    let mut s = 0.0;
-    for e in row {
-        s += e.c.gram * c[e.j];
+/// The 2D model's active block: [`Interactions`] rows, [`Lattice`] colours.
+struct Active2<'a> {
+    inter: &'a Interactions,
+    active: Option<&'a [bool]>,
+    groups: Vec<Vec<usize>>,
+}
+
+impl ActiveGram for Active2<'_> {
+    fn bases(&self) -> usize {
+        self.inter.rows.len()
     }
-    c[i] + (rhs[i] - s) / inter.gram_diag(i)
+    fn is_active(&self, i: usize) -> bool {
+        self.active.is_none_or(|a| a[i])
+    }
+    fn diag(&self, i: usize) -> Real {
+        self.inter.gram_diag(i)
+    }
+    fn row_dot(&self, i: usize, c: &[Real]) -> Real {
+        let mut s = 0.0;
+        for e in &self.inter.rows[i] {
+            s += e.c.gram * c[e.j];
+        }
+        s
+    }
+    fn groups(&self) -> &[Vec<usize>] {
+        &self.groups
+    }
+}
+
+/// Chunk length of the deterministic dot products.
+const CHUNK: usize = 1024;
+
+/// Σ f(i) over `0..n`, in fixed chunks summed in order (the same bits on any thread count).
+fn sum_fixed(n: usize, f: impl Fn(usize) -> Real + Sync) -> Real {
+    let parts: Vec<Real> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|k| (k * CHUNK..((k + 1) * CHUNK).min(n)).map(&f).sum())
+        .collect();
+    parts.iter().sum()
+}
+
+/// The Gauss–Seidel update of `c_i` for `A c = rhs`.
+#[inline]
+fn update(a: &impl ActiveGram, rhs: &[Real], c: &[Real], i: usize) -> Real {
+    c[i] + (rhs[i] - a.row_dot(i, c)) / a.diag(i)
+}
+
+/// One Gauss–Seidel pass over `groups` (in the given order) for `A c = rhs`.
+fn sweep<'g>(
+    a: &impl ActiveGram,
+    groups: impl Iterator<Item = &'g Vec<usize>>,
+    rhs: &[Real],
+    c: &mut [Real],
+    parallel: bool,
+) {
+    for g in groups {
+        if parallel {
+            let snapshot: &[Real] = c;
+            let new: Vec<Real> = g.par_iter().map(|&i| update(a, rhs, snapshot, i)).collect();
+            for (&i, v) in g.iter().zip(new) {
+                c[i] = v;
+            }
+        } else {
+            for &i in g {
+                c[i] = update(a, rhs, c, i);
+            }
+        }
+    }
+}
+
+/// ‖rhs − A c‖ over the active rows.
+fn residual_norm(a: &impl ActiveGram, rhs: &[Real], c: &[Real]) -> Real {
+    sum_fixed(a.bases(), |i| {
+        if a.is_active(i) {
+            let r = rhs[i] - a.row_dot(i, c);
+            r * r
+        } else {
+            0.0
+        }
+    })
+    .sqrt()
 }
 
 /// Solve BᵀB c = rhs by multicolour Gauss–Seidel, starting from `c` (warm start).
@@ -177,9 +275,9 @@ pub fn gauss_seidel(
     gauss_seidel_active(lattice, inter, rhs, c, params, None)
 }
 
-/// [`gauss_seidel`] on the active bases only (`active[i]`; all when `None`): inactive
-/// coefficients are set to 0 and their rows are neither updated nor counted in the
-/// residual, so the system solved is the active block of BᵀB.
+/// [`gauss_seidel`] (or the solver `params` names) on the active bases only (`active[i]`;
+/// all when `None`): inactive coefficients are set to 0 and their rows are neither updated
+/// nor counted in the residual, so the system solved is the active block of BᵀB.
 pub fn gauss_seidel_active(
     lattice: &Lattice,
     inter: &Interactions,
@@ -189,33 +287,54 @@ pub fn gauss_seidel_active(
     active: Option<&[bool]>,
 ) -> GsReport {
     let n = lattice.len();
-    let bad = GsReport {
-        residuals: Vec::new(),
-        sweeps: 0,
-        stop: Stop::NotFinite,
-    };
-    if rhs.len() != n
-        || c.len() != n
-        || inter.rows.len() != n
-        || active.is_some_and(|a| a.len() != n)
-    {
-        return bad;
+    if inter.rows.len() != n || active.is_some_and(|a| a.len() != n) {
+        return GsReport::not_finite();
     }
     let on = |i: usize| active.is_none_or(|a| a[i]);
+    let groups: Vec<Vec<usize>> = lattice
+        .colour_groups()
+        .into_iter()
+        .map(|g| g.into_iter().filter(|&i| on(i)).collect::<Vec<_>>())
+        .filter(|g| !g.is_empty())
+        .collect();
+    let a = Active2 {
+        inter,
+        active,
+        groups,
+    };
+    solve(&a, rhs, c, params)
+}
+
+impl GsReport {
+    fn not_finite() -> Self {
+        GsReport {
+            residuals: Vec::new(),
+            sweeps: 0,
+            stop: Stop::NotFinite,
+        }
+    }
+}
+
+/// Solves the active block of `a` for `rhs` with the solver `params` names, starting from
+/// `c` (warm start; inactive and non-finite entries are set to 0, inactive right-hand
+/// sides are ignored). A wrong-length `rhs` or `c` gives an empty report with
+/// [`Stop::NotFinite`].
+pub fn solve(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], params: GsParams) -> GsReport {
+    let n = a.bases();
+    if rhs.len() != n || c.len() != n {
+        return GsReport::not_finite();
+    }
+    let rhs: Vec<Real> = (0..n)
+        .map(|i| if a.is_active(i) { rhs[i] } else { 0.0 })
+        .collect();
     for (i, v) in c.iter_mut().enumerate() {
-        if !on(i) {
+        if !a.is_active(i) || !v.is_finite() {
             *v = 0.0;
         }
     }
-    let norm = rhs
-        .iter()
-        .enumerate()
-        .filter(|&(i, _)| on(i))
-        .map(|(_, v)| v * v)
-        .sum::<Real>()
-        .sqrt();
+    let norm = sum_fixed(n, |i| rhs[i] * rhs[i]).sqrt();
     if !norm.is_finite() {
-        return bad;
+        return GsReport::not_finite();
     }
     if norm == 0.0 {
         c.iter_mut().for_each(|v| *v = 0.0);
@@ -225,50 +344,140 @@ pub fn gauss_seidel_active(
             stop: Stop::ZeroRhs,
         };
     }
-    let groups: Vec<Vec<usize>> = lattice
-        .colour_groups()
-        .into_iter()
-        .map(|g| g.into_iter().filter(|&i| on(i)).collect::<Vec<_>>())
-        .filter(|g| !g.is_empty())
-        .collect();
-    let mut residuals = vec![rel_residual(inter, rhs, c, norm, active)];
+    match params.solver {
+        Solver::GaussSeidel => gs_loop(a, &rhs, c, norm, params),
+        Solver::Cg | Solver::CgJacobi => pcg(a, &rhs, c, norm, params),
+    }
+}
+
+fn gs_loop(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParams) -> GsReport {
+    let mut residuals = vec![residual_norm(a, rhs, c) / norm];
     let mut stop = Stop::MaxSweeps;
     let mut sweeps = 0;
-    if residuals[0] <= params.tol {
+    if residuals[0] <= p.tol {
         stop = Stop::Converged;
     }
-    while stop == Stop::MaxSweeps && sweeps < params.max_sweeps {
-        for g in &groups {
-            if params.parallel {
-                let snapshot: &[Real] = c;
-                let new: Vec<Real> = g
-                    .par_iter()
-                    .map(|&i| update(inter, rhs, snapshot, i))
-                    .collect();
-                for (&i, v) in g.iter().zip(new) {
-                    c[i] = v;
-                }
-            } else {
-                for &i in g {
-                    c[i] = update(inter, rhs, c, i);
-                }
-            }
-        }
+    while stop == Stop::MaxSweeps && sweeps < p.max_sweeps {
+        sweep(a, a.groups().iter(), rhs, c, p.parallel);
         sweeps += 1;
-        if !params.check_after(sweeps) {
+        if !p.check_after(sweeps) {
             continue;
         }
-        let r = rel_residual(inter, rhs, c, norm, active);
+        let r = residual_norm(a, rhs, c) / norm;
         residuals.push(r);
         if !r.is_finite() {
             stop = Stop::NotFinite;
-        } else if r <= params.tol {
+        } else if r <= p.tol {
             stop = Stop::Converged;
         }
     }
     GsReport {
         residuals,
         sweeps,
+        stop,
+    }
+}
+
+/// z = M⁻¹ r for the preconditioner of `solver` (inactive entries stay 0).
+fn precondition(a: &impl ActiveGram, solver: Solver, r: &[Real], parallel: bool) -> Vec<Real> {
+    match solver {
+        Solver::CgJacobi | Solver::GaussSeidel => (0..a.bases())
+            .into_par_iter()
+            .map(|i| {
+                if a.is_active(i) {
+                    r[i] / a.diag(i)
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
+        Solver::Cg => {
+            let mut z = vec![0.0; a.bases()];
+            sweep(a, a.groups().iter(), r, &mut z, parallel);
+            sweep(a, a.groups().iter().rev(), r, &mut z, parallel);
+            z
+        }
+    }
+}
+
+/// Preconditioned conjugate gradients on the active block; stops at `tol` (checked as
+/// [`GsParams::check_after`] says), at `max_sweeps` iterations, or when the search
+/// direction has no energy left (p ᵀ BᵀB p ≤ 0: the rest of the residual lies in the null
+/// space, which changes no velocity).
+fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParams) -> GsReport {
+    let n = a.bases();
+    let apply = |v: &[Real]| -> Vec<Real> {
+        (0..n)
+            .into_par_iter()
+            .map(|i| if a.is_active(i) { a.row_dot(i, v) } else { 0.0 })
+            .collect()
+    };
+    let ac = apply(c);
+    let mut r: Vec<Real> = (0..n).map(|i| rhs[i] - ac[i]).collect();
+    let mut residuals = vec![sum_fixed(n, |i| r[i] * r[i]).sqrt() / norm];
+    let mut stop = Stop::MaxSweeps;
+    let mut its = 0;
+    if !residuals[0].is_finite() {
+        stop = Stop::NotFinite;
+    } else if residuals[0] <= p.tol {
+        stop = Stop::Converged;
+    }
+    let mut z = precondition(a, p.solver, &r, p.parallel);
+    let mut rz = sum_fixed(n, |i| r[i] * z[i]);
+    let mut dir = z.clone();
+    // Iterations whose residual is in `residuals` (0: the initial one).
+    let mut reported = 0;
+    while stop == Stop::MaxSweeps && its < p.max_sweeps {
+        let q = apply(&dir);
+        let pq = sum_fixed(n, |i| dir[i] * q[i]);
+        if !(pq.is_finite() && rz.is_finite()) {
+            stop = Stop::NotFinite;
+            break;
+        }
+        if pq <= 0.0 || rz <= 0.0 {
+            stop = Stop::Converged;
+            break;
+        }
+        let alpha = rz / pq;
+        c.par_iter_mut()
+            .zip(r.par_iter_mut())
+            .zip(dir.par_iter().zip(q.par_iter()))
+            .for_each(|((ci, ri), (di, qi))| {
+                *ci += alpha * di;
+                *ri -= alpha * qi;
+            });
+        its += 1;
+        if p.check_after(its) {
+            let res = sum_fixed(n, |i| r[i] * r[i]).sqrt() / norm;
+            residuals.push(res);
+            reported = its;
+            if !res.is_finite() {
+                stop = Stop::NotFinite;
+                break;
+            } else if res <= p.tol {
+                stop = Stop::Converged;
+                break;
+            }
+        }
+        if its == p.max_sweeps {
+            break;
+        }
+        z = precondition(a, p.solver, &r, p.parallel);
+        let rz_new = sum_fixed(n, |i| r[i] * z[i]);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        dir.par_iter_mut()
+            .zip(z.par_iter())
+            .for_each(|(d, zi)| *d = zi + beta * *d);
+    }
+    // An early stop (no energy left in the search direction) after unchecked iterations
+    // still reports where it stopped.
+    if reported < its {
+        residuals.push(sum_fixed(n, |i| r[i] * r[i]).sqrt() / norm);
+    }
+    GsReport {
+        residuals,
+        sweeps: its,
         stop,
     }
 }
@@ -330,6 +539,7 @@ mod tests {
         // Exactly consistent right-hand side: BᵀB c*.
         let rhs = gram_apply(inter, &want);
         let params = GsParams {
+            solver: Solver::GaussSeidel,
             max_sweeps: 200,
             tol: 1e-12,
             parallel: true,
@@ -450,5 +660,172 @@ mod tests {
         assert_eq!(r0.residuals.last(), r1.residuals.last());
         assert_eq!(r3.residuals[2], r1.residuals[6]);
         assert_eq!((r0.sweeps, r0.stop), (7, Stop::MaxSweeps));
+    }
+
+    /// (c − c*)ᵀ BᵀB (c − c*): the squared velocity error of `c` against `c*`.
+    fn energy_error(inter: &Interactions, c: &[Real], star: &[Real]) -> Real {
+        let d: Vec<Real> = c.iter().zip(star).map(|(a, b)| a - b).collect();
+        gram_apply(inter, &d)
+            .iter()
+            .zip(&d)
+            .map(|(a, b)| a * b)
+            .sum()
+    }
+
+    fn cg(solver: Solver, iterations: usize, tol: Real) -> GsParams {
+        GsParams {
+            solver,
+            max_sweeps: iterations,
+            tol,
+            parallel: true,
+            residual_every: 1,
+        }
+    }
+
+    /// Both CG variants solve the nearly dependent two-layer φ = 1/4 system that Gauss–Seidel
+    /// crawls on; the error in the BᵀB norm (the velocity error) never rises from one
+    /// iteration to the next (CG minimises exactly that norm over a growing space), and after
+    /// 10 iterations it is below 1 % of Gauss–Seidel's after 10 sweeps for `cg` (squared
+    /// norms: a tenth of the velocity error or less) and below it for `cg-jacobi`.
+    #[test]
+    fn smoke_project_cg_converges_monotonically_in_the_velocity_norm() {
+        let (lat, _, inter) = fixture();
+        let want = target(lat.len());
+        let rhs = gram_apply(inter, &want);
+        let scale = energy_error(inter, &vec![0.0; lat.len()], &want);
+        let mut gs10 = vec![0.0; lat.len()];
+        gauss_seidel(lat, inter, &rhs, &mut gs10, GsParams::default());
+        let gs10 = energy_error(inter, &gs10, &want) / scale;
+        for solver in [Solver::Cg, Solver::CgJacobi] {
+            let errors: Vec<Real> = (0..=12)
+                .map(|k| {
+                    let mut c = vec![0.0; lat.len()];
+                    gauss_seidel(lat, inter, &rhs, &mut c, cg(solver, k, 0.0));
+                    energy_error(inter, &c, &want) / scale
+                })
+                .collect();
+            eprintln!(
+                "{solver:?}: relative energy error per iteration {}",
+                fmt_res(&errors)
+            );
+            assert_eq!(errors[0], 1.0);
+            assert!(
+                errors
+                    .windows(2)
+                    .all(|w| w[1] <= w[0] * (1.0 + 1e-9) + 1e-28),
+                "{solver:?}: {errors:?}"
+            );
+            // Measured (squared norms): cg 6.6e-6, cg-jacobi 2.4e-3, Gauss–Seidel 3.1e-3.
+            let bar = if solver == Solver::Cg { 1e-2 } else { 1.0 };
+            assert!(
+                errors[10] < bar * gs10,
+                "{solver:?}: {} vs GS {gs10}",
+                errors[10]
+            );
+            // To a tolerance: converged, and the coefficients themselves recovered.
+            let mut c = vec![0.0; lat.len()];
+            let rep = gauss_seidel(lat, inter, &rhs, &mut c, cg(solver, 500, 1e-12));
+            assert_eq!(
+                rep.stop,
+                Stop::Converged,
+                "{solver:?} {}",
+                fmt_res(&rep.residuals)
+            );
+            assert!(*rep.residuals.last().unwrap() <= 1e-12);
+            let err = want
+                .iter()
+                .zip(&c)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, Real::max);
+            assert!(err < 1e-8, "{solver:?}: max coefficient error {err:e}");
+            // The reported (recurrence) residual is the true one to rounding.
+            let g = gram_apply(inter, &c);
+            let true_res = rhs
+                .iter()
+                .zip(&g)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<Real>()
+                .sqrt()
+                / rhs.iter().map(|v| v * v).sum::<Real>().sqrt();
+            assert!(true_res < 1e-10, "{solver:?}: true residual {true_res:e}");
+        }
+    }
+
+    /// The symmetric Gauss–Seidel preconditioner is what it claims: one forward and one
+    /// backward pass from zero give a symmetric operator, (M⁻¹u)·v = u·(M⁻¹v).
+    #[test]
+    fn smoke_project_sgs_preconditioner_is_symmetric() {
+        let (lat, _, inter) = fixture();
+        let n = lat.len();
+        let a = Active2 {
+            inter,
+            active: None,
+            groups: lat.colour_groups(),
+        };
+        let u: Vec<Real> = (0..n)
+            .map(|i| ((i * 37 % 11) as Real - 5.0) / 5.0)
+            .collect();
+        let v: Vec<Real> = (0..n)
+            .map(|i| ((i * 53 % 13) as Real - 6.0) / 6.0)
+            .collect();
+        let mu = precondition(&a, Solver::Cg, &u, true);
+        let mv = precondition(&a, Solver::Cg, &v, true);
+        let (x, y): (Real, Real) = (
+            mu.iter().zip(&v).map(|(a, b)| a * b).sum(),
+            u.iter().zip(&mv).map(|(a, b)| a * b).sum(),
+        );
+        assert!((x - y).abs() <= 1e-12 * x.abs().max(1.0), "{x} vs {y}");
+        assert!(mu.iter().zip(&u).map(|(a, b)| a * b).sum::<Real>() > 0.0);
+    }
+
+    /// CG gives the same bits on 1 and 3 threads, keeps inactive bases at zero, stops
+    /// cleanly (finite, `MaxSweeps`) at its cap, and reports non-finite input.
+    #[test]
+    fn smoke_project_cg_is_deterministic_and_stops_cleanly() {
+        let (lat, _, inter) = fixture();
+        let n = lat.len();
+        let want = target(n);
+        let rhs = gram_apply(inter, &want);
+        let active: Vec<bool> = (0..n).map(|i| i % 5 != 2).collect();
+        let run = |t: usize, solver: Solver| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut c = vec![1.0; n];
+                let rep = gauss_seidel_active(
+                    lat,
+                    inter,
+                    &rhs,
+                    &mut c,
+                    cg(solver, 3, 0.0),
+                    Some(&active),
+                );
+                (c, rep)
+            })
+        };
+        for solver in [Solver::Cg, Solver::CgJacobi] {
+            let (c1, r1) = run(1, solver);
+            let (c3, r3) = run(3, solver);
+            assert!(
+                c1 == c3 && r1 == r3,
+                "{solver:?}: thread count changed the result"
+            );
+            assert_eq!(
+                (r1.sweeps, r1.stop, r1.residuals.len()),
+                (3, Stop::MaxSweeps, 4)
+            );
+            assert!(c1.iter().all(|v| v.is_finite()));
+            assert!((0..n).filter(|&i| !active[i]).all(|i| c1[i] == 0.0));
+        }
+        let mut bad = rhs.clone();
+        bad[3] = Real::NAN;
+        let mut c = vec![0.0; n];
+        let rep = gauss_seidel(lat, inter, &bad, &mut c, cg(Solver::Cg, 5, 0.0));
+        assert_eq!(rep.stop, Stop::NotFinite);
+        let mut c = vec![0.0; n];
+        let rep = gauss_seidel(lat, inter, &vec![0.0; n], &mut c, cg(Solver::Cg, 5, 0.0));
+        assert_eq!(rep.stop, Stop::ZeroRhs);
     }
 }

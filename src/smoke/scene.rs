@@ -218,7 +218,10 @@ pub struct Energy {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GaussSeidel {
-    /// Most sweeps per projection (default 10).
+    /// The projection's solver: `gauss-seidel` (default, the thesis), `cg` (conjugate
+    /// gradients preconditioned by a symmetric Gauss–Seidel sweep) or `cg-jacobi`.
+    pub solver: crate::smoke::project::Solver,
+    /// Most sweeps (CG: iterations) per projection (default 10).
     pub sweeps: usize,
     /// Relative residual to stop at (default 0: always run `sweeps` sweeps, as the thesis
     /// does; a positive value also warns when it is not reached).
@@ -320,6 +323,7 @@ impl Default for Energy {
 impl Default for GaussSeidel {
     fn default() -> Self {
         GaussSeidel {
+            solver: crate::smoke::project::Solver::GaussSeidel,
             sweeps: 10,
             tol: 0.0,
             residual_every: 0,

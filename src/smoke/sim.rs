@@ -370,6 +370,7 @@ impl Sim {
         self.model.set_active(band).map_err(model_err)?;
         let rhs = self.model.rhs(&samples);
         let gs = GsParams {
+            solver: self.scene.gauss_seidel.solver,
             max_sweeps: self.scene.gauss_seidel.sweeps,
             tol: self.scene.gauss_seidel.tol,
             parallel: true,
@@ -460,6 +461,7 @@ impl Sim {
         if !samples.is_empty() {
             let rhs = self.model.rhs(&samples);
             let gs = GsParams {
+                solver: self.scene.gauss_seidel.solver,
                 max_sweeps: self.scene.gauss_seidel.sweeps,
                 tol: self.scene.gauss_seidel.tol,
                 parallel: true,

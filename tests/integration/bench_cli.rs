@@ -190,7 +190,7 @@ fn bench_smoke_quick_writes_csv_json_and_plots() {
     assert_eq!(r.code, 0, "stderr: {}", r.stderr);
     assert!(r.stdout.contains("Gauss–Seidel sweeps vs residual"));
     for (name, col, rows) in [
-        ("smoke_gs_sweeps.csv", "velocity_error", 16),
+        ("smoke_gs_sweeps.csv", "velocity_error", 40),
         ("smoke_projection.csv", "converged_error", 3),
         ("smoke_runs.csv", "seconds_per_frame", 3),
     ] {
@@ -205,6 +205,25 @@ fn bench_smoke_quick_writes_csv_json_and_plots() {
     }
     let v: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("smoke_summary.json")).unwrap()).unwrap();
+    // At φ = 1/4 from a cold start the velocity error of CG falls with every iteration, and
+    // the symmetric Gauss–Seidel preconditioner beats the diagonal one at equal iterations.
+    let error = |solver: &str, n: u64| {
+        v["sweeps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| {
+                r["phi"] == 0.25
+                    && r["start"] == "cold"
+                    && r["solver"] == solver
+                    && r["sweeps"] == n
+            })
+            .unwrap()["velocity_error"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(error("cg", 1) > error("cg", 2) && error("cg", 2) > error("cg", 4));
+    assert!(error("cg", 4) < error("cg-jacobi", 4));
     assert_eq!(v["config"]["reference_levels"], 2);
     assert_eq!(v["runs"].as_array().unwrap().len(), 3);
 }
