@@ -13,7 +13,6 @@ use super::model::Model;
 use super::model2::Model2;
 use super::model3::Model3;
 use super::scene::Scene;
-use super::transport::Method;
 use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
@@ -72,7 +71,7 @@ fn spec3(scene: &Scene) -> Result<Lattice3Spec, String> {
 /// cascade of `energy` (τ(k) < 1 is the model's check). Errors are one-line messages.
 pub fn build_model(scene: &Scene) -> Result<Box<dyn Model>, String> {
     match scene.dimension {
-        2 => Model2::build(spec2(scene), cascade(scene), Method::Linear)
+        2 => Model2::build(spec2(scene), cascade(scene), scene.transport.method())
             .map(|m| Box::new(m) as Box<dyn Model>)
             .map_err(|e| e.to_string()),
         3 => Model3::new(spec3(scene)?, cascade(scene))
@@ -168,8 +167,13 @@ pub fn build_model_cached(
                 let load_s = t0.elapsed().as_secs_f64();
                 let t1 = Instant::now();
                 let before = dict.misses;
-                let m = Model2::new(spec2(scene), cascade(scene), Method::Linear, &mut dict)
-                    .map_err(|e| model_err(&e))?;
+                let m = Model2::new(
+                    spec2(scene),
+                    cascade(scene),
+                    scene.transport.method(),
+                    &mut dict,
+                )
+                .map_err(|e| model_err(&e))?;
                 let build_s = t1.elapsed().as_secs_f64();
                 let computed = dict.misses - before;
                 let mut bytes = Vec::new();

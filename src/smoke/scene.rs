@@ -50,6 +50,9 @@ pub struct Scene {
     pub gauss_seidel: GaussSeidel,
     /// Particle advection.
     pub advection: Advection,
+    /// How transported coefficients go back onto the lattice (§3.5.2; 2D scenes choose,
+    /// 3D uses `linear`).
+    pub transport: Transport,
     /// Seed of every random draw (emission positions) (default 1).
     pub seed: u64,
     /// Obstacle coupling band σ of Eq. 3.29, scene units (default 0.1).
@@ -231,6 +234,31 @@ pub struct GaussSeidel {
     pub residual_every: usize,
 }
 
+/// The scene key `transport`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    /// Eq. 3.23 with corrected bilinear weights (the thesis; default).
+    Linear,
+    /// Eq. 3.22 with corrected trigonometric weights.
+    Trig,
+    /// The L² projection of the moved basis onto every overlapping same-layer basis
+    /// (beyond the thesis; 13–30 % lower transport error, docs/BENCHMARKS.md).
+    Accurate,
+}
+
+impl Transport {
+    /// The transporter's method.
+    pub fn method(self) -> crate::smoke::transport::Method {
+        use crate::smoke::transport::Method;
+        match self {
+            Transport::Linear => Method::Linear,
+            Transport::Trig => Method::Trig,
+            Transport::Accurate => Method::Accurate,
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
@@ -265,6 +293,7 @@ impl Default for Scene {
             energy: Energy::default(),
             gauss_seidel: GaussSeidel::default(),
             advection: Advection::default(),
+            transport: Transport::Linear,
             seed: 1,
             sigma: 0.1,
         }
@@ -399,6 +428,12 @@ impl Scene {
         let dim = self.dimension;
         if dim != 2 && dim != 3 {
             p.push(format!("dimension must be 2 or 3, got {dim}"));
+        }
+        if dim == 3 && self.transport != Transport::Linear {
+            p.push(format!(
+                "transport {:?} is built for 2D scenes only; 3D scenes use \"linear\"",
+                format!("{:?}", self.transport).to_lowercase()
+            ));
         }
         let pos = |v: Real| v > 0.0 && v.is_finite();
         let nonneg = |v: Real| v >= 0.0 && v.is_finite();

@@ -1182,6 +1182,37 @@ mod tests {
         s
     }
 
+    /// `transport` picks the 2D transporter: `linear` is the default (the same bits), and
+    /// `accurate` gives another, nearby field; 3D scenes refuse anything but `linear`.
+    #[test]
+    fn the_transport_key_chooses_the_method_and_linear_is_the_default() {
+        let run_real = |extra: &str| {
+            let s = scene_2d(extra);
+            let model = crate::smoke::build::build_model(&s).unwrap();
+            let mut sim = Sim::new(&s, model, Vec::new()).unwrap();
+            for _ in 0..3 {
+                sim.step().unwrap();
+            }
+            sim.c.clone()
+        };
+        let default = run_real("");
+        let linear = run_real(r#"{"transport": "linear"}"#);
+        let accurate = run_real(r#"{"transport": "accurate"}"#);
+        let bits = |c: &[Real]| c.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&default), bits(&linear));
+        let norm = |c: &[Real]| c.iter().map(|v| v * v).sum::<Real>().sqrt();
+        let diff: Vec<Real> = accurate.iter().zip(&linear).map(|(a, b)| a - b).collect();
+        let rel = norm(&diff) / norm(&linear);
+        assert!(rel > 1e-6 && rel < 0.5, "accurate vs linear: {rel}");
+        let s3 = Scene::parse(r#"{"transport": "accurate"}"#, "t").unwrap();
+        assert!(
+            s3.problems().iter().any(|p| p.contains("2D scenes only")),
+            "{:?}",
+            s3.problems()
+        );
+        assert!(Scene::parse(r#"{"transport": "cubic"}"#, "t").is_err());
+    }
+
     fn mock_for(s: &Scene) -> Box<dyn Model> {
         let (lo, hi) = s.bounds();
         Box::new(Mock::lattice(s.dimension, lo, hi, s.layers.levels, s.phi))
