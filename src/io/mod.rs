@@ -1,5 +1,5 @@
 //! Files in and out: typed errors that name the path, atomic writes, PNG and EXR images,
-//! particle frames (PLY, legacy VTK, classic BGEO, XYZ text), obstacle meshes (OBJ, PLY), point-set PLY
+//! particle frames (PLY, legacy and XML VTK, classic BGEO, XYZ text), obstacle meshes (OBJ, PLY), point-set PLY
 //! output and checkpoints.
 //!
 //! Every fallible function here returns [`IoError`], whose message is one line that starts
@@ -19,5 +19,6 @@ pub mod ply;
 pub mod ply_out;
 pub mod stack;
 pub mod vtk;
+pub mod vtu;
 
 pub use error::IoError;

@@ -9,6 +9,10 @@
 //!   POLYDATA` or `UNSTRUCTURED_GRID` with `POINTS n float|double`; optional point-data
 //!   arrays (`SCALARS`, `VECTORS` or `FIELD`) named `id`/`ids`/`particle_id` (ids) and
 //!   `v`/`vel`/`velocity` (3 components, velocities), names case-insensitive.
+//! - `.vtu`, `.vtp` — see [`crate::io::vtu`]: VTK XML `UnstructuredGrid` / `PolyData`
+//!   (ascii, base64 or appended raw/base64 data, uncompressed or zlib, either byte order):
+//!   the `Points` of every piece, and point-data arrays named as for legacy VTK (ids: 1
+//!   component; velocities: 3 components).
 //! - `.bgeo`, `.bgeo.gz`, `.bhclassic` — see [`crate::io::bgeo`]: Houdini's classic binary
 //!   geometry (version 5), plain or gzip-compressed: the points' `P` (x, y, z), optional
 //!   point attributes `v`/`vel`/`velocity` (3 floats, velocities) and `id` (1 int,
@@ -52,8 +56,8 @@ impl ParticleFrame {
     }
 }
 
-/// Reads one particle frame, choosing the format by extension (`.ply`, `.vtk`, `.bgeo`,
-/// `.bgeo.gz`, `.xyz`, `.txt`; see the module docs).
+/// Reads one particle frame, choosing the format by extension (`.ply`, `.vtk`, `.vtu`,
+/// `.vtp`, `.bgeo`, `.bgeo.gz`, `.xyz`, `.txt`; see the module docs).
 ///
 /// Errors name the file: [`IoError::NotFound`], [`IoError::Corrupt`] for malformed or
 /// truncated files, [`IoError::Invalid`] for missing attributes, non-finite values, an
@@ -63,6 +67,7 @@ pub fn read_particles(path: &Path) -> Result<ParticleFrame, IoError> {
     let frame = match particle_format(path)? {
         Format::Ply => super::ply::read_ply_particles(path)?,
         Format::Vtk => super::vtk::read_vtk_particles(path)?,
+        Format::Vtu => super::vtu::read_vtu_particles(path)?,
         Format::Bgeo => super::bgeo::read_bgeo_particles(path)?,
         Format::Xyz => {
             let file = File::open(path).map_err(|e| IoError::read(path, "open", e))?;
@@ -79,6 +84,7 @@ pub fn parse_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoErr
     let frame = match particle_format(path)? {
         Format::Ply => super::ply::parse_ply_particles(path, bytes)?,
         Format::Vtk => super::vtk::parse_vtk_particles(path, bytes)?,
+        Format::Vtu => super::vtu::parse_vtu_particles(path, bytes)?,
         Format::Bgeo => super::bgeo::parse_bgeo_particles(path, bytes)?,
         Format::Xyz => read_xyz(path, bytes)?,
     };
@@ -90,6 +96,7 @@ pub fn parse_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoErr
 enum Format {
     Ply,
     Vtk,
+    Vtu,
     Bgeo,
     Xyz,
 }
@@ -119,6 +126,7 @@ fn particle_format(path: &Path) -> Result<Format, IoError> {
     match ext.as_str() {
         "ply" => Ok(Format::Ply),
         "vtk" => Ok(Format::Vtk),
+        "vtu" | "vtp" => Ok(Format::Vtu),
         "xyz" | "txt" => Ok(Format::Xyz),
         _ => {
             let shown = if ext.is_empty() {
@@ -129,7 +137,7 @@ fn particle_format(path: &Path) -> Result<Format, IoError> {
             Err(IoError::Invalid {
                 path: path.to_path_buf(),
                 detail: format!(
-                    "unsupported particle file extension {shown} (expected .ply, .vtk, .bgeo, .bgeo.gz, .xyz or .txt)"
+                    "unsupported particle file extension {shown} (expected .ply, .vtk, .vtu, .vtp, .bgeo, .bgeo.gz, .xyz or .txt)"
                 ),
             })
         }
@@ -340,7 +348,7 @@ mod tests {
         assert!(
             m.ends_with(
                 "unsupported particle file extension \".obj\" \
-                 (expected .ply, .vtk, .bgeo, .bgeo.gz, .xyz or .txt)"
+                 (expected .ply, .vtk, .vtu, .vtp, .bgeo, .bgeo.gz, .xyz or .txt)"
             ),
             "{m}"
         );

@@ -27,7 +27,7 @@
 //!   / `vtktypefloat{32,64}` names of format 5.x.
 //!
 //! Not read: `STRUCTURED_POINTS`, `STRUCTURED_GRID`, `RECTILINEAR_GRID` and field-only
-//! files; XML VTK (`.vtp`, `.vtu`).
+//! files; XML VTK (`.vtp`, `.vtu`) is read by [`crate::io::vtu`].
 //!
 //! A lying header is harmless: before values are read (and before anything is allocated for
 //! them), the claimed count is checked against the bytes left in the file (binary: the
@@ -277,13 +277,13 @@ impl State {
     }
 }
 
-fn is_id_name(name: &str) -> bool {
+pub(super) fn is_id_name(name: &str) -> bool {
     ["id", "ids", "particle_id"]
         .iter()
         .any(|n| n.eq_ignore_ascii_case(name))
 }
 
-fn is_velocity_name(name: &str) -> bool {
+pub(super) fn is_velocity_name(name: &str) -> bool {
     ["v", "vel", "velocity"]
         .iter()
         .any(|n| n.eq_ignore_ascii_case(name))
