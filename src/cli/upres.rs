@@ -79,7 +79,7 @@ pub struct Args {
     #[serde(skip)]
     pub print_config: bool,
 
-    /// Coarse particle frames, a pattern like 'sim/frame_{:04}.ply' (.ply, .xyz/.txt, .vtk, .bgeo/.bgeo.gz).
+    /// Coarse particle frames, a pattern like 'sim/frame_{:04}.ply' (.ply, .xyz/.txt, .vtk, .vtu/.vtp, .bgeo/.bgeo.gz).
     #[arg(long, value_name = "PATTERN")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub input: Option<String>,

@@ -694,3 +694,179 @@ fn a_bgeo_sequence_runs_with_velocities_then_ids() {
     );
     assert!(r.stderr.contains("frame 2"), "{}", r.stderr);
 }
+
+/// Standard base64 with padding (what VTK writes).
+fn base64(bytes: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut s = String::new();
+    for c in bytes.chunks(3) {
+        let w = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
+        let bits = (w[0] as u32) << 16 | (w[1] as u32) << 8 | w[2] as u32;
+        for k in 0..4 {
+            s.push(if k <= c.len() {
+                A[(bits >> (18 - 6 * k) & 63) as usize] as char
+            } else {
+                '='
+            });
+        }
+    }
+    s
+}
+
+/// A VTK XML UnstructuredGrid as VTK lays it out, Float32 points with an optional
+/// `velocity` (Float32 × 3) and `id` (Int64) array; `appended`: raw appended data with
+/// UInt64 headers, else inline base64 with zlib blocks (header encoded apart, as VTK does).
+fn vtu_bytes(
+    points: &[[f64; 3]],
+    velocity: Option<[f64; 3]>,
+    ids: Option<&[i64]>,
+    appended: bool,
+) -> Vec<u8> {
+    use std::io::Write;
+    let f32s = |v: &mut dyn Iterator<Item = f64>| -> Vec<u8> {
+        v.flat_map(|x| (x as f32).to_le_bytes()).collect()
+    };
+    let mut arrays: Vec<(String, Vec<u8>)> = Vec::new();
+    if let Some(v) = velocity {
+        let data = f32s(&mut points.iter().flat_map(|_| v));
+        arrays.push((
+            "type=\"Float32\" Name=\"velocity\" NumberOfComponents=\"3\"".into(),
+            data,
+        ));
+    }
+    if let Some(ids) = ids {
+        let data = ids.iter().flat_map(|i| i.to_le_bytes()).collect();
+        arrays.push(("type=\"Int64\" Name=\"id\"".into(), data));
+    }
+    let pts = f32s(&mut points.iter().flat_map(|p| *p));
+    let mut appended_data = Vec::new();
+    let mut element = |attrs: &str, data: &[u8]| -> String {
+        if appended {
+            let offset = appended_data.len();
+            appended_data.extend_from_slice(&(data.len() as u64).to_le_bytes());
+            appended_data.extend_from_slice(data);
+            format!("<DataArray {attrs} format=\"appended\" offset=\"{offset}\"/>\n")
+        } else {
+            let block = 1024;
+            let blocks: Vec<Vec<u8>> = data
+                .chunks(block)
+                .map(|c| {
+                    let mut z =
+                        flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+                    z.write_all(c).unwrap();
+                    z.finish().unwrap()
+                })
+                .collect();
+            let mut h = vec![
+                blocks.len() as u32,
+                block as u32,
+                (data.len() % block) as u32,
+            ];
+            h.extend(blocks.iter().map(|b| b.len() as u32));
+            let h: Vec<u8> = h.iter().flat_map(|x| x.to_le_bytes()).collect();
+            format!(
+                "<DataArray {attrs} format=\"binary\">\n{}{}\n</DataArray>\n",
+                base64(&h),
+                base64(&blocks.concat())
+            )
+        }
+    };
+    let point_data: String = arrays.iter().map(|(a, d)| element(a, d)).collect();
+    let points_array = element(
+        "type=\"Float32\" Name=\"Points\" NumberOfComponents=\"3\"",
+        &pts,
+    );
+    let root = if appended {
+        "header_type=\"UInt64\""
+    } else {
+        "header_type=\"UInt32\" compressor=\"vtkZLibDataCompressor\""
+    };
+    let mut b = format!(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" \
+         byte_order=\"LittleEndian\" {root}>\n<UnstructuredGrid>\n<Piece NumberOfPoints=\"{}\" \
+         NumberOfCells=\"0\">\n<PointData>\n{point_data}</PointData>\n<Points>\n{points_array}\
+         </Points>\n<Cells/>\n</Piece>\n</UnstructuredGrid>\n",
+        points.len()
+    )
+    .into_bytes();
+    if appended {
+        b.extend_from_slice(b"<AppendedData encoding=\"raw\">\n   _");
+        b.extend_from_slice(&appended_data);
+        b.extend_from_slice(b"\n</AppendedData>\n");
+    }
+    b.extend_from_slice(b"</VTKFile>\n");
+    b
+}
+
+#[test]
+fn a_vtu_sequence_runs_with_velocities_then_ids() {
+    let d = tempfile::tempdir().unwrap();
+    let lc = 0.1;
+    let a = blob([0.0; 3], 0.25, lc);
+    let n = a.len();
+    let ids: Vec<i64> = (0..n as i64).collect();
+    // Frame 0: appended raw data, velocity and ids. Frames 1 and 2: inline base64 with zlib,
+    // ids only, stored in reverse order and moved by 0.02 along x per frame.
+    let shifted = |k: f64| -> Vec<[f64; 3]> {
+        a.iter()
+            .rev()
+            .map(|p| [p[0] + 0.02 * k, p[1], p[2]])
+            .collect()
+    };
+    let rev: Vec<i64> = ids.iter().rev().copied().collect();
+    let frames = [
+        vtu_bytes(&a, Some([0.02, 0.0, 0.0]), Some(&ids), true),
+        vtu_bytes(&shifted(1.0), None, Some(&rev), false),
+        vtu_bytes(&shifted(2.0), None, Some(&rev), false),
+    ];
+    for (k, b) in frames.iter().enumerate() {
+        fs::write(d.path().join(format!("frame_{k:04}.vtu")), b).unwrap();
+    }
+    let pat = d.path().join("frame_{:04}.vtu").display().to_string();
+    let out = d.path().join("out");
+    let r = upres(
+        &out,
+        &["--input", &pat, "--frames", "0-2", "--lambda-c", "0.1"],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    for k in 0..3 {
+        let (names, cols) = read_columns(&out.join(format!("surface_{k:04}.ply")));
+        assert_eq!(names[..3], ["x", "y", "z"]);
+        assert!(cols[0].len() > 100, "frame {k}: {} points", cols[0].len());
+        let mean_x = cols[0].iter().map(|&x| x as f64).sum::<f64>() / cols[0].len() as f64;
+        assert!(
+            (mean_x - 0.02 * k as f64).abs() < 0.01,
+            "frame {k}: mean x {mean_x}"
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"][1]["stats"]["matching"], "velocity");
+    assert_eq!(report["frames"][2]["stats"]["matching"], "id");
+
+    // A frame that claims one point more than its arrays hold stops the run, naming the file.
+    let mut short = a.clone();
+    short.pop();
+    let mut bad = vtu_bytes(&short, Some([0.0; 3]), None, true);
+    let s = String::from_utf8_lossy(&bad).into_owned();
+    let at = s.find(&format!("NumberOfPoints=\"{}\"", n - 1)).unwrap();
+    bad.splice(
+        at..at + format!("NumberOfPoints=\"{}\"", n - 1).len(),
+        format!("NumberOfPoints=\"{n}\"").into_bytes(),
+    );
+    fs::write(d.path().join("frame_0002.vtu"), &bad).unwrap();
+    let r = upres(
+        &d.path().join("out2"),
+        &["--input", &pat, "--frames", "0-2", "--lambda-c", "0.1"],
+    );
+    assert_one_line_error(
+        &r,
+        1,
+        &format!(
+            "frame_0002.vtu: piece 0 Points: header says {} bytes of data, expected {} bytes",
+            12 * (n - 1),
+            12 * n
+        ),
+    );
+    assert!(r.stderr.contains("frame 2"), "{}", r.stderr);
+}
