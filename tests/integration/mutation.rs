@@ -455,6 +455,7 @@ macro_rules! mutation_tests {
 mutation_tests! {
     mutate_ply_particles => "ply_particles",
     mutate_vtk_particles => "vtk_particles",
+    mutate_vtu_particles => "vtu_particles",
     mutate_bgeo_particles => "bgeo_particles",
     mutate_xyz_particles => "xyz_particles",
     mutate_png_image => "png_image",
@@ -571,6 +572,17 @@ fn seeds(name: &str) -> Seeds {
     match name {
         "ply_particles" => ply_particle_seeds(),
         "vtk_particles" => vtk_seeds(),
+        "vtu_particles" => [
+            "ascii.vtu",
+            "binary_zlib_h64_be.vtu",
+            "appended_raw_zlib.vtu",
+            "appended_base64.vtu",
+            "polydata_binary_zlib.vtp",
+            "two_pieces_ascii.vtu",
+        ]
+        .iter()
+        .map(|f| read(f, &fixture(&format!("vtu/{f}"))))
+        .collect(),
         "bgeo_particles" => {
             use crate::upres_cli::bgeo_bytes;
             let pts = [[0.0, 0.5, 1.0], [2.0, -3.0, 0.25], [1e-3, 7.0, -1.0]];

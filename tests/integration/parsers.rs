@@ -88,6 +88,12 @@ pub const TARGETS: &[Target] = &[
         text: false,
     },
     Target {
+        name: "vtu_particles",
+        run: vtu_particles,
+        fix_checksums: None,
+        text: false,
+    },
+    Target {
         name: "bgeo_particles",
         run: bgeo_particles,
         fix_checksums: None,
@@ -323,6 +329,10 @@ fn ply_particles(_: &Scratch, data: &[u8]) -> Checked {
 
 fn vtk_particles(_: &Scratch, data: &[u8]) -> Checked {
     particles(Path::new("fuzz/frame_0001.vtk"), data)
+}
+
+fn vtu_particles(_: &Scratch, data: &[u8]) -> Checked {
+    particles(Path::new("fuzz/frame_0001.vtu"), data)
 }
 
 fn bgeo_particles(_: &Scratch, data: &[u8]) -> Checked {
