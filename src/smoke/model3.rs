@@ -249,6 +249,7 @@ impl Model3 {
     }
 
     /// (BᵀB c)_i over the stored entries.
+    #[inline]
     pub fn gram_dot(&self, i: usize, c: &[Real]) -> Real {
         let (li, idx, ai) = self.lat.locate(i);
         let mut s = 0.0;
@@ -449,10 +450,12 @@ impl super::project::ActiveGram for Model3 {
     fn is_active(&self, i: usize) -> bool {
         self.active[i]
     }
+    #[inline]
     fn diag(&self, i: usize) -> Real {
         let (li, _, ai) = self.lat.locate(i);
         self.st.diag[li][ai]
     }
+    #[inline]
     fn row_dot(&self, i: usize, c: &[Real]) -> Real {
         self.gram_dot(i, c)
     }
