@@ -147,14 +147,10 @@ pub fn run(
         ));
     }
     let median_s = median(&seconds);
-    let median_rep = seconds
-        .iter()
-        .position(|&s| s == median_s)
-        .unwrap_or_else(|| {
-            let mut order: Vec<usize> = (0..seconds.len()).collect();
-            order.sort_by(|&a, &b| seconds[a].total_cmp(&seconds[b]));
-            order[order.len() / 2]
-        });
+    // The repeat at the middle of the sorted times (the median one for odd counts).
+    let mut order: Vec<usize> = (0..seconds.len()).collect();
+    order.sort_by(|&a, &b| seconds[a].total_cmp(&seconds[b]));
+    let median_rep = order[order.len() / 2];
     Ok(ReferenceReport {
         options: opts.clone(),
         threads: pool.current_num_threads(),

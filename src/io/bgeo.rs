@@ -1187,15 +1187,12 @@ mod tests {
         );
     }
 
-    /// A tiny deterministic RNG (xorshift64*).
-    struct Rng(u64);
+    /// The crate's seeded RNG, with a helper for indices below `n`.
+    struct Rng(crate::math::SplitMix64);
 
     impl Rng {
         fn next(&mut self) -> u64 {
-            self.0 ^= self.0 >> 12;
-            self.0 ^= self.0 << 25;
-            self.0 ^= self.0 >> 27;
-            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+            self.0.next_u64()
         }
         fn below(&mut self, n: usize) -> usize {
             (self.next() % n.max(1) as u64) as usize
@@ -1212,18 +1209,18 @@ mod tests {
         attrs.push(idx);
         attrs.push(Attr::floats("density", 1, &[1.0, 2.0, 3.0]));
         let plain = write_bgeo(&pts, &attrs, None);
-        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut rng = Rng(crate::math::SplitMix64::new(0x9e37_79b9_7f4a_7c15));
         let (mut ok, mut refused) = (0, 0);
         let t = std::time::Instant::now();
         for iter in 0..600 {
             let mut b = plain.clone();
             for _ in 0..1 + rng.below(3) {
                 match rng.below(4) {
-                    0 => {
+                    0 if !b.is_empty() => {
                         let at = rng.below(b.len());
                         b[at] ^= 1 << rng.below(8);
                     }
-                    1 => {
+                    1 if !b.is_empty() => {
                         let at = rng.below(b.len());
                         b[at] = rng.next() as u8;
                     }

@@ -396,15 +396,15 @@ fn read_array(
     Ok(())
 }
 
-/// A value as read: integers exactly, floats as `f64`.
+/// A value as read: integers exactly, floats as `f64` (also the XML reader's, [`super::vtu`]).
 #[derive(Clone, Copy, Debug)]
-enum Num {
+pub(super) enum Num {
     Int(i128),
     Float(f64),
 }
 
 impl Num {
-    fn real(self) -> Real {
+    pub(super) fn real(self) -> Real {
         match self {
             Num::Int(i) => i as Real,
             Num::Float(f) => f,
@@ -412,7 +412,7 @@ impl Num {
     }
 
     /// As a particle id; the error text follows "id ".
-    fn id(self) -> Result<u64, String> {
+    pub(super) fn id(self) -> Result<u64, String> {
         match self {
             Num::Int(i) if i < 0 => Err(format!("{i} is negative")),
             Num::Int(i) => u64::try_from(i).map_err(|_| format!("{i} is too large")),

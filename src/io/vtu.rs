@@ -67,7 +67,7 @@ use quick_xml::{Reader, XmlVersion};
 
 use super::error::{one_line, IoError};
 use super::particles::ParticleFrame;
-use super::vtk::{is_id_name, is_velocity_name};
+use super::vtk::{is_id_name, is_velocity_name, Num};
 use crate::math::Real;
 
 const FORMAT: &str = "VTK XML";
@@ -663,22 +663,6 @@ fn array(path: &Path, attrs: &Attrs, what: &str) -> Result<Array, IoError> {
 // ---------------------------------------------------------------------------------------
 // Values.
 
-/// A value as read: integers exactly, floats as `f64`.
-#[derive(Clone, Copy, Debug)]
-enum Num {
-    Int(i128),
-    Float(f64),
-}
-
-impl Num {
-    fn real(self) -> Real {
-        match self {
-            Num::Int(i) => i as Real,
-            Num::Float(f) => f as Real,
-        }
-    }
-}
-
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum DType {
     I8,
@@ -826,15 +810,9 @@ impl Decoder<'_, '_> {
             if k == 0 {
                 out.reserve_exact(n);
             }
-            let id = match v {
-                Num::Int(i) if i < 0 => Err(format!("{i} is negative")),
-                Num::Int(i) => u64::try_from(i).map_err(|_| format!("{i} is too large")),
-                Num::Float(f) if f >= 0.0 && f.fract() == 0.0 && f < 9_007_199_254_740_992.0 => {
-                    Ok(f as u64)
-                }
-                Num::Float(f) => Err(format!("{f} is not a non-negative whole number below 2^53")),
-            };
-            let id = id.map_err(|e| invalid(path, format!("point {}: id {e}", first + k)))?;
+            let id = v
+                .id()
+                .map_err(|e| invalid(path, format!("point {}: id {e}", first + k)))?;
             out.push(id);
             Ok(())
         })?;
@@ -1829,15 +1807,12 @@ mod tests {
         );
     }
 
-    /// A tiny deterministic RNG (xorshift64*).
-    struct Rng(u64);
+    /// The crate's seeded RNG, with a helper for indices below `n`.
+    struct Rng(crate::math::SplitMix64);
 
     impl Rng {
         fn next(&mut self) -> u64 {
-            self.0 ^= self.0 >> 12;
-            self.0 ^= self.0 << 25;
-            self.0 ^= self.0 >> 27;
-            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+            self.0.next_u64()
         }
         fn below(&mut self, n: usize) -> usize {
             (self.next() % n.max(1) as u64) as usize
@@ -1859,18 +1834,18 @@ mod tests {
         .iter()
         .map(|n| std::fs::read(fixture(n)).unwrap())
         .collect();
-        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut rng = Rng(crate::math::SplitMix64::new(0x9e37_79b9_7f4a_7c15));
         let (mut ok, mut refused) = (0, 0);
         let t = std::time::Instant::now();
         for iter in 0..600 {
             let mut b = seeds[iter % seeds.len()].clone();
             for _ in 0..1 + rng.below(3) {
                 match rng.below(5) {
-                    0 => {
+                    0 if !b.is_empty() => {
                         let at = rng.below(b.len());
                         b[at] ^= 1 << rng.below(8);
                     }
-                    1 => {
+                    1 if !b.is_empty() => {
                         let at = rng.below(b.len());
                         b[at] = rng.next() as u8;
                     }

@@ -381,6 +381,7 @@ fn gs_loop(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsP
 /// z = M⁻¹ r for the preconditioner of `solver` (inactive entries stay 0).
 fn precondition(a: &impl ActiveGram, solver: Solver, r: &[Real], parallel: bool) -> Vec<Real> {
     match solver {
+        // (Gauss–Seidel never calls this; it gets the diagonal like `cg-jacobi`.)
         Solver::CgJacobi | Solver::GaussSeidel => (0..a.bases())
             .into_par_iter()
             .map(|i| {

@@ -664,21 +664,7 @@ fn a_bgeo_sequence_runs_with_velocities_then_ids() {
         &["--input", &pat, "--frames", "0-2", "--lambda-c", "0.1"],
     );
     assert_eq!(r.code, 0, "{}", r.stderr);
-    for k in 0..3 {
-        let (names, cols) = read_columns(&out.join(format!("surface_{k:04}.ply")));
-        assert_eq!(names[..3], ["x", "y", "z"]);
-        assert!(cols[0].len() > 100, "frame {k}: {} points", cols[0].len());
-        // The surface follows the blob: its mean x moves with the particles.
-        let mean_x = cols[0].iter().map(|&x| x as f64).sum::<f64>() / cols[0].len() as f64;
-        assert!(
-            (mean_x - 0.02 * k as f64).abs() < 0.01,
-            "frame {k}: mean x {mean_x}"
-        );
-    }
-    let report: serde_json::Value =
-        serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert_eq!(report["frames"][1]["stats"]["matching"], "velocity");
-    assert_eq!(report["frames"][2]["stats"]["matching"], "id");
+    assert_follows_velocity_then_id(&out);
 
     // A truncated frame stops the run with a one-line error naming the file.
     let cut = &frames[2][..frames[2].len() / 2];
@@ -829,20 +815,7 @@ fn a_vtu_sequence_runs_with_velocities_then_ids() {
         &["--input", &pat, "--frames", "0-2", "--lambda-c", "0.1"],
     );
     assert_eq!(r.code, 0, "{}", r.stderr);
-    for k in 0..3 {
-        let (names, cols) = read_columns(&out.join(format!("surface_{k:04}.ply")));
-        assert_eq!(names[..3], ["x", "y", "z"]);
-        assert!(cols[0].len() > 100, "frame {k}: {} points", cols[0].len());
-        let mean_x = cols[0].iter().map(|&x| x as f64).sum::<f64>() / cols[0].len() as f64;
-        assert!(
-            (mean_x - 0.02 * k as f64).abs() < 0.01,
-            "frame {k}: mean x {mean_x}"
-        );
-    }
-    let report: serde_json::Value =
-        serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert_eq!(report["frames"][1]["stats"]["matching"], "velocity");
-    assert_eq!(report["frames"][2]["stats"]["matching"], "id");
+    assert_follows_velocity_then_id(&out);
 
     // A frame that claims one point more than its arrays hold stops the run, naming the file.
     let mut short = a.clone();
@@ -869,4 +842,24 @@ fn a_vtu_sequence_runs_with_velocities_then_ids() {
         ),
     );
     assert!(r.stderr.contains("frame 2"), "{}", r.stderr);
+}
+
+/// The three-frame run of a reader's CLI test (a blob moving 0.02 in x per frame; frame 0
+/// carries velocities, frames 1-2 ids in reverse order): the surface follows the particles
+/// (its mean x moves with them) and the report names how each frame was matched.
+fn assert_follows_velocity_then_id(out: &Path) {
+    for k in 0..3 {
+        let (names, cols) = read_columns(&out.join(format!("surface_{k:04}.ply")));
+        assert_eq!(names[..3], ["x", "y", "z"]);
+        assert!(cols[0].len() > 100, "frame {k}: {} points", cols[0].len());
+        let mean_x = cols[0].iter().map(|&x| x as f64).sum::<f64>() / cols[0].len() as f64;
+        assert!(
+            (mean_x - 0.02 * k as f64).abs() < 0.01,
+            "frame {k}: mean x {mean_x}"
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"][1]["stats"]["matching"], "velocity");
+    assert_eq!(report["frames"][2]["stats"]["matching"], "id");
 }
