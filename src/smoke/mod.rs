@@ -17,6 +17,7 @@ pub mod constraints;
 pub mod coupling;
 pub mod dictfile;
 pub mod dictionary;
+pub mod fields;
 pub mod homotopy;
 pub mod interact3;
 pub mod lattice;

@@ -159,6 +159,10 @@ pub struct Forces {
     pub buoyancy: Real,
     /// A constant force per particle added to buoyancy (default 0).
     pub wind: Vec<Real>,
+    /// User force fields (noise, vortex, attractor; [`crate::smoke::fields`]), forces per
+    /// particle added to buoyancy and wind (default none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub fields: Vec<crate::smoke::fields::Field>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -336,6 +340,7 @@ impl Default for Forces {
         Forces {
             buoyancy: 0.002,
             wind: zero3(),
+            fields: Vec::new(),
         }
     }
 }
@@ -521,6 +526,11 @@ impl Scene {
         }
         if let Err(e) = v3(&self.forces.wind, "forces.wind") {
             p.push(e);
+        }
+        for (k, f) in self.forces.fields.iter().enumerate() {
+            for e in f.problems(self.dimension) {
+                p.push(format!("forces.fields[{k}].{e}"));
+            }
         }
         for (k, o) in self.obstacles.iter().enumerate() {
             if let Err(e) = obstacle_problem(o) {

@@ -4,7 +4,8 @@
 //! 1. coverage (§3.6): recompute the active set ([`coverage`]); bases switched off lose
 //!    their coefficients;
 //! 2. emission of new particles ([`super::particles::emit`]);
-//! 3. buoyancy ("buoy."): a [`ForceSample`] f = buoyancy·ŷ + wind (w = 1) at every particle
+//! 3. buoyancy ("buoy."): a [`ForceSample`] f = buoyancy·ŷ + wind + the user fields
+//!    ([`super::fields`]; w = 1) at every particle
 //!    plus the source impulses, ⟨b_i, f⟩ by [`Model::rhs`], projected by [`Model::project`]
 //!    warm-started from the previous force coefficients, then c += Δt·f̃;
 //! 4. "stretch" (basis deformation, §3.6.1): done once, when the simulation is set up, for
@@ -434,7 +435,22 @@ impl Sim {
         let up = V3::new(0.0, self.scene.forces.buoyancy, 0.0);
         let wind = v3(&self.scene.forces.wind, "wind").unwrap_or(V3::ZERO);
         let f = up + wind;
-        let mut samples: Vec<ForceSample> = if f == V3::ZERO {
+        let fields: Vec<_> = (self.scene.forces.fields.iter())
+            .filter_map(|field| field.ready(dim))
+            .collect();
+        let mut samples: Vec<ForceSample> = if !fields.is_empty() {
+            // Forces per particle vary: evaluate every field at every particle, keep the
+            // non-zero ones (the order of the particles, so the same bits at any thread count).
+            self.particles
+                .pos
+                .par_iter()
+                .map(|&x| {
+                    let g = fields.iter().fold(f, |g, field| g + field.at(x, t0));
+                    ForceSample { x, f: g, w: 1.0 }
+                })
+                .filter(|s| s.f != V3::ZERO)
+                .collect()
+        } else if f == V3::ZERO {
             Vec::new()
         } else {
             self.particles
@@ -1211,6 +1227,222 @@ mod tests {
             s3.problems()
         );
         assert!(Scene::parse(r#"{"transport": "cubic"}"#, "t").is_err());
+    }
+
+    /// A 2D scene at rest filled with particles on a grid of spacing `h` (ρ = 1/h² per unit
+    /// area) and no sources, with the real model; `extra` as for [`scene_2d`].
+    fn filled_2d(extra: &str, h: Real) -> Sim {
+        let s = scene_2d(extra);
+        let mut sim = real_sim(&s);
+        let (lo, hi) = s.bounds();
+        let n = ((hi[0] - lo[0]) / h).round() as usize;
+        for j in 0..n {
+            for i in 0..n {
+                let x = V3::new(
+                    lo[0] + (i as Real + 0.5) * h,
+                    lo[1] + (j as Real + 0.5) * h,
+                    0.0,
+                );
+                sim.particles.pos.push(x);
+                sim.particles.id.push((j * n + i) as u64);
+                sim.particles.age.push(0.0);
+            }
+        }
+        sim
+    }
+
+    /// Circulation ∮ u·dl of the field with coefficients `c` around the circle (centre,
+    /// radius), counter-clockwise.
+    fn circulation(sim: &Sim, c: &[Real], centre: V3, radius: Real) -> Real {
+        let n = 720;
+        (0..n)
+            .map(|k| {
+                let a = (k as Real + 0.5) / n as Real * std::f64::consts::TAU;
+                let (sa, ca) = a.sin_cos();
+                let t = V3::new(-sa, ca, 0.0);
+                sim.model
+                    .velocity(c, centre + V3::new(ca, sa, 0.0) * radius)
+                    .dot(t)
+            })
+            .sum::<Real>()
+            * std::f64::consts::TAU
+            * radius
+            / n as Real
+    }
+
+    const CONVERGED: &str = r#""gauss_seidel": {"solver": "cg", "sweeps": 2000, "tol": 1e-10}"#;
+
+    /// A vortex field alone, on smoke at rest filling the domain: its projection has the
+    /// circulation of the force density ρ·f (counter-clockwise for a positive strength, of
+    /// magnitude 2πr·S·ρ·q·e^{(1−q²)/2} on the circle of radius r = qR; measured within 1.6 %), the fluid
+    /// turns the same way after one substep (Δt times that), and a negative strength turns
+    /// it the other way with the same magnitude.
+    #[test]
+    fn a_vortex_field_gives_the_expected_circulation() {
+        let centre = V3::new(1.0, 1.0, 0.0);
+        let (h, strength, radius) = (0.02, 0.001, 0.35);
+        let scene = |s: Real| {
+            format!(
+                r#"{{"forces": {{"buoyancy": 0, "fields": [{{"type": "vortex", "center": [1, 1],
+                     "strength": {s}, "radius": {radius}}}]}}, "sources": [], "layers": {{"levels": 3}},
+                     "energy": {{"lambda": 0}}, {CONVERGED}}}"#
+            )
+        };
+        let mut results = Vec::new();
+        for s in [strength, -strength] {
+            let mut sim = filled_2d(&scene(s), h);
+            let mut st = FrameStats::default();
+            sim.substep(&mut st).unwrap();
+            let rho = 1.0 / (h * h);
+            for r in [0.5 * radius, radius] {
+                let q: Real = r / radius;
+                let want = std::f64::consts::TAU * r * s * rho * q * (0.5 * (1.0 - q * q)).exp();
+                let got = circulation(&sim, &sim.c_force, centre, r);
+                eprintln!(
+                    "vortex S = {s}, r = {r}: projected circulation {got:.5}, expected {want:.5}"
+                );
+                assert!((got / want - 1.0).abs() < 0.05, "r = {r}: {got} vs {want}");
+                let moved = circulation(&sim, &sim.c, centre, r);
+                let dt = sim.scene.substep_dt();
+                eprintln!(
+                    "  after one substep {moved:.6}, Δt × expected {:.6}",
+                    dt * want
+                );
+                assert!(
+                    (moved / (dt * want) - 1.0).abs() < 0.05,
+                    "after a substep {moved} vs {}",
+                    dt * want
+                );
+            }
+            results.push(circulation(&sim, &sim.c_force, centre, radius));
+        }
+        assert!((results[0] + results[1]).abs() < 1e-9 * results[0].abs());
+    }
+
+    /// An attractor pulls an off-centre blob of smoke towards its centre, a repeller
+    /// (negative strength) pushes it away; the noise field stirs smoke at rest (kinetic energy
+    /// grows from zero) and its seed changes the flow.
+    #[test]
+    fn attractors_pull_repellers_push_and_noise_stirs() {
+        let blob = |extra: &str| {
+            let s = scene_2d(extra);
+            let mut sim = real_sim(&s);
+            let mut g = crate::math::SplitMix64::new(5);
+            for k in 0..400 {
+                let x = V3::new(0.6 + 0.2 * g.uniform(), 0.9 + 0.2 * g.uniform(), 0.0);
+                sim.particles.pos.push(x);
+                sim.particles.id.push(k);
+                sim.particles.age.push(0.0);
+            }
+            sim
+        };
+        let mean_x = |sim: &Sim| {
+            sim.particles.pos.iter().map(|p| p[0]).sum::<Real>() / sim.particles.len() as Real
+        };
+        let field = |s: Real| {
+            format!(
+                r#"{{"forces": {{"buoyancy": 0, "fields": [{{"type": "attractor", "center": [1.2, 1.0],
+                     "strength": {s}, "radius": 0.8}}]}}, "sources": []}}"#
+            )
+        };
+        let mut shift = Vec::new();
+        for s in [0.002, -0.002] {
+            let mut sim = blob(&field(s));
+            let before = mean_x(&sim);
+            for _ in 0..4 {
+                sim.step().unwrap();
+            }
+            shift.push(mean_x(&sim) - before);
+        }
+        eprintln!(
+            "attractor: mean x moved {:.4}, repeller {:.4}",
+            shift[0], shift[1]
+        );
+        assert!(shift[0] > 1e-3, "attractor moved the blob by {}", shift[0]);
+        assert!(shift[1] < -1e-3, "repeller moved the blob by {}", shift[1]);
+
+        let noise = |seed: u64| {
+            let mut sim = filled_2d(
+                &format!(
+                    r#"{{"forces": {{"buoyancy": 0, "fields": [{{"type": "noise", "amplitude": 0.001,
+                         "scale": 0.5, "seed": {seed}}}]}}, "sources": []}}"#
+                ),
+                0.05,
+            );
+            sim.step().unwrap();
+            sim.c.clone()
+        };
+        let (a, b) = (noise(1), noise(2));
+        let norm = |c: &[Real]| c.iter().map(|v| v * v).sum::<Real>().sqrt();
+        assert!(norm(&a) > 0.0);
+        let d: Vec<Real> = a.iter().zip(&b).map(|(x, y)| x - y).collect();
+        assert!(
+            norm(&d) > 0.1 * norm(&a),
+            "seeds 1 and 2 give nearly the same flow"
+        );
+    }
+
+    /// Fields with zero strength or amplitude leave the simulation bit-identical to a scene
+    /// without them (also with buoyancy on), and a bad field is refused by name.
+    #[test]
+    fn zero_strength_fields_change_no_bit_and_bad_fields_are_named() {
+        let run_real = |extra: &str| {
+            let s = scene_2d(extra);
+            let mut sim = real_sim(&s);
+            for _ in 0..3 {
+                sim.step().unwrap();
+            }
+            bits(&sim)
+        };
+        let none = run_real("");
+        let zero = run_real(
+            r#"{"forces": {"buoyancy": 0.01, "fields": [
+                 {"type": "vortex", "center": [1, 1], "strength": 0, "radius": 0.3},
+                 {"type": "attractor", "center": [1, 1], "strength": 0, "radius": 0.3},
+                 {"type": "noise", "amplitude": 0, "scale": 0.3}]}}"#,
+        );
+        assert_eq!(none, zero);
+        let some = run_real(
+            r#"{"forces": {"buoyancy": 0.01, "fields": [{"type": "vortex", "center": [1, 1], "strength": 0.01, "radius": 0.3}]}}"#,
+        );
+        assert_ne!(none, some);
+
+        // JSON has no NaN or infinity: an out-of-range number is refused by the parser with
+        // its key path, and values that are not finite otherwise (set by code) by problems().
+        let e = Scene::parse(
+            r#"{"forces": {"fields": [{"type": "vortex", "center": [1, 1], "strength": 1e999, "radius": 0.3}]}}"#,
+            "s.json",
+        )
+        .unwrap_err();
+        assert!(e.contains("forces.fields[0].strength"), "{e}");
+        let mut bad = Scene::parse(
+            r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [2, 2]},
+                "forces": {"fields": [{"type": "vortex", "center": [1, 1], "strength": 1, "radius": 0.3},
+                                      {"type": "attractor", "center": [1], "strength": 1, "radius": -1}]}}"#,
+            "s.json",
+        )
+        .unwrap();
+        if let crate::smoke::fields::Field::Vortex { strength, .. } = &mut bad.forces.fields[0] {
+            *strength = Real::NAN;
+        }
+        let p = bad.problems().join("; ");
+        for want in [
+            "forces.fields[0].strength must be finite",
+            "forces.fields[1].center: expected 2 or 3 numbers",
+            "forces.fields[1].radius must be positive",
+        ] {
+            assert!(p.contains(want), "{want:?} not in {p}");
+        }
+        for (json, want) in [
+            (
+                r#"{"forces": {"fields": [{"type": "vortex", "center": [1, 1], "strenght": 1, "radius": 1}]}}"#,
+                "strenght",
+            ),
+            (r#"{"forces": {"fields": [{"type": "swirl"}]}}"#, "swirl"),
+        ] {
+            let e = Scene::parse(json, "s.json").unwrap_err();
+            assert!(e.contains(want) && e.contains("forces.fields"), "{e}");
+        }
     }
 
     fn mock_for(s: &Scene) -> Box<dyn Model> {
