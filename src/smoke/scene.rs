@@ -179,8 +179,14 @@ pub enum ObstacleShape {
 pub struct Keyframe {
     /// Time, s.
     pub t: Real,
-    /// Translation added to the obstacle's transform at time t.
+    /// Translation added to the obstacle's transform at time t (default 0).
+    #[serde(default = "zero3")]
     pub translation: Vec<Real>,
+    /// Rotation about the obstacle's `pivot` at time t, XYZ Euler angles in degrees, applied
+    /// after the obstacle's own `rotation_deg` and before the translation (default 0). The
+    /// angles are interpolated linearly per axis, so keys 0 and 720 turn twice.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotation_deg: Option<Vec<Real>>,
 }
 
 /// A solid obstacle.
@@ -207,10 +213,14 @@ pub struct Obstacle {
     /// Translation (default 0).
     #[serde(default = "zero3")]
     pub translation: Vec<Real>,
-    /// Keyframed path: translations added over time, linearly interpolated, held constant
-    /// before the first and after the last key (default: static).
+    /// Keyframed path: translations and rotations added over time, linearly interpolated,
+    /// held constant before the first and after the last key (default: static).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub path: Vec<Keyframe>,
+    /// The point the path's rotations turn about, in world coordinates of the rest pose
+    /// (default: the centre of the obstacle's bounding box at rest).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pivot: Option<Vec<Real>>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -680,17 +690,34 @@ fn obstacle_problem(o: &Obstacle) -> Result<(), String> {
             return Err(format!("path[{k}].t must increase, got {}", key.t));
         }
         v3(&key.translation, &format!("path[{k}].translation"))?;
+        if let Some(r) = &key.rotation_deg {
+            v3(r, &format!("path[{k}].rotation_deg"))?;
+        }
+    }
+    if let Some(p) = &o.pivot {
+        v3(p, "pivot")?;
     }
     Ok(())
 }
 
-/// An obstacle ready for queries: its shape in its own frame, the base pose and the path.
+/// One key of an obstacle path: time, translation and XYZ Euler angles (radians).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathKey {
+    pub t: Real,
+    pub translation: V3,
+    pub rotation: V3,
+}
+
+/// An obstacle ready for queries: its shape in its own frame, the base pose, the path and
+/// the pivot of the path's rotations.
 #[derive(Clone, Debug)]
 pub struct SceneObstacle {
     pub shape: Shape,
     pub pose: Transform,
-    /// (t, translation) keys; empty = static.
-    pub path: Vec<(Real, V3)>,
+    /// Keys by increasing time; empty = static.
+    pub path: Vec<PathKey>,
+    /// World point the path's rotations turn about.
+    pub pivot: V3,
     /// FNV-1a of the mesh file bytes (0 for analytic shapes), for checkpoint fingerprints.
     pub file_hash: u64,
 }
@@ -701,31 +728,46 @@ impl SceneObstacle {
         self.path.is_empty()
     }
 
-    /// The path translation at time t (linear between keys, clamped at the ends).
-    pub fn offset_at(&self, t: Real) -> V3 {
+    /// The path's (translation, Euler angles) at time t: linear between keys, clamped at
+    /// the ends.
+    pub fn key_at(&self, t: Real) -> (V3, V3) {
         let p = &self.path;
         match p.len() {
-            0 => V3::ZERO,
-            _ if t <= p[0].0 => p[0].1,
-            n if t >= p[n - 1].0 => p[n - 1].1,
+            0 => (V3::ZERO, V3::ZERO),
+            _ if t <= p[0].t => (p[0].translation, p[0].rotation),
+            n if t >= p[n - 1].t => (p[n - 1].translation, p[n - 1].rotation),
             _ => {
-                let k = p.iter().position(|q| q.0 > t).unwrap_or(1).max(1);
-                let (t0, a) = p[k - 1];
-                let (t1, b) = p[k];
-                let s = (t - t0) / (t1 - t0);
-                a + (b - a) * s
+                let k = p.iter().position(|q| q.t > t).unwrap_or(1).max(1);
+                let (a, b) = (p[k - 1], p[k]);
+                let s = (t - a.t) / (b.t - a.t);
+                (
+                    a.translation + (b.translation - a.translation) * s,
+                    a.rotation + (b.rotation - a.rotation) * s,
+                )
             }
         }
     }
 
+    /// The obstacle's transform at time t: its own pose, then the path's rotation about the
+    /// pivot, then the path's translation.
+    pub fn pose_at(&self, t: Real) -> Transform {
+        let (off, angles) = self.key_at(t);
+        if angles == V3::ZERO {
+            return Transform {
+                rotation: self.pose.rotation,
+                translation: self.pose.translation + off,
+            };
+        }
+        let turn = Transform::from_euler_xyz(angles.0, V3::ZERO).unwrap_or(Transform::IDENTITY);
+        let about = Transform::from_translation(-self.pivot)
+            .then(&turn)
+            .then(&Transform::from_translation(self.pivot + off));
+        self.pose.then(&about)
+    }
+
     /// The placed shape at time t.
     pub fn at(&self, t: Real) -> PlacedShape {
-        let off = self.offset_at(t);
-        let pose = Transform {
-            rotation: self.pose.rotation,
-            translation: self.pose.translation + off,
-        };
-        PlacedShape::new(self.shape.clone(), pose)
+        PlacedShape::new(self.shape.clone(), self.pose_at(t))
     }
 }
 
@@ -783,12 +825,27 @@ pub fn load_obstacles(
         let path = o
             .path
             .iter()
-            .map(|q| Ok((q.t, v3(&q.translation, "path translation").map_err(e)?)))
+            .map(|q| {
+                let r = match &q.rotation_deg {
+                    Some(r) => v3(r, "path rotation_deg").map_err(e)? * d2r,
+                    None => V3::ZERO,
+                };
+                Ok(PathKey {
+                    t: q.t,
+                    translation: v3(&q.translation, "path translation").map_err(e)?,
+                    rotation: r,
+                })
+            })
             .collect::<Result<Vec<_>, String>>()?;
+        let pivot = match &o.pivot {
+            Some(p) => v3(p, "pivot").map_err(e)?,
+            None => PlacedShape::new(shape.clone(), pose).aabb().center(),
+        };
         out.push(SceneObstacle {
             shape,
             pose,
             path,
+            pivot,
             file_hash,
         });
     }
@@ -911,12 +968,70 @@ mod tests {
         let o = SceneObstacle {
             shape: Shape::sphere(V3::ZERO, 0.1).unwrap(),
             pose: Transform::IDENTITY,
-            path: vec![(1.0, V3::new(0.0, 0.0, 0.0)), (3.0, V3::new(2.0, 0.0, 0.0))],
+            path: vec![
+                key(1.0, [0.0; 3], [0.0; 3]),
+                key(3.0, [2.0, 0.0, 0.0], [0.0; 3]),
+            ],
+            pivot: V3::ZERO,
             file_hash: 0,
         };
-        assert_eq!(o.offset_at(0.0), V3::ZERO);
-        assert_eq!(o.offset_at(2.0), V3::new(1.0, 0.0, 0.0));
-        assert_eq!(o.offset_at(5.0), V3::new(2.0, 0.0, 0.0));
+        assert_eq!(o.key_at(0.0).0, V3::ZERO);
+        assert_eq!(o.key_at(2.0).0, V3::new(1.0, 0.0, 0.0));
+        assert_eq!(o.key_at(5.0).0, V3::new(2.0, 0.0, 0.0));
         assert!((o.at(2.5).sdf(V3::new(1.5, 0.0, 0.0)) + 0.1).abs() < 1e-12);
+    }
+
+    fn key(t: Real, tr: [Real; 3], rot: [Real; 3]) -> PathKey {
+        PathKey {
+            t,
+            translation: V3(tr),
+            rotation: V3(rot),
+        }
+    }
+
+    /// Rotation keys turn the obstacle about its pivot (by default the centre of its rest
+    /// bounding box), interpolated per Euler angle (a half turn between keys 0 and 360°),
+    /// composed with its own rotation and the path translation.
+    #[test]
+    fn rotation_keys_turn_about_the_pivot_and_interpolate() {
+        let s = Scene::parse(
+            r#"{"dimension": 2, "domain": {"min": [0, 0], "max": [2, 2]}, "obstacles": [
+                {"type": "box", "min": [0.5, 0.9], "max": [1.5, 1.1],
+                 "path": [{"t": 0, "rotation_deg": [0, 0, 0]},
+                          {"t": 2, "translation": [0.2, 0], "rotation_deg": [0, 0, 360]}]},
+                {"type": "box", "min": [0.5, 0.9], "max": [1.5, 1.1], "pivot": [0.5, 1.0],
+                 "path": [{"t": 0}, {"t": 1, "rotation_deg": [0, 0, 90]}]}]}"#,
+            "t",
+        )
+        .unwrap();
+        assert!(s.problems().is_empty(), "{:?}", s.problems());
+        let o = load_obstacles(&s, Path::new("."), &mut Vec::new()).unwrap();
+        assert!((o[0].pivot - V3::new(1.0, 1.0, 0.0)).norm() < 1e-12);
+        // t = 0.5: a quarter turn about (1, 1) plus 0.05 along x: the paddle stands upright.
+        let p = o[0].at(0.5);
+        assert!(p.sdf(V3::new(1.05, 1.45, 0.0)) < 0.0);
+        assert!(p.sdf(V3::new(1.45, 1.0, 0.0)) > 0.0);
+        // t = 1: half a turn (the key angles, not the poses, are interpolated).
+        let half = o[0].pose_at(1.0);
+        assert!((half.apply(V3::new(1.5, 1.0, 0.0)) - V3::new(0.6, 1.0, 0.0)).norm() < 1e-12);
+        // About the left end: a quarter turn puts the right end above the pivot.
+        let q = o[1].pose_at(1.0);
+        assert!((q.apply(V3::new(1.5, 1.0, 0.0)) - V3::new(0.5, 2.0, 0.0)).norm() < 1e-12);
+        // No rotation keys: the old translation-only pose, bit for bit.
+        let t = o[1].pose_at(0.0);
+        assert_eq!(t, o[1].pose);
+        let bad = Scene::parse(
+            r#"{"obstacles": [{"type": "sphere", "center": [0.5, 0.5, 0.5], "radius": 0.1,
+                "path": [{"t": 0, "rotation_deg": [0, 0]}, {"t": 1, "rotation_deg": [1, 2, 3, 4]}]}]}"#,
+            "t",
+        )
+        .unwrap();
+        assert!(
+            bad.problems()
+                .iter()
+                .any(|p| p.contains("obstacles[0]: path[1].rotation_deg: expected 2 or 3 numbers")),
+            "{:?}",
+            bad.problems()
+        );
     }
 }

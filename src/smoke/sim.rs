@@ -321,8 +321,8 @@ impl Sim {
         };
         for o in moving {
             let (prev, cur) = (o.at(t0), o.at(t1));
-            if o.offset_at(t0) == o.offset_at(t1) {
-                continue; // at rest over this substep (paths translate only)
+            if o.pose_at(t0) == o.pose_at(t1) {
+                continue; // at rest over this substep
             }
             let flow = NormalFlow::new(&prev, &cur, dt, sigma)
                 .map_err(|e| SimError::Setup(e.to_string()))?;
@@ -1739,6 +1739,45 @@ mod tests {
         for p in &sim.particles.pos {
             assert!(sphere.sdf(*p) >= -1e-9);
         }
+    }
+
+    /// Eq. 3.29 with rotation keys, real 2D model: a paddle turning counter-clockwise
+    /// about its centre gives the coupled flow a positive circulation around it and an
+    /// upward velocity above its right half (where its surface rises) and downward above its
+    /// left; turned the other way, both change sign; a paddle whose angle is held couples
+    /// nothing.
+    #[test]
+    fn a_rotating_paddle_imparts_tangential_velocity_of_its_sense() {
+        let paddle = |deg: Real| {
+            let s = scene_2d(&format!(
+                r#"{{"forces": {{"buoyancy": 0}}, "sources": [], "sigma": 0.15, {CONVERGED},
+                    "obstacles": [{{"type": "box", "min": [0.6, 0.95], "max": [1.4, 1.05],
+                                   "path": [{{"t": 0, "rotation_deg": [0, 0, 0]}},
+                                            {{"t": 1, "rotation_deg": [0, 0, {deg}]}}]}}]}}"#
+            ));
+            let mut sim = real_sim(&s);
+            let mut st = FrameStats::default();
+            sim.substep(&mut st).unwrap();
+            let gamma = circulation(&sim, &sim.c_boundary, V3::new(1.0, 1.0, 0.0), 0.5);
+            let above_right = sim
+                .model
+                .velocity(&sim.c_boundary, V3::new(1.25, 1.12, 0.0));
+            let above_left = sim
+                .model
+                .velocity(&sim.c_boundary, V3::new(0.75, 1.12, 0.0));
+            (gamma, above_right, above_left)
+        };
+        let (g, r, l) = paddle(90.0);
+        eprintln!("paddle ω = +π/2: circulation {g:.4}, v above right {r:?}, above left {l:?}");
+        assert!(g > 0.0 && r[1] > 0.0 && l[1] < 0.0, "{g} {r:?} {l:?}");
+        let (g2, r2, _) = paddle(-90.0);
+        eprintln!("paddle ω = −π/2: circulation {g2:.4}, v above right {r2:?}");
+        assert!(g2 < 0.0 && r2[1] < 0.0, "{g2} {r2:?}");
+        // Opposite senses are mirror images, but the lattice (its layer offsets, Eq. 3.28)
+        // is not mirror-symmetric about the paddle: measured 8.4 % apart with converged CG.
+        assert!((g + g2).abs() < 0.15 * g.abs(), "{g} vs {g2}");
+        let (g0, r0, _) = paddle(0.0);
+        assert_eq!((g0, r0), (0.0, V3::ZERO));
     }
 
     /// §3.6.2 with the real 2D model: a sphere moving along +x through resting smoke
