@@ -718,14 +718,124 @@ pub struct SceneObstacle {
     pub path: Vec<PathKey>,
     /// World point the path's rotations turn about.
     pub pivot: V3,
+    /// A per-frame mesh sequence (`file` with a frame pattern), else `None`.
+    pub sequence: Option<MeshSequence>,
     /// FNV-1a of the mesh file bytes (0 for analytic shapes), for checkpoint fingerprints.
     pub file_hash: u64,
+}
+
+/// The meshes of a per-frame sequence `rock_{:04}.obj`: frame f's file is the obstacle at
+/// t = f·dt (the state the simulation's frame f reaches), the first file on disk holds for
+/// earlier times, and between two frames the signed distance is interpolated linearly, so
+/// the coupling of Eq. 3.29 sees the surface move at a constant speed over the frame.
+#[derive(Clone, Debug)]
+pub struct MeshSequence {
+    pub pattern: crate::pipeline::frames::FramePattern,
+    /// The first frame on disk.
+    pub first: i64,
+    pub frame_dt: Real,
+    /// The meshes loaded (the frames the current frame's substeps need), by frame.
+    pub loaded: Vec<(i64, std::sync::Arc<crate::geom::TriMesh>)>,
+}
+
+impl MeshSequence {
+    /// The file frame shown at time t: `ceil` or `floor` of t/dt, clamped to the first.
+    fn frame_at(&self, t: Real, up: bool) -> i64 {
+        let f = t / self.frame_dt;
+        // Substep times are sums of dt/substeps: a frame time is hit within rounding.
+        let f = if up {
+            (f - 1e-9).ceil()
+        } else {
+            (f + 1e-9).floor()
+        };
+        (f as i64).max(self.first)
+    }
+
+    fn mesh(&self, frame: i64) -> Option<Shape> {
+        let f = frame.max(self.first);
+        (self.loaded.iter())
+            .find(|(g, _)| *g == f)
+            .map(|(_, m)| Shape::Mesh(m.clone()))
+    }
+
+    /// Loads the meshes of `frames` (kept if already loaded) and drops the others; an
+    /// unreadable file is an error naming it and its frame.
+    pub fn load(&mut self, frames: &[i64], warnings: &mut Vec<String>) -> Result<(), String> {
+        let want: Vec<i64> = frames.iter().map(|&f| f.max(self.first)).collect();
+        self.loaded.retain(|(f, _)| want.contains(f));
+        for &f in &want {
+            if self.loaded.iter().any(|(g, _)| *g == f) {
+                continue;
+            }
+            let path = self.pattern.path(f);
+            let m = crate::io::mesh::read_mesh(&path).map_err(|e| {
+                format!("frame {f}: {}", crate::io::error::one_line(&e.to_string()))
+            })?;
+            if !m.is_closed() {
+                warnings.push(format!(
+                    "frame {f}: mesh {} is not closed: inside/outside is only defined near its surface",
+                    path.display()
+                ));
+            }
+            self.loaded.push((f, std::sync::Arc::new(m)));
+        }
+        Ok(())
+    }
+}
+
+/// The signed distance of an obstacle at one time: a placed shape, or between two frames
+/// of a mesh sequence the linear blend (1 − s)·a + s·b of two.
+#[derive(Clone, Debug)]
+pub enum ObstacleSdf {
+    Placed(PlacedShape),
+    Blend(PlacedShape, PlacedShape, Real),
+}
+
+impl ObstacleSdf {
+    /// A box holding the surface.
+    pub fn aabb(&self) -> crate::geom::shape::Aabb {
+        match self {
+            ObstacleSdf::Placed(p) => p.aabb(),
+            ObstacleSdf::Blend(a, b, _) => a.aabb().union(&b.aabb()),
+        }
+    }
+}
+
+impl crate::geom::sdf::Sdf for ObstacleSdf {
+    fn distance(&self, p: V3) -> Real {
+        match self {
+            ObstacleSdf::Placed(a) => a.sdf(p),
+            ObstacleSdf::Blend(a, b, s) => (1.0 - s) * a.sdf(p) + s * b.sdf(p),
+        }
+    }
 }
 
 impl SceneObstacle {
     /// Whether the obstacle moves.
     pub fn is_static(&self) -> bool {
-        self.path.is_empty()
+        self.path.is_empty() && self.sequence.is_none()
+    }
+
+    /// Whether the obstacle is at rest between t0 and t1 (same pose, no mesh sequence).
+    pub fn at_rest(&self, t0: Real, t1: Real) -> bool {
+        self.sequence.is_none() && self.pose_at(t0) == self.pose_at(t1)
+    }
+
+    /// The signed distance at time t for the coupling: a mesh sequence blends the two frames
+    /// around t.
+    pub fn sdf_at(&self, t: Real) -> ObstacleSdf {
+        let pose = self.pose_at(t);
+        let Some(seq) = &self.sequence else {
+            return ObstacleSdf::Placed(self.at(t));
+        };
+        let (f0, f1) = (seq.frame_at(t, false), seq.frame_at(t, true));
+        let placed = |f: i64| PlacedShape::new(seq.mesh(f).unwrap_or(self.shape.clone()), pose);
+        let s = (t / seq.frame_dt - f0 as Real).clamp(0.0, 1.0);
+        if f0 == f1 || s <= 1e-9 {
+            ObstacleSdf::Placed(placed(f0))
+        } else {
+            ObstacleSdf::Blend(placed(f0), placed(f1), s)
+        }
     }
 
     /// The path's (translation, Euler angles) at time t: linear between keys, clamped at
@@ -765,9 +875,15 @@ impl SceneObstacle {
         self.pose.then(&about)
     }
 
-    /// The placed shape at time t.
+    /// The placed shape at time t (a mesh sequence: the frame t runs towards).
     pub fn at(&self, t: Real) -> PlacedShape {
-        PlacedShape::new(self.shape.clone(), self.pose_at(t))
+        let shape = match &self.sequence {
+            Some(seq) => seq
+                .mesh(seq.frame_at(t, true))
+                .unwrap_or(self.shape.clone()),
+            None => self.shape.clone(),
+        };
+        PlacedShape::new(shape, self.pose_at(t))
     }
 }
 
@@ -786,6 +902,7 @@ pub fn load_obstacles(
         let e = |m: String| format!("obstacles[{k}]: {}", crate::io::error::one_line(&m));
         let vec = |v: &Option<Vec<Real>>, w: &str| v3(v.as_deref().unwrap_or(&[]), w).map_err(e);
         let mut file_hash = 0;
+        let mut sequence = None;
         let shape = match o.kind {
             ObstacleShape::Sphere => {
                 Shape::sphere(vec(&o.center, "center")?, o.radius.unwrap_or(0.0)).map_err(e)?
@@ -800,6 +917,33 @@ pub fn load_obstacles(
                     hi.0[2] = 1e6;
                 }
                 Shape::cuboid(lo, hi).map_err(e)?
+            }
+            ObstacleShape::Mesh
+                if crate::pipeline::frames::FramePattern::parse(
+                    o.file.as_deref().unwrap_or(""),
+                )
+                .is_ok_and(|p| p.is_sequence()) =>
+            {
+                let rel = o.file.clone().unwrap_or_default();
+                let joined = base.join(&rel).to_string_lossy().into_owned();
+                let pattern = crate::pipeline::frames::FramePattern::parse(&joined).map_err(e)?;
+                let first = pattern.first_on_disk().ok_or_else(|| {
+                    e(format!(
+                        "mesh sequence {joined}: no file of the sequence exists"
+                    ))
+                })?;
+                let mut seq = MeshSequence {
+                    pattern,
+                    first,
+                    frame_dt: scene.dt,
+                    loaded: Vec::new(),
+                };
+                seq.load(&[first], warnings).map_err(e)?;
+                // Fingerprint: the pattern (the frames are read as the run reaches them).
+                file_hash = fnv1a(joined.as_bytes());
+                let shape = seq.mesh(first).expect("loaded above");
+                sequence = Some(seq);
+                shape
             }
             ObstacleShape::Mesh => {
                 let rel = o.file.clone().unwrap_or_default();
@@ -846,6 +990,7 @@ pub fn load_obstacles(
             pose,
             path,
             pivot,
+            sequence,
             file_hash,
         });
     }
@@ -973,6 +1118,7 @@ mod tests {
                 key(3.0, [2.0, 0.0, 0.0], [0.0; 3]),
             ],
             pivot: V3::ZERO,
+            sequence: None,
             file_hash: 0,
         };
         assert_eq!(o.key_at(0.0).0, V3::ZERO);

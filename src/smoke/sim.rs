@@ -265,6 +265,15 @@ impl Sim {
     /// Runs one frame (`substeps` substeps).
     pub fn step(&mut self) -> Result<FrameStats, SimError> {
         let mut st = FrameStats::default();
+        // Mesh sequences: the files of the frame this one starts from and reaches (an open
+        // mesh warned at load, for the sequence's first file, and is not warned again).
+        let frames = [self.frame as i64, self.frame as i64 + 1];
+        for (k, o) in self.obstacles.iter_mut().enumerate() {
+            if let Some(seq) = &mut o.sequence {
+                seq.load(&frames, &mut Vec::new())
+                    .map_err(|e| SimError::Setup(format!("obstacles[{k}]: {e}")))?;
+            }
+        }
         let mut inside = 0.0;
         for _ in 0..self.scene.substeps {
             inside += self.substep(&mut st)?;
@@ -320,10 +329,10 @@ impl Sim {
             }
         };
         for o in moving {
-            let (prev, cur) = (o.at(t0), o.at(t1));
-            if o.pose_at(t0) == o.pose_at(t1) {
-                continue; // at rest over this substep
+            if o.at_rest(t0, t1) {
+                continue;
             }
+            let (prev, cur) = (o.sdf_at(t0), o.sdf_at(t1));
             let flow = NormalFlow::new(&prev, &cur, dt, sigma)
                 .map_err(|e| SimError::Setup(e.to_string()))?;
             let region = cur.aabb().expanded(sigma);
@@ -1778,6 +1787,93 @@ mod tests {
         assert!((g + g2).abs() < 0.15 * g.abs(), "{g} vs {g2}");
         let (g0, r0, _) = paddle(0.0);
         assert_eq!((g0, r0), (0.0, V3::ZERO));
+    }
+
+    /// An OBJ box [lo, hi] with outward faces.
+    fn box_obj(lo: V3, hi: V3) -> String {
+        let mut t = String::new();
+        for k in 0..8 {
+            let c = |a: usize| if k >> a & 1 == 1 { hi[a] } else { lo[a] };
+            t += &format!("v {} {} {}\n", c(0), c(1), c(2));
+        }
+        // Vertex k has bits (x, y, z); two triangles per face, counter-clockwise seen from
+        // outside.
+        for f in [
+            [1, 3, 4, 2],
+            [5, 6, 8, 7],
+            [1, 2, 6, 5],
+            [3, 7, 8, 4],
+            [1, 5, 7, 3],
+            [2, 4, 8, 6],
+        ] {
+            t += &format!(
+                "f {} {} {}\nf {} {} {}\n",
+                f[0], f[1], f[2], f[0], f[2], f[3]
+            );
+        }
+        t
+    }
+
+    /// A per-frame mesh sequence (`file` with a frame pattern) couples like the keyframed
+    /// path it samples: a box moving +x by 0.02 per frame, written as rock_0000..0004.obj,
+    /// gives nearly the coupled flow of the same box on a linear path (the blend of two
+    /// frames' distances is the moved distance wherever one face is closest; measured 2.2 %
+    /// apart in the coupling coefficients), pushes the
+    /// smoke ahead of it along +x, and a missing frame file stops the run naming it.
+    #[test]
+    fn a_mesh_sequence_couples_like_the_path_it_samples() {
+        let dir = tempfile::tempdir().unwrap();
+        let (lo, hi) = (V3::new(0.4, 0.7, -1.0), V3::new(1.0, 1.3, 1.0));
+        for f in 0..5 {
+            let off = V3::new(0.02 * f as Real, 0.0, 0.0);
+            std::fs::write(
+                dir.path().join(format!("rock_{f:04}.obj")),
+                box_obj(lo + off, hi + off),
+            )
+            .unwrap();
+        }
+        let dt = 0.05;
+        let obstacle = |o: &str| {
+            let s = scene_2d(&format!(
+                r#"{{"forces": {{"buoyancy": 0}}, "sources": [], "sigma": 0.1, "obstacles": [{o}]}}"#
+            ));
+            let obst =
+                super::super::scene::load_obstacles(&s, dir.path(), &mut Vec::new()).unwrap();
+            Sim::new(&s, super::super::build::build_model(&s).unwrap(), obst).unwrap()
+        };
+        let mut seq = obstacle(r#"{"type": "mesh", "file": "rock_{:04}.obj"}"#);
+        let mut path = obstacle(&format!(
+            r#"{{"type": "mesh", "file": "rock_0000.obj", "path": [{{"t": 0, "translation": [0, 0]}}, {{"t": {}, "translation": [0.08, 0]}}]}}"#,
+            4.0 * dt
+        ));
+        assert!(!seq.obstacles[0].is_static());
+        for _ in 0..2 {
+            seq.step().unwrap();
+            path.step().unwrap();
+        }
+        let norm = |c: &[Real]| c.iter().map(|v| v * v).sum::<Real>().sqrt();
+        let d: Vec<Real> = seq
+            .c_boundary
+            .iter()
+            .zip(&path.c_boundary)
+            .map(|(a, b)| a - b)
+            .collect();
+        let rel = norm(&d) / norm(&path.c_boundary);
+        let ahead = seq
+            .model
+            .velocity(&seq.c_boundary, V3::new(1.04 + 0.04, 1.0, 0.0));
+        eprintln!("mesh sequence vs path: relative coupling difference {rel:.4}, velocity ahead {ahead:?}");
+        assert!(norm(&path.c_boundary) > 0.0);
+        assert!(rel < 0.05, "{rel}");
+        assert!(ahead[0] > 0.0, "{ahead:?}");
+        // Frame 3 → 4 needs rock_0004.obj; without it frame 4 fails, naming the file.
+        std::fs::remove_file(dir.path().join("rock_0004.obj")).unwrap();
+        seq.step().unwrap();
+        let e = seq.step().unwrap_err().to_string();
+        assert!(
+            e.contains("obstacles[0]") && e.contains("frame 4") && e.contains("rock_0004.obj"),
+            "{e}"
+        );
     }
 
     /// §3.6.2 with the real 2D model: a sphere moving along +x through resting smoke
