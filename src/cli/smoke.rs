@@ -19,8 +19,8 @@ use std::path::PathBuf;
 /// Model-reduced smoke with local divergence-free bases (thesis ch. 3).
 ///
 /// Simulates the scene of --scene FILE (JSON, see docs/smoke.md) and writes per frame
-/// particles_NNNN.ply (x, y, z, id, age), optionally velocity_NNNN.vtk and
-/// preview_NNNN.png, plus report.json and checkpoint.bin. Without --scene it runs the
+/// particles_NNNN.ply (x, y, z, id, age), optionally velocity_NNNN.vtk, volume_NNNN.vdb
+/// and preview_NNNN.png, plus report.json and checkpoint.bin. Without --scene it runs the
 /// embedded 3D plume (configs/smoke-plume.json) into iterfx-out/smoke. `smoke basis`
 /// derives and checks the basis templates.
 #[derive(clap::Args, Debug)]
@@ -67,6 +67,13 @@ pub struct SimArgs {
     /// the domain (legacy VTK STRUCTURED_POINTS, binary). Cost and size grow as N^dim.
     #[arg(long, value_name = "N", help_heading = "Output")]
     pub velocity_grid: Option<usize>,
+    /// Also write volume_NNNN.vdb (OpenVDB, for Blender, Houdini, OpenVDB tools): a float
+    /// grid `density` (the particles splatted with cloud-in-cell weights onto voxels of edge
+    /// VOXEL scene units: expected particles per voxel) and a vec3 grid `v` (the velocity at
+    /// the same voxels' centres). VOXEL defaults to half the finest basis spacing; a 2D
+    /// scene gives a slab one voxel thick.
+    #[arg(long, value_name = "VOXEL", help_heading = "Output")]
+    pub vdb: Option<Option<Real>>,
     /// Also write preview_NNNN.png: particle density seen along −z.
     #[arg(long, help_heading = "Output")]
     pub preview: bool,
@@ -311,6 +318,8 @@ pub struct Outputs {
     pub dir: PathBuf,
     pub ascii: bool,
     pub velocity_grid: Option<usize>,
+    /// Voxel size of volume_NNNN.vdb.
+    pub vdb: Option<Real>,
     pub preview: Option<usize>,
 }
 
@@ -420,6 +429,7 @@ pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<(Outpu
             )));
         }
     }
+    let vdb = a.vdb.map(|v| vdb_voxel(scene, v)).transpose()?;
     let preview = match (a.preview, a.preview_size) {
         (_, Some(s)) if !(16..=8192).contains(&s) => {
             return Err(usage(format!(
@@ -437,10 +447,31 @@ pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<(Outpu
             dir,
             ascii: a.ascii,
             velocity_grid: a.velocity_grid,
+            vdb,
             preview,
         },
         cfg,
     ))
+}
+
+/// The voxel size of `--vdb [VOXEL]` (default: half the finest basis spacing), refused
+/// when not positive and finite or when the domain holds more than [`MAX_GRID_POINTS`]
+/// voxels of that size.
+fn vdb_voxel(scene: &crate::smoke::scene::Scene, v: Option<Real>) -> Result<Real> {
+    use crate::smoke::volume::Voxels;
+    let h = v.unwrap_or_else(|| scene.finest_basis_spacing() / 2.0);
+    if !(h.is_finite() && h > 0.0) {
+        return Err(usage(format!(
+            "--vdb: the voxel size must be positive and finite, got {h}"
+        )));
+    }
+    let n = Voxels::max_count(scene, h);
+    if n > MAX_GRID_POINTS as Real {
+        return Err(usage(format!(
+            "--vdb {h}: up to {n:.3e} voxels per frame over the domain exceeds {MAX_GRID_POINTS}; use a larger VOXEL"
+        )));
+    }
+    Ok(h)
 }
 
 /// `iterfx smoke`: load and check everything, build the model, run.
@@ -561,7 +592,17 @@ struct FrameOut {
     particles: crate::smoke::particles::Particles,
     time: Real,
     velocity: Option<(usize, Vec<crate::geom::V3>)>,
+    volume: Option<Volume>,
     preview: Option<crate::raster::Image>,
+}
+
+/// One frame's volume_NNNN.vdb: the voxel lattice, the active voxels, their density and
+/// velocity.
+struct Volume {
+    voxels: crate::smoke::volume::Voxels,
+    coords: Vec<[i32; 3]>,
+    density: Vec<f32>,
+    velocity: Vec<[f32; 3]>,
 }
 
 impl pipeline::Job for Job {
@@ -604,6 +645,16 @@ impl pipeline::Job for Job {
             v["measures"] = measures(sim);
         }
         v["simulate_s"] = json!(t_sim);
+        let volume = match self.out.vdb.filter(|_| ctx.write) {
+            Some(h) => {
+                let t = Instant::now();
+                let vol = volume(sim, h).map_err(|e| anyhow::anyhow!("frame {frame}: {e}"))?;
+                v["vdb"] = json!({"active_voxels": vol.coords.len(), "voxel_size": h,
+                                  "sample_s": t.elapsed().as_secs_f64()});
+                Some(vol)
+            }
+            None => None,
+        };
         let output = ctx.write.then(|| {
             Box::new(FrameOut {
                 particles: sim.particles.clone(),
@@ -612,6 +663,7 @@ impl pipeline::Job for Job {
                     .out
                     .velocity_grid
                     .map(|n| (n, velocity_samples(sim, n))),
+                volume,
                 preview: self.out.preview.map(|s| preview(sim, s)),
             })
         });
@@ -640,7 +692,7 @@ impl pipeline::Job for Job {
     }
 }
 
-/// Writes particles_NNNN.ply, velocity_NNNN.vtk and preview_NNNN.png.
+/// Writes particles_NNNN.ply, velocity_NNNN.vtk, volume_NNNN.vdb and preview_NNNN.png.
 struct Writer {
     out: Outputs,
     scene: crate::smoke::scene::Scene,
@@ -669,6 +721,11 @@ impl pipeline::Write for Writer {
                 .with_context(|| format!("frame {frame}"))?;
             files.push(p);
         }
+        if let Some(vol) = &f.volume {
+            let p = dir.join(format!("volume_{frame:04}.vdb"));
+            write_volume(&p, vol, frame, f.time).with_context(|| format!("frame {frame}"))?;
+            files.push(p);
+        }
         if let Some(img) = &f.preview {
             let p = dir.join(format!("preview_{frame:04}.png"));
             crate::io::image::write_png8(&p, img).with_context(|| format!("frame {frame}"))?;
@@ -683,6 +740,7 @@ impl pipeline::Write for Writer {
         [
             format!("particles_{frame:04}.ply"),
             format!("velocity_{frame:04}.vtk"),
+            format!("volume_{frame:04}.vdb"),
             format!("preview_{frame:04}.png"),
         ]
         .iter()
@@ -838,6 +896,64 @@ fn velocity_samples(sim: &crate::smoke::sim::Sim, n: usize) -> Vec<crate::geom::
         .collect()
 }
 
+/// The frame's volume at voxel size `h`: the density splat of the particles
+/// ([`crate::smoke::volume`]) and the velocity (fluid + obstacle coupling, as
+/// [`velocity_samples`]) at the centres of its active voxels, in parallel.
+fn volume(sim: &crate::smoke::sim::Sim, h: Real) -> Result<Volume, String> {
+    use rayon::prelude::*;
+    let voxels = crate::smoke::volume::Voxels::new(&sim.scene, h);
+    let d = voxels.splat(&sim.particles.pos)?;
+    let c = sim.coupled();
+    let velocity = d
+        .coords
+        .par_iter()
+        .map(|&ijk| {
+            let u = sim.model.velocity(&c, voxels.centre(ijk));
+            [u[0] as f32, u[1] as f32, u[2] as f32]
+        })
+        .collect();
+    Ok(Volume {
+        voxels,
+        density: d.density.iter().map(|&v| v as f32).collect(),
+        coords: d.coords,
+        velocity,
+    })
+}
+
+/// Writes a frame's volume as OpenVDB (`density`: fog volume, `v`), atomically.
+fn write_volume(path: &std::path::Path, vol: &Volume, frame: i64, time: Real) -> Result<()> {
+    use crate::io::vdb::{write_vdb, Grid, GridClass, Transform, Values};
+    let t0 = std::time::Instant::now();
+    let o = vol.voxels.origin;
+    let transform = Transform {
+        voxel_size: vol.voxels.h,
+        origin: [o[0], o[1], o[2]],
+    };
+    let grid = |name, class, values| Grid {
+        name,
+        class,
+        transform,
+        coords: &vol.coords,
+        values,
+    };
+    let grids = [
+        grid("density", GridClass::FogVolume, Values::Float(&vol.density)),
+        grid("v", GridClass::Unknown, Values::Vec3(&vol.velocity)),
+    ];
+    let creator = format!(
+        "iterfx {} smoke frame {frame} t={time}",
+        crate::pipeline::report::VERSION
+    );
+    write_vdb(path, &grids, &creator)?;
+    log::debug!(
+        "{}: {} active voxels written in {:.3} s",
+        path.display(),
+        vol.coords.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 /// Writes velocity samples on the grid of [`grid_dims`] as legacy VTK STRUCTURED_POINTS
 /// (binary: big-endian float32 vectors "velocity", x fastest), atomically.
 fn write_velocity_vtk(
@@ -944,6 +1060,7 @@ mod sim_tests {
                 "--frames" => a.run.frames = Some(w[1].to_string()),
                 "--checkpoint-every" => a.run.checkpoint_every = Some(w[1].parse().unwrap()),
                 "--velocity-grid" => a.velocity_grid = Some(w[1].parse().unwrap()),
+                "--vdb" => a.vdb = Some(Some(w[1].parse().unwrap())),
                 _ => {}
             }
         }
@@ -966,6 +1083,7 @@ mod sim_tests {
                 let n = p.file_name().unwrap().to_string_lossy().to_string();
                 n.starts_with("particles_")
                     || n.starts_with("velocity_")
+                    || n.starts_with("volume_")
                     || n.starts_with("preview_")
             })
             .map(|p| {
@@ -982,10 +1100,13 @@ mod sim_tests {
     #[test]
     fn resume_from_a_checkpoint_writes_the_same_bytes_and_outputs_are_well_formed() {
         let full = tempfile::tempdir().unwrap();
-        let rep = sim(full.path(), &["--velocity-grid", "4", "--preview"]);
+        let rep = sim(
+            full.path(),
+            &["--velocity-grid", "4", "--preview", "--vdb", "0.125"],
+        );
         assert_eq!(rep.frames.len(), 6);
         let f_full = files(full.path());
-        assert_eq!(f_full.len(), 18);
+        assert_eq!(f_full.len(), 24);
 
         // A run killed after frame 3 (checkpoint every 3), then resumed.
         let part = tempfile::tempdir().unwrap();
@@ -999,11 +1120,20 @@ mod sim_tests {
                 "--velocity-grid",
                 "4",
                 "--preview",
+                "--vdb",
+                "0.125",
             ],
         );
         let rep = sim(
             part.path(),
-            &["--resume", "--velocity-grid", "4", "--preview"],
+            &[
+                "--resume",
+                "--velocity-grid",
+                "4",
+                "--preview",
+                "--vdb",
+                "0.125",
+            ],
         );
         // Resumed after frame 3: frames 4-6 simulated, 1-3 kept in the report.
         assert_eq!(rep.frames.len(), 6);
@@ -1047,6 +1177,16 @@ mod sim_tests {
         }
         assert!(f0["active_bases"].as_u64().unwrap() > 0);
         assert_eq!(f0["particles"], 15);
+        // VDB: the two grids; a 2D slab touches at most 4 voxels per particle.
+        let (name, vdb) = &f_full[23];
+        assert_eq!(name, "volume_0006.vdb");
+        assert_eq!(&vdb[..8], &0x5644_4220i64.to_le_bytes());
+        let has = |s: &[u8]| vdb.windows(s.len()).any(|w| w == s);
+        assert!(has(b"Tree_float_5_4_3") && has(b"Tree_vec3s_5_4_3") && has(b"fog volume"));
+        let f5 = &r["frames"][5];
+        let active = f5["vdb"]["active_voxels"].as_u64().unwrap();
+        assert!(active > 0 && active <= 4 * 90, "{active}");
+        assert_eq!(f5["vdb"]["voxel_size"], 0.125);
     }
 
     #[test]
@@ -1058,7 +1198,7 @@ mod sim_tests {
                 .num_threads(t)
                 .build()
                 .unwrap();
-            pool.install(|| sim(d.path(), &["--velocity-grid", "4"]));
+            pool.install(|| sim(d.path(), &["--velocity-grid", "4", "--vdb", "0.1"]));
         }
         assert_eq!(files(d1.path()), files(d2.path()));
     }

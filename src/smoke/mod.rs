@@ -31,4 +31,5 @@ pub mod scene;
 pub mod sim;
 pub mod template;
 pub mod transport;
+pub mod volume;
 pub mod warp;

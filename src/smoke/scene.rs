@@ -411,6 +411,13 @@ impl Scene {
         }
     }
 
+    /// Lattice spacing φ/k of the finest layer, k = 2^(coarsest + levels − 1) (the
+    /// largest per-axis frequency, also of anisotropic 2D layers).
+    pub fn finest_basis_spacing(&self) -> Real {
+        let l = self.layers.coarsest + self.layers.levels.max(1) - 1;
+        self.phi / (1u64 << l.min(62)) as Real
+    }
+
     /// Whether `p` is inside the domain (first `dimension` axes, closed box).
     pub fn contains(&self, p: V3) -> bool {
         let (lo, hi) = self.bounds();
