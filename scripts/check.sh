@@ -14,6 +14,10 @@ echo "== tests (README's test command)"
 # (scripts/slurm-local.sh start; eval "$(bash scripts/slurm-local.sh env)"); without one they
 # print `skipping:` and pass, unless ITERFX_REQUIRE_SLURM=1 (as .ci/run sets).
 echo "   Slurm: SLURM_CONF=${SLURM_CONF:-unset}, ITERFX_REQUIRE_SLURM=${ITERFX_REQUIRE_SLURM:-0}"
+# The --vdb tests (tests/integration/smoke_vdb.rs) read the files with OpenVDB's Python module
+# (Debian: python3-openvdb); without it they print `skipping:` and pass, unless
+# ITERFX_REQUIRE_OPENVDB=1 (as .ci/run sets).
+echo "   OpenVDB: ITERFX_REQUIRE_OPENVDB=${ITERFX_REQUIRE_OPENVDB:-0}"
 cargo test --release
 
 echo "== README demo"

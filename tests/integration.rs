@@ -34,5 +34,7 @@ mod parsers;
 mod smoke_dictionary;
 #[path = "integration/smoke_sim_cli.rs"]
 mod smoke_sim_cli;
+#[path = "integration/smoke_vdb.rs"]
+mod smoke_vdb;
 #[path = "integration/wrinkle_cli.rs"]
 mod wrinkle_cli;
