@@ -319,9 +319,12 @@ struct Leaf {
     voxels: Vec<usize>,
 }
 
-/// Where voxel `c` sits: the root key (its 32³ node's origin), the slot of its 16³ node
+/// Where a voxel sits: the root key (its 32³ node's origin), the slot of its 16³ node
 /// there, of its leaf in that, and its bit in the leaf.
-fn place(c: [i32; 3]) -> ([i32; 3], u32, u32, u32) {
+type Place = ([i32; 3], u32, u32, u32);
+
+/// The [`Place`] of voxel `c`.
+fn place(c: [i32; 3]) -> Place {
     let slot = |mask: i32, shift: u32, log2: u32| -> u32 {
         let [x, y, z] = c.map(|v| ((v & mask) >> shift) as u32);
         (x << (2 * log2)) | (y << log2) | z
@@ -337,7 +340,7 @@ fn place(c: [i32; 3]) -> ([i32; 3], u32, u32, u32) {
 impl Tree {
     /// The tree of `coords`, or an error naming a voxel given twice.
     fn build(coords: &[[i32; 3]]) -> Result<Tree, String> {
-        let mut keyed: Vec<(([i32; 3], u32, u32, u32), usize)> = coords
+        let mut keyed: Vec<(Place, usize)> = coords
             .iter()
             .enumerate()
             .map(|(i, &c)| (place(c), i))
@@ -572,8 +575,7 @@ mod tests {
                 .map(|_| u64::from_le_bytes(self.take(8).try_into().unwrap()))
                 .collect()
         }
-        /// Metadata as name → (type, value bytes).
-        fn meta(&mut self) -> BTreeMap<String, (String, Vec<u8>)> {
+        fn meta(&mut self) -> Meta {
             let n = self.u32();
             (0..n)
                 .map(|_| {
@@ -597,7 +599,7 @@ mod tests {
     struct ReadGrid {
         name: String,
         tree_type: String,
-        meta: BTreeMap<String, (String, Vec<u8>)>,
+        meta: Meta,
         /// The six Vec3d of the map.
         map: Vec<[f64; 3]>,
         /// Voxel → its components.
@@ -606,7 +608,11 @@ mod tests {
         shape: Vec<([i32; 3], Vec<usize>)>,
     }
 
-    fn read(bytes: &[u8]) -> (String, BTreeMap<String, (String, Vec<u8>)>, Vec<ReadGrid>) {
+    /// Metadata as name → (type, value bytes).
+    type Meta = BTreeMap<String, (String, Vec<u8>)>;
+
+    /// The UUID, the file metadata and the grids of `bytes`.
+    fn read(bytes: &[u8]) -> (String, Meta, Vec<ReadGrid>) {
         let mut c = Cursor { b: bytes, at: 0 };
         assert_eq!(c.i64(), 0x5644_4220);
         assert_eq!(c.u32(), 224);

@@ -88,7 +88,7 @@ impl Voxels {
             let mut frac = [0.0; 3];
             for a in 0..self.dim {
                 let u = (x[a] - self.origin[a]) / self.h;
-                if !(u.abs() < MAX_INDEX) {
+                if !u.is_finite() || u.abs() >= MAX_INDEX {
                     return Err(format!(
                         "particle {p} at {:?} is outside the voxel range",
                         x.0
