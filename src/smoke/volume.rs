@@ -212,6 +212,11 @@ mod tests {
         assert!(d.density.iter().all(|&w| (w - 0.25).abs() < 1e-15));
         assert_eq!(d.coords[0], [-1, -1, 0]);
         assert_eq!(Voxels::max_count(&s, 0.25), 10.0 * 10.0);
+        // The --vdb default: half of φ/k at the finest layer (defaults: φ = ¼, k = 2).
+        assert_eq!(s.finest_basis_spacing(), 0.125);
+        let mut fine = s.clone();
+        (fine.layers.coarsest, fine.layers.levels) = (2, 2);
+        assert_eq!(fine.finest_basis_spacing(), 0.25 / 8.0);
         assert!(g
             .splat(&[V3::new(Real::NAN, 0.0, 0.0)])
             .unwrap_err()
