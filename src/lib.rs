@@ -11,6 +11,7 @@
 pub mod bench;
 pub mod cli;
 pub mod decompose;
+pub mod diff;
 pub mod fft2;
 pub mod geom;
 pub mod io;

@@ -1,10 +1,12 @@
 //! Command line: clap definitions per subcommand, logging/progress setup, and the one
 //! exit-code policy: 0 success, 1 runtime failure, 2 usage/config error. Every error
-//! prints as one line, its causes joined with `: `.
+//! prints as one line, its causes joined with `: `. `iterfx diff` follows `cmp`/`diff`
+//! instead: 0 same, 1 different, 2 trouble (usage, or a missing or unreadable file).
 
 pub mod config;
 pub mod decompose;
 pub mod demo;
+pub mod diff;
 pub mod enums;
 pub mod farm;
 pub mod focal_stack;
@@ -54,6 +56,8 @@ pub enum Command {
     Bench(demo::BenchArgs),
     /// Run a command on a render farm: Slurm job arrays and chains of chunks (docs/farm.md).
     Farm(farm::Args),
+    /// Compare two outputs within tolerances (regression checks; docs/diff.md).
+    Diff(diff::Args),
 }
 
 /// The command line: [`Cli`] with negative numbers accepted as values everywhere, so that
@@ -105,14 +109,17 @@ where
         env!("CARGO_PKG_VERSION"),
         env!("ITERFX_GIT_HASH")
     );
+    let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let dispatch = move || match cli.command {
-        Command::Decompose(a) => decompose::run(&a),
-        Command::Upres(a) => upres::run(&a),
-        Command::Smoke(a) => smoke::run(a),
-        Command::FocalStack(a) => focal_stack::run(&a),
-        Command::Demo(a) => demo::run(&a),
-        Command::Bench(a) => demo::bench(&a),
-        Command::Farm(a) => farm::run(&a),
+        Command::Decompose(a) => done(decompose::run(&a)),
+        Command::Upres(a) => done(upres::run(&a)),
+        Command::Smoke(a) => done(smoke::run(a)),
+        Command::FocalStack(a) => done(focal_stack::run(&a)),
+        Command::Demo(a) => done(demo::run(&a)),
+        Command::Bench(a) => done(demo::bench(&a)),
+        Command::Farm(a) => done(farm::run(&a)),
+        // Its own exit codes (0 same, 1 different, 2 trouble), as cmp and diff.
+        Command::Diff(a) => Ok(diff::run(&a)),
     };
     // Every command runs on a pool worker (RAYON_NUM_THREADS or all cores): parallel loops
     // called from the main thread would each be injected into the pool while the main
@@ -123,7 +130,7 @@ where
         Err(e) => Err(anyhow::anyhow!("thread pool: {e}")),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {}", one_line(&e));
             ExitCode::from(exit_code(&e))
