@@ -22,6 +22,8 @@ mod smoke_cli;
 mod bench_cli;
 #[path = "integration/chunks_cli.rs"]
 mod chunks_cli;
+#[path = "integration/diff_cli.rs"]
+mod diff_cli;
 #[path = "integration/farm_slurm.rs"]
 mod farm_slurm;
 #[path = "integration/hardening_cli.rs"]
