@@ -161,10 +161,20 @@ fn compare(args: &Args) -> Result<(Vec<Pair>, Options), String> {
                     kb.name()
                 ));
             }
-            vec![pair(args.a.display().to_string(), &args.a, &args.b, ka, &opts)]
+            vec![pair(
+                args.a.display().to_string(),
+                &args.a,
+                &args.b,
+                ka,
+                &opts,
+            )]
         }
         _ => {
-            let (dir, file) = if da { (&args.a, &args.b) } else { (&args.b, &args.a) };
+            let (dir, file) = if da {
+                (&args.a, &args.b)
+            } else {
+                (&args.b, &args.a)
+            };
             return Err(format!(
                 "{} is a directory but {} is a file (compare two files or two directories)",
                 dir.display(),
@@ -237,7 +247,11 @@ fn show_check(c: &Check, m: &Metrics) -> String {
     if let (Metric::Count, Metrics::Points(p)) = (c.metric, m) {
         let mut s = format!("count {}/{}", p.count_a, p.count_b);
         if !c.pass {
-            s.push_str(&format!(" (differ by {} > {})", show(c.value), show(c.limit)));
+            s.push_str(&format!(
+                " (differ by {} > {})",
+                show(c.value),
+                show(c.limit)
+            ));
         }
         return s;
     }
@@ -286,7 +300,11 @@ fn details(c: &Comparison) -> Vec<String> {
 
 /// The human table: one line per pair, then a summary line.
 fn table(pairs: &[Pair]) -> String {
-    let width = pairs.iter().map(|p| p.path.chars().count()).max().unwrap_or(0);
+    let width = pairs
+        .iter()
+        .map(|p| p.path.chars().count())
+        .max()
+        .unwrap_or(0);
     let mut s = String::new();
     for p in pairs {
         let text = match &p.outcome {
@@ -350,8 +368,11 @@ fn metrics_json(m: &Metrics) -> Value {
                 "max_a_to_b": num(m.max_ab), "max_b_to_a": num(m.max_ba),
             });
             if let Some(id) = &m.by_id {
-                let rms: Map<String, Value> =
-                    id.rms.iter().map(|(k, v)| (k.to_string(), num(*v))).collect();
+                let rms: Map<String, Value> = id
+                    .rms
+                    .iter()
+                    .map(|(k, v)| (k.to_string(), num(*v)))
+                    .collect();
                 o["by_id"] = json!({
                     "matched": id.matched, "only_a": id.only_a, "only_b": id.only_b,
                     "rms": rms, "note": id.note,

@@ -126,7 +126,11 @@ mod tests {
         let d = (0.5 + 0.1) - 0.5;
         let rmse = d / 300.0f64.sqrt();
         assert!((v.rmse - rmse).abs() < 1e-15, "{}", v.rmse);
-        assert!((v.psnr - 20.0 * (1.0 / rmse).log10()).abs() < 1e-9, "{}", v.psnr);
+        assert!(
+            (v.psnr - 20.0 * (1.0 / rmse).log10()).abs() < 1e-9,
+            "{}",
+            v.psnr
+        );
         assert_eq!(v.max_abs, d);
     }
 
@@ -134,7 +138,9 @@ mod tests {
     #[test]
     fn uniform_offset() {
         let a = rgb(16, 8, |c, x, y| ((c * 31 + x * 7 + y) % 13) as Real / 13.0);
-        let b = rgb(16, 8, |c, x, y| ((c * 31 + x * 7 + y) % 13) as Real / 13.0 + 1e-5);
+        let b = rgb(16, 8, |c, x, y| {
+            ((c * 31 + x * 7 + y) % 13) as Real / 13.0 + 1e-5
+        });
         let v = compare(&a, &b).values.unwrap();
         assert!((v.rmse - 1e-5).abs() < 1e-15);
         assert!((v.max_abs - 1e-5).abs() < 1e-15);
@@ -150,10 +156,17 @@ mod tests {
         assert!(m.values.is_none());
         assert!(compare(&a, &rgb(4, 3, |_, _, _| 0.0)).values.is_none());
 
-        let nan = Image::gray(Plane::from_fn(2, 1, |x, _| if x == 0 { Real::NAN } else { 1.0 }));
+        let nan = Image::gray(Plane::from_fn(
+            2,
+            1,
+            |x, _| if x == 0 { Real::NAN } else { 1.0 },
+        ));
         assert_eq!(compare(&nan, &nan).values.unwrap().rmse, 0.0);
         let one = Image::gray(Plane::from_fn(2, 1, |_, _| 1.0));
         let v = compare(&nan, &one).values.unwrap();
-        assert_eq!((v.rmse, v.max_abs, v.psnr), (Real::INFINITY, Real::INFINITY, -Real::INFINITY));
+        assert_eq!(
+            (v.rmse, v.max_abs, v.psnr),
+            (Real::INFINITY, Real::INFINITY, -Real::INFINITY)
+        );
     }
 }

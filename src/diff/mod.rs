@@ -204,8 +204,12 @@ fn parse_item(item: &str) -> Result<(Metric, f64), String> {
     let (name, value) = item
         .split_once('=')
         .ok_or_else(|| format!("--tolerance: \"{item}\" is not METRIC=VALUE (metrics: {names})"))?;
-    let metric = Metric::parse(name.trim())
-        .ok_or_else(|| format!("--tolerance: unknown metric \"{}\" (metrics: {names})", name.trim()))?;
+    let metric = Metric::parse(name.trim()).ok_or_else(|| {
+        format!(
+            "--tolerance: unknown metric \"{}\" (metrics: {names})",
+            name.trim()
+        )
+    })?;
     let v: f64 = value
         .trim()
         .parse()
@@ -366,7 +370,9 @@ pub fn compare_files(a: &Path, b: &Path, kind: Kind, opts: &Options) -> Result<C
                 rel: t.limit(Metric::Rel),
                 abs: t.limit(Metric::Abs),
             };
-            Ok(report_comparison(report::compare(&va, &vb, &opts.keys, limits)))
+            Ok(report_comparison(report::compare(
+                &va, &vb, &opts.keys, limits,
+            )))
         }
         Kind::Bytes => Ok(bytes_comparison(
             compare_bytes(a, b).map_err(|e| e.to_string())?,
@@ -377,10 +383,7 @@ pub fn compare_files(a: &Path, b: &Path, kind: Kind, opts: &Options) -> Result<C
 
 fn compare_point_files(a: &Path, b: &Path, opts: &Options) -> Result<Comparison, String> {
     use crate::io::particles::read_particles;
-    let txt = |p: &Path| {
-        p.extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("txt"))
-    };
+    let txt = |p: &Path| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("txt"));
     // A layout the readers refuse as unsupported (a STRUCTURED_POINTS velocity grid, …), or
     // a `.txt` that is not XYZ text, is still an output: compared as bytes.
     let as_bytes = |e: &IoError, p: &Path| matches!(e, IoError::Unsupported { .. }) || txt(p);
@@ -720,7 +723,9 @@ mod tests {
             assert!(e.contains(needle), "{arg}: {e}");
         }
         assert_eq!(
-            Tolerances::parse(&["psnr=inf"]).unwrap().limit(Metric::Psnr),
+            Tolerances::parse(&["psnr=inf"])
+                .unwrap()
+                .limit(Metric::Psnr),
             Some(f64::INFINITY)
         );
     }

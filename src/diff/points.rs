@@ -13,11 +13,10 @@
 //! of length d shorter than half its particle spacing has C = H = d; one extra particle at
 //! distance D from the rest gives H = D.
 //!
-//! Nearest neighbours come from [`crate::spatial::KdTree`] (O(log n) per query whatever the
-//! geometry). The uniform [`crate::spatial::Grid`] widens a query by doubling its radius, so
-//! a point far from the other set visits every cell: O(n) per query and O(n²) for two sets
-//! shifted apart, the very case a regression check must report quickly. Per-point distances
-//! are computed in parallel and summed in a fixed order ([`crate::math::det_sum`]), so the
+//! Nearest neighbours come from [`crate::spatial::Grid::nearest_distance`] on a grid of
+//! about two points per cell (O(1) cells per query inside the set; a query far outside it
+//! scans the facing side of the grid, never every point). Per-point distances are computed
+//! in parallel and summed in a fixed order ([`crate::math::det_sum`]), so the
 //! numbers do not depend on the thread count.
 
 use std::collections::HashMap;
@@ -27,7 +26,7 @@ use rayon::prelude::*;
 use crate::geom::V3;
 use crate::io::particles::ParticleFrame;
 use crate::math::{det_sum, Real};
-use crate::spatial::KdTree;
+use crate::spatial::Grid;
 
 /// The comparison of two particle frames. Lengths are in `--lambda` units when one is
 /// given (divided by it), else in the files' own units.
@@ -121,15 +120,38 @@ pub fn directed(a: &[V3], b: &[V3]) -> (Real, Real) {
     if b.is_empty() {
         return (Real::INFINITY, Real::INFINITY);
     }
-    let tree = KdTree::build(b);
+    let grid = Grid::build(b, cell_for(b));
     let d: Vec<Real> = a
         .par_iter()
         .with_min_len(1024)
-        .map(|&p| tree.nearest(p, None, Real::INFINITY).map_or(Real::INFINITY, |(_, d)| d))
+        .map(|&p| grid.nearest_distance(p).unwrap_or(Real::INFINITY))
         .collect();
     let mean = det_sum(d.len(), |i| d[i]) / d.len() as Real;
     let max = d.iter().copied().fold(0.0, Real::max);
     (mean, max)
+}
+
+/// A cell edge for about two points per cell: from the extent of the axes the points
+/// spread along (a flat set gets square cells in its plane), 1 for a single point.
+fn cell_for(points: &[V3]) -> Real {
+    let far = V3::new(Real::MAX, Real::MAX, Real::MAX);
+    let (lo, hi) = points
+        .iter()
+        .filter(|p| p.is_finite())
+        .fold((far, -far), |(l, h), &p| (l.min(p), h.max(p)));
+    let ext = [0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0));
+    let top = ext.iter().copied().fold(0.0, Real::max);
+    let spread: Vec<Real> = ext.into_iter().filter(|&e| e > 1e-9 * top).collect();
+    if spread.is_empty() {
+        return 1.0;
+    }
+    let volume: Real = spread.iter().product();
+    let cell = (2.0 * volume / points.len() as Real).powf(1.0 / spread.len() as Real);
+    if cell.is_finite() && cell > 0.0 {
+        cell
+    } else {
+        top.max(1.0)
+    }
 }
 
 fn match_ids(a: &ParticleFrame, ia: &[u64], b: &ParticleFrame, ib: &[u64], scale: Real) -> IdMatch {
@@ -286,7 +308,10 @@ mod tests {
         b.ids.as_mut().unwrap()[1] = 0;
         let id = compare(&a, &b, None).by_id.unwrap();
         assert!(id.rms.is_empty());
-        assert_eq!(id.note.as_deref(), Some("ids repeat in B: no per-id comparison"));
+        assert_eq!(
+            id.note.as_deref(),
+            Some("ids repeat in B: no per-id comparison")
+        );
     }
 
     /// The same numbers on 1 and 3 threads.

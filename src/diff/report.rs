@@ -232,8 +232,10 @@ fn walk(
                 walk(va, vb, &format!("{path}[{i}]"), name, filter, limits, m);
             }
             let n = xa.len().min(xb.len());
-            m.only_a.extend((n..xa.len()).map(|i| format!("{path}[{i}]")));
-            m.only_b.extend((n..xb.len()).map(|i| format!("{path}[{i}]")));
+            m.only_a
+                .extend((n..xa.len()).map(|i| format!("{path}[{i}]")));
+            m.only_b
+                .extend((n..xb.len()).map(|i| format!("{path}[{i}]")));
         }
         (Value::Number(na), Value::Number(nb)) => {
             m.numbers += 1;
@@ -246,7 +248,10 @@ fn walk(
             if exact == Some(true) {
                 return;
             }
-            let (x, y) = (na.as_f64().unwrap_or(f64::NAN), nb.as_f64().unwrap_or(f64::NAN));
+            let (x, y) = (
+                na.as_f64().unwrap_or(f64::NAN),
+                nb.as_f64().unwrap_or(f64::NAN),
+            );
             let (rel, abs) = (relative_difference(x, y), (x - y).abs());
             let rel = if exact == Some(false) && rel == 0.0 {
                 f64::MIN_POSITIVE
@@ -268,7 +273,9 @@ fn walk(
             }
         }
         _ if a == b => {}
-        _ => m.mismatched.push((path.to_string(), a.to_string(), b.to_string())),
+        _ => m
+            .mismatched
+            .push((path.to_string(), a.to_string(), b.to_string())),
     }
 }
 

@@ -305,6 +305,110 @@ impl Grid {
         out
     }
 
+    /// Distance from `p` to its nearest point (`None` when the grid holds none or `p` is not
+    /// finite), exactly the minimum of `|x_j − p|` over the points (same formula as the
+    /// other queries), for `p` anywhere. Rings of cells around the cell nearest `p` give a
+    /// first candidate; then the (y, z) rows of cells are visited outward from that cell,
+    /// each over the x-range of cells that can still hold a closer point, until the gap to
+    /// the next row exceeds the best distance so far. A query far outside the set (where
+    /// [`Grid::nearest`]'s widening ball visits every point) costs the rows of the facing
+    /// side that lie within the nearest distance's reach, each cut to its first cells.
+    pub fn nearest_distance(&self, p: V3) -> Option<Real> {
+        if self.order.is_empty() || !p.is_finite() {
+            return None;
+        }
+        let inv = 1.0 / self.cell;
+        let cell_of = |v: Real, a: usize| -> usize {
+            let c = (v - self.origin[a]) * inv;
+            if c <= 0.0 {
+                0
+            } else {
+                (c as usize).min(self.dims[a] - 1)
+            }
+        };
+        let c0 = [0, 1, 2].map(|a| cell_of(p[a], a));
+        let mut best2 = self.first_candidate(p, c0);
+        // Gap along axis `a` between `p` and cell `c`'s slab, less a margin so that a point
+        // bucketed across a cell face by rounding is never skipped.
+        let margin = self.cell * 1e-9;
+        let gap = |a: usize, c: usize| -> Real {
+            let lo = self.origin[a] + c as Real * self.cell;
+            let g = (lo - p[a]).max(p[a] - (lo + self.cell)).max(0.0);
+            (g - margin).max(0.0)
+        };
+        // No point is nearer along x than the grid's own x-extent.
+        let x_end = self.origin[0] + self.dims[0] as Real * self.cell;
+        let gx = ((self.origin[0] - p[0]).max(p[0] - x_end).max(0.0) - margin).max(0.0);
+        let (nx, ny) = (self.dims[0], self.dims[1]);
+        // Rows outward from `c0` in z, and in y within each: the gaps only grow, so a
+        // direction stops at the first row that cannot hold a closer point.
+        outward(c0[2], self.dims[2], |cz| {
+            let dz = gap(2, cz);
+            if dz * dz + gx * gx >= best2 {
+                return false;
+            }
+            outward(c0[1], ny, |cy| {
+                let dy = gap(1, cy);
+                let rest = best2 - dz * dz - dy * dy;
+                if rest <= gx * gx {
+                    return false;
+                }
+                let w = rest.sqrt() + margin;
+                let row = (cz * ny + cy) * nx;
+                let a = self.cell_start[row + cell_of(p[0] - w, 0)] as usize;
+                let b = self.cell_start[row + cell_of(p[0] + w, 0) + 1] as usize;
+                for q in &self.sorted[a..b] {
+                    best2 = best2.min((*q - p).norm2());
+                }
+                true
+            });
+            true
+        });
+        Some(best2.sqrt())
+    }
+
+    /// The squared distance from `p` to some point: the nearest in the first non-empty
+    /// Chebyshev ring of cells around cell `c0`.
+    fn first_candidate(&self, p: V3, c0: [usize; 3]) -> Real {
+        let mut best2 = Real::INFINITY;
+        let far = (0..3)
+            .map(|a| c0[a].max(self.dims[a] - 1 - c0[a]))
+            .max()
+            .unwrap_or(0);
+        for k in 0..=far {
+            let lo = c0.map(|c| c.saturating_sub(k));
+            let hi = [0, 1, 2].map(|a| (c0[a] + k).min(self.dims[a] - 1));
+            let on_shell = |c: usize, a: usize| c + k == c0[a] || c == c0[a] + k;
+            for cz in lo[2]..=hi[2] {
+                for cy in lo[1]..=hi[1] {
+                    let row = (cz * self.dims[1] + cy) * self.dims[0];
+                    let face = on_shell(cz, 2) || on_shell(cy, 1);
+                    // On a z or y face the whole x-range is on the ring; inside, its two ends.
+                    let xs = if face {
+                        (lo[0], hi[0], 1)
+                    } else {
+                        (lo[0], hi[0], (hi[0] - lo[0]).max(1))
+                    };
+                    let mut cx = xs.0;
+                    while cx <= xs.1 {
+                        if face || on_shell(cx, 0) {
+                            let a = self.cell_start[row + cx] as usize;
+                            let b = self.cell_start[row + cx + 1] as usize;
+                            for q in &self.sorted[a..b] {
+                                best2 = best2.min((*q - p).norm2());
+                            }
+                        }
+                        cx += xs.2;
+                    }
+                }
+            }
+            if best2 < Real::INFINITY {
+                break;
+            }
+        }
+        best2
+    }
+
     /// Index and distance of the nearest point to `p` other than `exclude`, searching out to
     /// `r_max`; `None` when nothing lies within it.
     pub fn nearest(&self, p: V3, exclude: Option<usize>, r_max: Real) -> Option<(usize, Real)> {
@@ -328,6 +432,21 @@ impl Grid {
     }
 }
 
+/// Calls `f(c)` for `c = c0, c0 + 1, …, n − 1` until it returns false, then for
+/// `c = c0 − 1, c0 − 2, …, 0` until it returns false.
+fn outward(c0: usize, n: usize, mut f: impl FnMut(usize) -> bool) {
+    for c in c0..n {
+        if !f(c) {
+            break;
+        }
+    }
+    for c in (0..c0).rev() {
+        if !f(c) {
+            break;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -343,6 +462,48 @@ mod tests {
         (0..n)
             .map(|_| V3::new(next() * scale, next() * scale, next() * scale * 0.3))
             .collect()
+    }
+
+    /// `nearest_distance` is the brute-force minimum, bit for bit: queries inside and far
+    /// outside the set, on a flat set, with duplicates, and on a one-point grid.
+    #[test]
+    fn nearest_distance_equals_brute_force() {
+        let brute = |pts: &[V3], q: V3| {
+            pts.iter()
+                .map(|&x| (x - q).norm2())
+                .fold(Real::INFINITY, Real::min)
+                .sqrt()
+        };
+        let mut flat = lcg_points(1500, 11, 1.0);
+        for p in &mut flat {
+            p.0[2] = 0.25;
+        }
+        let mut dup = lcg_points(500, 13, 0.2);
+        dup.extend_from_within(..100);
+        for (pts, cell) in [
+            (lcg_points(3000, 7, 1.0), 0.05),
+            (lcg_points(3000, 7, 1.0), 0.4),
+            (flat, 0.03),
+            (dup, 0.01),
+            (vec![V3::new(0.3, -2.0, 5.0)], 1.0),
+        ] {
+            let g = Grid::build(&pts, cell);
+            let far = lcg_points(30, 17, 1.0)
+                .into_iter()
+                .map(|q| q * 40.0 - V3::new(20.0, 20.0, 6.0));
+            let queries = lcg_points(300, 19, 1.2).into_iter().chain(far);
+            for q in queries.chain(pts.iter().copied().step_by(37)) {
+                assert_eq!(
+                    g.nearest_distance(q),
+                    Some(brute(&pts, q)),
+                    "{q:?} cell {cell}"
+                );
+            }
+        }
+        let g = Grid::build(&[], 0.1);
+        assert_eq!(g.nearest_distance(V3::ZERO), None);
+        let g = Grid::build(&[V3::ZERO], 0.1);
+        assert_eq!(g.nearest_distance(V3::new(Real::NAN, 0.0, 0.0)), None);
     }
 
     #[test]

@@ -92,7 +92,11 @@ fn two_upres_runs_are_the_same() {
     }
     let r = diff(&[], &a, &b);
     assert_eq!(r.code, 0, "{}\n{}", r.stdout, r.stderr);
-    assert!(r.stdout.lines().last().unwrap().starts_with("same: "), "{}", r.stdout);
+    assert!(
+        r.stdout.lines().last().unwrap().starts_with("same: "),
+        "{}",
+        r.stdout
+    );
     let (code, doc) = diff_json(&[], &a, &b);
     assert_eq!(code, 0);
     assert_eq!(doc["verdict"], "same");
@@ -101,22 +105,38 @@ fn two_upres_runs_are_the_same() {
     for f in ["surface_0004.ply", "displaced_0005.ply"] {
         let m = &by_path(f)["metrics"];
         assert_eq!(by_path(f)["kind"], "points");
-        assert_eq!((m["chamfer"].as_f64(), m["hausdorff"].as_f64()), (Some(0.0), Some(0.0)));
+        assert_eq!(
+            (m["chamfer"].as_f64(), m["hausdorff"].as_f64()),
+            (Some(0.0), Some(0.0))
+        );
         assert!(m["count_a"].as_u64().unwrap() > 1000, "{m}");
     }
     let rep = by_path("report.json");
-    assert_eq!((rep["kind"].as_str(), rep["verdict"].as_str()), (Some("report"), Some("pass")));
+    assert_eq!(
+        (rep["kind"].as_str(), rep["verdict"].as_str()),
+        (Some("report"), Some("pass"))
+    );
     assert!(rep["metrics"]["numbers"].as_u64().unwrap() > 50, "{rep}");
     assert!(rep["metrics"]["ignored"].as_u64().unwrap() > 20, "{rep}");
     assert_eq!(by_path("checkpoint.bin")["kind"], "bytes");
     // The hidden run bookkeeping is skipped.
-    assert!(pairs.iter().all(|p| !p["path"].as_str().unwrap().starts_with('.')));
+    assert!(pairs
+        .iter()
+        .all(|p| !p["path"].as_str().unwrap().starts_with('.')));
     // Timings differ between the runs: with them, the reports differ.
-    let (code, doc) = diff_json(&["--include-timings"], &a.join("report.json"), &b.join("report.json"));
+    let (code, doc) = diff_json(
+        &["--include-timings"],
+        &a.join("report.json"),
+        &b.join("report.json"),
+    );
     assert_eq!(code, 1);
     let over = doc["pairs"][0]["metrics"]["over"].as_array().unwrap();
-    assert!(over.iter().all(|d| d["path"].as_str().unwrap().ends_with("_s")
-        || d["path"].as_str().unwrap().contains("_s[")), "{over:?}");
+    assert!(
+        over.iter()
+            .all(|d| d["path"].as_str().unwrap().ends_with("_s")
+                || d["path"].as_str().unwrap().contains("_s[")),
+        "{over:?}"
+    );
 }
 
 /// Points moved by 1e-4 λ (λ a quarter of the spacing): C = H = 1e-4 in λ units, within
@@ -132,16 +152,35 @@ fn slightly_moved_points() {
     write_ply(&a, &a_pts, true);
     write_ply(&b, &shifted(&a_pts, dir.map(|c| c * e)), true);
     let l = lambda.to_string();
-    let (code, doc) = diff_json(&["--lambda", &l, "-t", "chamfer=2e-4,hausdorff=2e-4"], &a, &b);
+    let (code, doc) = diff_json(
+        &["--lambda", &l, "-t", "chamfer=2e-4,hausdorff=2e-4"],
+        &a,
+        &b,
+    );
     assert_eq!(code, 0, "{doc}");
     close(&check(&doc, "chamfer")["value"], 1e-4, 1e-9);
     close(&check(&doc, "hausdorff")["value"], 1e-4, 1e-9);
-    close(&doc["pairs"][0]["metrics"]["by_id"]["rms"]["position"], 1e-4, 1e-9);
+    close(
+        &doc["pairs"][0]["metrics"]["by_id"]["rms"]["position"],
+        1e-4,
+        1e-9,
+    );
     assert_eq!(doc["tolerance"]["chamfer"], 2e-4);
     // Only the named point metrics are checked: attr_rms is not, count still is.
     assert_eq!(doc["tolerance"]["attr_rms"], Value::Null);
     assert_eq!(doc["tolerance"]["count"], 0.0);
-    let (code, doc) = diff_json(&["--lambda", &l, "-t", "chamfer=0.5e-4", "-t", "hausdorff=2e-4"], &a, &b);
+    let (code, doc) = diff_json(
+        &[
+            "--lambda",
+            &l,
+            "-t",
+            "chamfer=0.5e-4",
+            "-t",
+            "hausdorff=2e-4",
+        ],
+        &a,
+        &b,
+    );
     assert_eq!(code, 1, "{doc}");
     assert_eq!(check(&doc, "chamfer")["pass"], false);
     assert_eq!(check(&doc, "hausdorff")["pass"], true);
@@ -180,16 +219,26 @@ fn different_points() {
     let mut extra = a_pts.clone();
     extra.push([1.9, 0.5, 0.5]);
     let b = d.path().join("extra.xyz");
-    let text: String = extra.iter().map(|p| format!("{} {} {}\n", p[0], p[1], p[2])).collect();
+    let text: String = extra
+        .iter()
+        .map(|p| format!("{} {} {}\n", p[0], p[1], p[2]))
+        .collect();
     std::fs::write(&b, text).unwrap();
     let a_xyz = d.path().join("a.xyz");
-    let text: String = a_pts.iter().map(|p| format!("{} {} {}\n", p[0], p[1], p[2])).collect();
+    let text: String = a_pts
+        .iter()
+        .map(|p| format!("{} {} {}\n", p[0], p[1], p[2]))
+        .collect();
     std::fs::write(&a_xyz, text).unwrap();
     let (code, doc) = diff_json(&["-t", "chamfer=1,hausdorff=2"], &a_xyz, &b);
     assert_eq!(code, 1, "{doc}");
     let dist = 1.0; // to the lattice point (0.9, 0.5, 0.5)
     close(&check(&doc, "hausdorff")["value"], dist, 1e-12);
-    close(&check(&doc, "chamfer")["value"], dist / (2.0 * (n + 1) as f64), 1e-12);
+    close(
+        &check(&doc, "chamfer")["value"],
+        dist / (2.0 * (n + 1) as f64),
+        1e-12,
+    );
     assert_eq!(check(&doc, "count")["pass"], false);
     let r = diff(&["-t", "count=1,chamfer=1,hausdorff=2"], &a_xyz, &b);
     assert_eq!(r.code, 0, "{}", r.stdout);
@@ -200,10 +249,17 @@ fn different_points() {
     let (code, doc) = diff_json(&["-t", "chamfer=1,hausdorff=1,attr_rms=1"], &a, &b);
     assert_eq!(code, 1);
     let c = check(&doc, "count");
-    assert_eq!((c["value"].as_f64(), c["pass"].as_bool()), (Some(10.0), Some(false)));
+    assert_eq!(
+        (c["value"].as_f64(), c["pass"].as_bool()),
+        (Some(10.0), Some(false))
+    );
     assert_eq!(doc["pairs"][0]["metrics"]["by_id"]["only_a"], 10);
     let r = diff(&[], &a, &b);
-    assert!(r.stdout.contains("count 125/115 (differ by 10 > 0)"), "{}", r.stdout);
+    assert!(
+        r.stdout.contains("count 125/115 (differ by 10 > 0)"),
+        "{}",
+        r.stdout
+    );
 
     // Ids on one side only: a difference whatever the tolerances.
     let b = d.path().join("noids.ply");
@@ -220,7 +276,10 @@ fn every_point_format_is_read() {
     for (a, b) in [
         ("vtu/ascii.vtu", "vtu/appended_raw_zlib_h64_be.vtu"),
         ("vtu/ascii.vtu", "vtu/binary_be.vtu"),
-        ("bgeo/ParticleData_Fluid_50.bgeo", "bgeo/ParticleData_Fluid_50.bgeo"),
+        (
+            "bgeo/ParticleData_Fluid_50.bgeo",
+            "bgeo/ParticleData_Fluid_50.bgeo",
+        ),
     ] {
         let (code, doc) = diff_json(&[], &fixture(a), &fixture(b));
         assert_eq!(code, 0, "{a} {b}: {doc}");
@@ -230,22 +289,37 @@ fn every_point_format_is_read() {
     // VTU (Float32) against a legacy VTK of the same points in double: the float32
     // rounding of x = 0.1 i − 2.5 is below 1e-6.
     let d = tempfile::tempdir().unwrap();
-    let mut s = String::from("# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 40 double\n");
+    let mut s =
+        String::from("# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 40 double\n");
     for i in 0..40 {
-        let (x, y, z) = (0.1 * i as f64 - 2.5, 0.37 * ((7 * i) % 11) as f64, 1.0 / (i + 1) as f64);
+        let (x, y, z) = (
+            0.1 * i as f64 - 2.5,
+            0.37 * ((7 * i) % 11) as f64,
+            1.0 / (i + 1) as f64,
+        );
         writeln!(s, "{x} {y} {z}").unwrap();
     }
     let vtk = d.path().join("same.vtk");
     std::fs::write(&vtk, s).unwrap();
     let (code, doc) = diff_json(&["-t", "hausdorff=1e-6"], &fixture("vtu/ascii.vtu"), &vtk);
     assert_eq!(code, 1, "velocity and ids only in A: {doc}");
-    assert_eq!(doc["pairs"][0]["problems"], serde_json::json!(["velocity only in A", "ids only in A"]));
+    assert_eq!(
+        doc["pairs"][0]["problems"],
+        serde_json::json!(["velocity only in A", "ids only in A"])
+    );
     let h = check(&doc, "hausdorff");
-    assert!(h["pass"].as_bool().unwrap() && h["value"].as_f64().unwrap() > 0.0, "{h}");
+    assert!(
+        h["pass"].as_bool().unwrap() && h["value"].as_f64().unwrap() > 0.0,
+        "{h}"
+    );
 }
 
 fn rgb(w: usize, h: usize, f: impl Fn(usize, usize, usize) -> f64) -> Image {
-    Image::from_planes((0..3).map(|c| Plane::from_fn(w, h, |x, y| f(c, x, y))).collect())
+    Image::from_planes(
+        (0..3)
+            .map(|c| Plane::from_fn(w, h, |x, y| f(c, x, y)))
+            .collect(),
+    )
 }
 
 /// EXR values moved by 1e-5: RMSE = max_abs = 1e-5 (f32), PSNR 100 dB. A changed 8-bit PNG
@@ -272,14 +346,28 @@ fn images_equal_perturbed_and_different() {
     let (a, b) = (d.path().join("a.png"), d.path().join("b.png"));
     let level = |c: usize, x: usize, y: usize| ((c * 40 + x * 7 + y * 11) % 200) as f64 / 255.0;
     write_png8(&a, &rgb(16, 16, level)).unwrap();
-    write_png8(&b, &rgb(16, 16, |c, x, y| if (c, x, y) == (1, 2, 3) { 1.0 } else { level(c, x, y) })).unwrap();
+    write_png8(
+        &b,
+        &rgb(16, 16, |c, x, y| {
+            if (c, x, y) == (1, 2, 3) {
+                1.0
+            } else {
+                level(c, x, y)
+            }
+        }),
+    )
+    .unwrap();
     let (code, doc) = diff_json(&[], &a, &b);
     assert_eq!(code, 1);
     let was = level(1, 2, 3);
     let rmse = (1.0 - was) / 768f64.sqrt();
     close(&check(&doc, "rmse")["value"], rmse, 1e-12);
     close(&check(&doc, "max_abs")["value"], 1.0 - was, 1e-12);
-    close(&doc["pairs"][0]["metrics"]["psnr"], -20.0 * rmse.log10(), 1e-9);
+    close(
+        &doc["pairs"][0]["metrics"]["psnr"],
+        -20.0 * rmse.log10(),
+        1e-9,
+    );
     // Equal images: PSNR is ∞, written "inf".
     let (code, doc) = diff_json(&[], &a, &a);
     assert_eq!(code, 0);
@@ -289,7 +377,10 @@ fn images_equal_perturbed_and_different() {
     write_png8(&c, &rgb(16, 8, level)).unwrap();
     let (code, doc) = diff_json(&["-t", "rmse=1"], &a, &c);
     assert_eq!(code, 1);
-    assert_eq!(doc["pairs"][0]["problems"][0], "sizes differ: 16×16×3 vs 16×8×3 (width×height×channels)");
+    assert_eq!(
+        doc["pairs"][0]["problems"][0],
+        "sizes differ: 16×16×3 vs 16×8×3 (width×height×channels)"
+    );
 }
 
 /// Directories: pairs by relative path (recursive), files on one side listed, reports
@@ -317,18 +408,29 @@ fn directories_reports_and_bytes() {
         .as_array()
         .unwrap()
         .iter()
-        .map(|p| (p["path"].as_str().unwrap().into(), p["verdict"].as_str().unwrap().into()))
+        .map(|p| {
+            (
+                p["path"].as_str().unwrap().into(),
+                p["verdict"].as_str().unwrap().into(),
+            )
+        })
         .collect();
-    let want = [("report.json", "pass"), ("sub/only_a.txt.bin", "fail"), ("sub/state.bin", "pass")];
+    let want = [
+        ("report.json", "pass"),
+        ("sub/only_a.txt.bin", "fail"),
+        ("sub/state.bin", "pass"),
+    ];
     assert_eq!(verdicts, want.map(|(p, v)| (p.to_string(), v.to_string())));
     assert_eq!(doc["pairs"][1]["only_in"], "a");
-    assert_eq!(doc["summary"], serde_json::json!({"files": 3, "pass": 2, "fail": 1, "error": 0}));
+    assert_eq!(
+        doc["summary"],
+        serde_json::json!({"files": 3, "pass": 2, "fail": 1, "error": 0})
+    );
     assert_eq!(diff(&["-x", "only_*"], &a, &b).code, 0);
 
     // One count changed by 1 of 100: rel = 1/101.
     std::fs::write(b.join("report.json"), report(101, 2.0, "b")).unwrap();
-    let (code, doc) =
-        diff_json(&["-x", "sub"], &a, &b);
+    let (code, doc) = diff_json(&["-x", "sub"], &a, &b);
     assert_eq!(code, 1);
     let m = &doc["pairs"][0]["metrics"];
     assert_eq!(m["over_count"], 1);
@@ -336,12 +438,26 @@ fn directories_reports_and_bytes() {
     close(&m["over"][0]["rel"], 1.0 / 101.0, 1e-15);
     assert_eq!(diff(&["-x", "sub", "-t", "rel=0.01"], &a, &b).code, 0);
     assert_eq!(diff(&["-x", "sub", "-t", "rel=0.009"], &a, &b).code, 1);
-    assert_eq!(diff(&["-x", "sub", "--ignore-key", "deleted"], &a, &b).code, 0);
+    assert_eq!(
+        diff(&["-x", "sub", "--ignore-key", "deleted"], &a, &b).code,
+        0
+    );
     // Timings and provenance come back on request.
-    let (code, doc) = diff_json(&["-x", "sub", "-t", "rel=0.01", "--include-timings"], &a, &b);
+    let (code, doc) = diff_json(
+        &["-x", "sub", "-t", "rel=0.01", "--include-timings"],
+        &a,
+        &b,
+    );
     assert_eq!(code, 1);
-    assert_eq!(doc["pairs"][0]["metrics"]["over"][0]["path"], "frames[0].compute_s");
-    let (code, doc) = diff_json(&["-x", "sub", "-t", "rel=0.01", "--include-provenance"], &a, &b);
+    assert_eq!(
+        doc["pairs"][0]["metrics"]["over"][0]["path"],
+        "frames[0].compute_s"
+    );
+    let (code, doc) = diff_json(
+        &["-x", "sub", "-t", "rel=0.01", "--include-provenance"],
+        &a,
+        &b,
+    );
     assert_eq!(code, 1);
     assert_eq!(doc["pairs"][0]["metrics"]["mismatched_count"], 2);
 
@@ -395,5 +511,11 @@ fn usage_and_bad_files_exit_2() {
     assert!(r.stdout.contains("PASS   points  good.ply"), "{}", r.stdout);
     let (code, doc) = diff_json(&[], &da, &db);
     assert_eq!((code, doc["verdict"].as_str()), (2, Some("error")));
-    assert!(doc["pairs"][0]["error"].as_str().unwrap().contains("frame.ply: "), "{doc}");
+    assert!(
+        doc["pairs"][0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("frame.ply: "),
+        "{doc}"
+    );
 }
