@@ -64,7 +64,7 @@ pub struct Args {
 /// The outcome of one pair.
 #[derive(Debug)]
 enum Outcome {
-    Compared(Comparison),
+    Compared(Box<Comparison>),
     /// The file exists only under A (`true`) or only under B.
     OnlyIn(bool),
     Error(String),
@@ -217,7 +217,7 @@ fn pair(path: String, a: &Path, b: &Path, kind: Kind, opts: &Options) -> Pair {
         Ok(c) => Pair {
             path,
             kind: c.kind,
-            outcome: Outcome::Compared(c),
+            outcome: Outcome::Compared(Box::new(c)),
         },
         Err(e) => Pair {
             path,

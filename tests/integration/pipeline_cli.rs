@@ -576,6 +576,7 @@ fn documented_help_is_current() {
         Some("focal-stack"),
         Some("demo"),
         Some("bench"),
+        Some("diff"),
     ] {
         let mut cmd = crate::util::bin();
         if let Some(s) = sub {
