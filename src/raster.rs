@@ -82,6 +82,59 @@ impl Plane {
     }
 }
 
+/// Gaussian blur of `values` weighted by `weights` (σ in pixels, truncated at 3σ, separable):
+/// Σ w·v·g / Σ w·g at every pixel, 0 where no weight reaches; with all weights 1 it is a
+/// plain blur that renormalises at the borders. Used by the previews (soft smoke splats,
+/// smoothed depth for screen-space normals).
+pub fn weighted_blur(values: &Plane, weights: &Plane, sigma: Real) -> Plane {
+    let (w, h) = (values.width, values.height);
+    let r = (3.0 * sigma).ceil().max(0.0) as usize;
+    let g: Vec<Real> = (0..=r)
+        .map(|k| (-0.5 * (k as Real / sigma.max(1e-9)).powi(2)).exp())
+        .collect();
+    // Each output pixel is its own sum (rows in parallel, the same bits at any thread count).
+    let pass = |src: &[Real], horizontal: bool| {
+        use rayon::prelude::*;
+        let mut out = vec![0.0; w * h];
+        out.par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (x, o) in row.iter_mut().enumerate() {
+                    let (i, n) = if horizontal { (x, w) } else { (y, h) };
+                    let at = |j: usize| if horizontal { y * w + j } else { j * w + x };
+                    let mut acc = src[at(i)] * g[0];
+                    for (k, &gk) in g.iter().enumerate().skip(1) {
+                        if i >= k {
+                            acc += src[at(i - k)] * gk;
+                        }
+                        if i + k < n {
+                            acc += src[at(i + k)] * gk;
+                        }
+                    }
+                    *o = acc;
+                }
+            });
+        out
+    };
+    let wv: Vec<Real> = values
+        .data
+        .iter()
+        .zip(&weights.data)
+        .map(|(v, m)| v * m)
+        .collect();
+    let num = pass(&pass(&wv, true), false);
+    let den = pass(&pass(&weights.data, true), false);
+    Plane {
+        width: w,
+        height: h,
+        data: num
+            .iter()
+            .zip(&den)
+            .map(|(&a, &b)| if b > 1e-12 { a / b } else { 0.0 })
+            .collect(),
+    }
+}
+
 /// A multi-channel image: one [`Plane`] per channel, all the same size.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {

@@ -1015,12 +1015,28 @@ pub fn preview(sim: &crate::smoke::sim::Sim, size: usize) -> crate::raster::Imag
             }
         }
     }
-    let occupied: Vec<Real> = pl.data.iter().copied().filter(|&v| v > 0.0).collect();
+    // Soft falloff: each particle becomes a Gaussian of σ = 1/256 of the image (at least a
+    // pixel), so sparse smoke reads as a volume and not as dots. The tone map below is
+    // scale-free, so the blur's normalisation does not matter.
+    let ones = Plane {
+        width: w,
+        height: h,
+        data: vec![1.0; w * h],
+    };
+    let pl = crate::raster::weighted_blur(&pl, &ones, (size as Real / 256.0).max(1.0));
+    let peak = pl.data.iter().copied().fold(0.0, Real::max);
+    let occupied: Vec<Real> = pl
+        .data
+        .iter()
+        .copied()
+        .filter(|&v| v > 0.01 * peak)
+        .collect();
     let scale = if occupied.is_empty() {
         1.0
     } else {
         occupied.iter().sum::<Real>() / occupied.len() as Real
     };
+    let mut pl = pl;
     for v in &mut pl.data {
         *v = 1.0 - (-*v / scale).exp();
     }
@@ -1048,6 +1064,38 @@ mod sim_tests {
     fn model(s: &Scene) -> Box<dyn crate::smoke::model::Model> {
         let (lo, hi) = s.bounds();
         Box::new(Mock::lattice(2, lo, hi, 2, 0.25))
+    }
+
+    /// The preview splats each particle with a soft falloff: one particle gives a round
+    /// blob wider than the bilinear footprint, brightest at the particle and falling off
+    /// monotonically along both axes; the empty scene is black.
+    #[test]
+    fn the_preview_splats_a_particle_as_a_soft_round_blob() {
+        let s = scene();
+        let mut sim = crate::smoke::sim::Sim::new(&s, model(&s), Vec::new()).unwrap();
+        let empty = preview(&sim, 512);
+        assert!(empty.channels[0].data.iter().all(|&v| v == 0.0));
+        sim.particles.pos.push(crate::geom::V3::new(
+            1.0 + 0.25 / 256.0,
+            1.0 + 0.25 / 256.0,
+            0.0,
+        ));
+        sim.particles.id.push(0);
+        sim.particles.age.push(0.0);
+        let img = preview(&sim, 512);
+        let p = &img.channels[0];
+        let lit = p.data.iter().filter(|&&v| v > 0.05).count();
+        assert!(lit > 12, "{lit} pixels lit");
+        let (cx, cy) = (256, 255);
+        let peak = p.at(cx, cy);
+        assert_eq!(peak, p.data.iter().copied().fold(0.0, Real::max));
+        for d in 0..5 {
+            assert!(p.at(cx + d, cy) >= p.at(cx + d + 1, cy));
+            assert!(p.at(cx, cy - d) >= p.at(cx, cy - d - 1));
+        }
+        // Round: the same value a distance r away along x and along y, within the bilinear
+        // sub-pixel offset.
+        assert!((p.at(cx + 3, cy) - p.at(cx, cy - 3)).abs() < 0.1 * peak);
     }
 
     fn outs(dir: &std::path::Path, args: &[&str]) -> (Outputs, RunConfig) {

@@ -994,21 +994,13 @@ fn write_preview(
         .collect();
     let img = render(
         &disp,
-        &s.normal,
         sim.wave(),
         sim.wave_params.max_amplitude,
         0.6 * sim.lengths.lambda_f,
         &view,
     );
     let coarse_pts: Vec<V3> = coarse.positions.iter().map(|&q| V3(q)).collect();
-    let coarse_img = render(
-        &coarse_pts,
-        &[],
-        &[],
-        1.0,
-        0.35 * sim.lengths.lambda_c,
-        &view,
-    );
+    let coarse_img = render(&coarse_pts, &[], 1.0, 0.35 * sim.lengths.lambda_c, &view);
     crate::io::image::write_png8(
         &out.join(format!("preview_coarse_{frame:04}.png")),
         &coarse_img,

@@ -470,7 +470,7 @@ impl PropertyAccess for PlyFace {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::geom::shape::tests::Rng;
     use crate::geom::Shape;
@@ -644,7 +644,9 @@ property int vertex1\nend_header\n",
         out
     }
 
-    const QUADS: [[i32; 4]; 6] = [
+    /// The unit cube's faces as quads of vertex indices (vertex k has bits (x, y, z)),
+    /// counter-clockwise seen from outside.
+    pub(crate) const QUADS: [[i32; 4]; 6] = [
         [0, 2, 3, 1],
         [4, 5, 7, 6],
         [0, 1, 5, 4],

@@ -1796,16 +1796,9 @@ mod tests {
             let c = |a: usize| if k >> a & 1 == 1 { hi[a] } else { lo[a] };
             t += &format!("v {} {} {}\n", c(0), c(1), c(2));
         }
-        // Vertex k has bits (x, y, z); two triangles per face, counter-clockwise seen from
-        // outside.
-        for f in [
-            [1, 3, 4, 2],
-            [5, 6, 8, 7],
-            [1, 2, 6, 5],
-            [3, 7, 8, 4],
-            [1, 5, 7, 3],
-            [2, 4, 8, 6],
-        ] {
+        // Vertex k has bits (x, y, z), as the cube of the mesh reader's tests; OBJ counts from 1.
+        for q in crate::io::mesh::tests::QUADS {
+            let f = q.map(|i| i + 1);
             t += &format!(
                 "f {} {} {}\nf {} {} {}\n",
                 f[0], f[1], f[2], f[0], f[2], f[3]

@@ -1,11 +1,13 @@
 //! Preview render: points splatted as small discs with a depth buffer, orthographic view
-//! from the front and above (+y up, camera tilted 30° down), shaded by a headlight on the
-//! normals and coloured by a signed value (wave height: blue troughs, white crests).
-//! Pure raster output; the CLI writes it as PNG.
+//! from the front and above (+y up, camera tilted 30° down), coloured by a signed value (wave
+//! height: blue troughs, white crests) and lit by the normals of the surface the points show:
+//! screen-space normals from the depth buffer smoothed over a disc radius (the depth
+//! smoothing of screen-space fluid rendering), so the displaced surface's waves catch the
+//! light, not only the undisplaced normals. Pure raster output; the CLI writes it as PNG.
 
 use crate::geom::V3;
 use crate::math::Real;
-use crate::raster::{Image, Plane};
+use crate::raster::{weighted_blur, Image, Plane};
 
 /// View framing: the box `[lo, hi]` is fitted into the image.
 #[derive(Clone, Copy, Debug)]
@@ -26,16 +28,9 @@ impl View {
     }
 }
 
-/// Renders `points` with `normals` (zero: flat shading) and `value[i]` scaled by `scale`
-/// (|value| = scale is full colour), discs of `radius` in world units.
-pub fn render(
-    points: &[V3],
-    normals: &[V3],
-    value: &[Real],
-    scale: Real,
-    radius: Real,
-    view: &View,
-) -> Image {
+/// Renders `points` coloured by `value[i]` scaled by `scale` (|value| = scale is full
+/// colour), discs of `radius` in world units, lit by screen-space normals.
+pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &View) -> Image {
     let (right, up, back) = View::basis();
     let c = (view.lo + view.hi) * 0.5;
     let half = (view.hi - view.lo).norm() * 0.5;
@@ -47,18 +42,13 @@ pub fn render(
         p.data.iter_mut().for_each(|v| *v = 0.08);
     }
     let rpx = (radius * px).max(0.75);
-    let light = (back * 0.8 + up * 0.6).normalized();
+    // Splat: per pixel the nearest point's depth and colour.
+    let mut colour = [Plane::zeros(n, n), Plane::zeros(n, n), Plane::zeros(n, n)];
     for (i, &x) in points.iter().enumerate() {
         let d = x - c;
         let (u, v, w) = (d.dot(right), d.dot(up), d.dot(back));
         let cx = (u + half) * px;
         let cy = (half - v) * px;
-        let nrm = normals.get(i).copied().unwrap_or(V3::ZERO);
-        let lambert = if nrm == V3::ZERO {
-            0.8
-        } else {
-            0.25 + 0.75 * nrm.dot(light).abs()
-        };
         let s = (value.get(i).copied().unwrap_or(0.0) / scale.max(1e-300)).clamp(-1.0, 1.0);
         let base = [0.25, 0.45, 0.75];
         let col = if s >= 0.0 {
@@ -92,9 +82,54 @@ pub fn render(
                 if w > depth[k] {
                     depth[k] = w;
                     for ch in 0..3 {
-                        rgb[ch].data[k] = (col[ch] * lambert).clamp(0.0, 1.0);
+                        colour[ch].data[k] = col[ch];
                     }
                 }
+            }
+        }
+    }
+    // Screen-space normals: depth smoothed over the covered pixels, central differences
+    // (one-sided at a silhouette), n = (−∂w/∂u, −∂w/∂v, 1) normalised in view axes.
+    let covered = Plane {
+        width: n,
+        height: n,
+        data: depth
+            .iter()
+            .map(|&d| if d.is_finite() { 1.0 } else { 0.0 })
+            .collect(),
+    };
+    let raw = Plane {
+        width: n,
+        height: n,
+        data: depth
+            .iter()
+            .map(|&d| if d.is_finite() { d } else { 0.0 })
+            .collect(),
+    };
+    // Over a disc radius, at most 2 px (enough to bridge the discs' steps, and cheap).
+    let smooth = weighted_blur(&raw, &covered, rpx.min(2.0));
+    // The light in view axes (right, up, back).
+    let light = V3::new(0.0, 0.6, 0.8);
+    let slope = |k: usize, a: usize, b: usize, steps: Real| {
+        (smooth.data[a] - smooth.data[b]) * px / steps.max(1.0)
+            * (covered.data[k] > 0.0) as u8 as Real
+    };
+    for y in 0..n {
+        for x in 0..n {
+            let k = y * n + x;
+            if covered.data[k] == 0.0 {
+                continue;
+            }
+            let pick = |ok: bool, j: usize| if ok && covered.data[j] > 0.0 { j } else { k };
+            let (l, r) = (pick(x > 0, k.wrapping_sub(1)), pick(x + 1 < n, k + 1));
+            let (t, b) = (pick(y > 0, k.wrapping_sub(n)), pick(y + 1 < n, k + n));
+            let du = slope(k, r, l, ((r != k) as u8 + (l != k) as u8) as Real);
+            // Image rows run down, v runs up.
+            let dv = slope(k, t, b, ((t != k) as u8 + (b != k) as u8) as Real);
+            let nrm = V3::new(-du, -dv, 1.0).normalized();
+            let lambert = 0.25 + 0.75 * nrm.dot(light).max(0.0);
+            for ch in 0..3 {
+                rgb[ch].data[k] = (colour[ch].data[k] * lambert).clamp(0.0, 1.0);
             }
         }
     }
@@ -116,13 +151,98 @@ mod tests {
         // Two points on the same ray toward the camera: the nearer (crest) must show.
         let (_, _, back) = View::basis();
         let pts = [V3::ZERO - back * 0.5, V3::ZERO + back * 0.5];
-        let img = render(&pts, &[V3::ZERO; 2], &[-1.0, 1.0], 1.0, 0.1, &view);
+        let img = render(&pts, &[-1.0, 1.0], 1.0, 0.1, &view);
         let k = 32 * 64 + 32;
         let lum = |img: &Image| img.channels.iter().map(|p| p.data[k]).sum::<Real>();
         let crest = lum(&img);
-        let img2 = render(&pts, &[V3::ZERO; 2], &[1.0, -1.0], 1.0, 0.1, &view);
+        let img2 = render(&pts, &[1.0, -1.0], 1.0, 0.1, &view);
         assert!(crest > lum(&img2));
         // Background away from the points is untouched.
         assert_eq!(img.channels[0].data[0], 0.08);
+    }
+
+    /// The light follows the displaced surface: a flat sheet of points renders one shade
+    /// away from its rim (to 1 %), the same sheet displaced by a wave renders brighter and darker
+    /// bands (slopes towards and away from the light) with the wave's period, and a sheet
+    /// tilted towards the light is brighter than one tilted away.
+    #[test]
+    fn waves_on_a_sheet_catch_the_light_and_a_flat_sheet_does_not() {
+        let view = View {
+            lo: V3::new(-1.0, -1.0, -1.0),
+            hi: V3::new(1.0, 1.0, 1.0),
+            size: 256,
+        };
+        let sheet = |height: &dyn Fn(Real, Real) -> Real| {
+            let mut pts = Vec::new();
+            for i in 0..200 {
+                for j in 0..200 {
+                    let (x, z) = (
+                        -0.8 + 1.6 * i as Real / 199.0,
+                        -0.8 + 1.6 * j as Real / 199.0,
+                    );
+                    pts.push(V3::new(x, height(x, z), z));
+                }
+            }
+            render(&pts, &[], 1.0, 0.012, &view)
+        };
+        // Luminance along the image column through the centre, inside the sheet (rows
+        // 99–157 show it) and away from its rim.
+        let column = |img: &Image| -> Vec<Real> {
+            (108..148)
+                .map(|y| {
+                    img.channels
+                        .iter()
+                        .map(|p| p.data[y * 256 + 128])
+                        .sum::<Real>()
+                })
+                .collect()
+        };
+        let spread = |v: &[Real]| {
+            let m = v.iter().sum::<Real>() / v.len() as Real;
+            (v.iter().map(|x| (x - m).powi(2)).sum::<Real>() / v.len() as Real).sqrt()
+        };
+        // Flat: one shade up to the depth buffer's quantisation (measured 0.2 % of the mean).
+        let flat = column(&sheet(&|_, _| 0.0));
+        let flat_mean = flat.iter().sum::<Real>() / flat.len() as Real;
+        assert!(
+            spread(&flat) < 0.01 * flat_mean,
+            "flat sheet spread {}",
+            spread(&flat)
+        );
+        // A wave along z (towards the camera, so its slopes face towards and away from the
+        // light) of wavelength 0.4.
+        let waved = column(&sheet(&|_, z| {
+            0.02 * (z * std::f64::consts::TAU / 0.4).sin()
+        }));
+        let mean = waved.iter().sum::<Real>() / waved.len() as Real;
+        eprintln!(
+            "flat spread {:.4}, waved spread {:.4}, mean {mean:.3}",
+            spread(&flat),
+            spread(&waved)
+        );
+        // Measured: 5.5 % of the mean, 25× the flat sheet's.
+        assert!(
+            spread(&waved) > 0.03 * mean && spread(&waved) > 10.0 * spread(&flat),
+            "waved sheet spread {} of {mean}",
+            spread(&waved)
+        );
+        // Period on screen: z maps onto v with sin 30°, and the view puts 2·√3 units onto
+        // 256 px.
+        let period = 0.4 * 0.5 * 256.0 / (2.0 * 3f64.sqrt());
+        let crossings = waved
+            .windows(2)
+            .filter(|w| (w[0] - mean) * (w[1] - mean) < 0.0)
+            .count();
+        let expected = 2.0 * waved.len() as Real / period;
+        assert!(
+            (crossings as Real - expected).abs() <= 2.0,
+            "{crossings} crossings, expected about {expected:.1}"
+        );
+        // The light comes from above and behind the camera: a sheet rising towards the
+        // back (facing up and towards the camera) is brighter than one falling away.
+        let lum = |img: &Image| column(img).iter().sum::<Real>();
+        let towards = lum(&sheet(&|_, z| -0.3 * z));
+        let away = lum(&sheet(&|_, z| 0.6 * z));
+        assert!(towards > away, "{towards} vs {away}");
     }
 }
