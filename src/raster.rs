@@ -167,3 +167,39 @@ impl Image {
         self.channels.len()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// With unit weights the blur of an impulse is the separable normalised Gaussian
+    /// g(i)·g(j)/(Σg)² (away from the borders), a constant stays constant everywhere (the
+    /// border renormalisation), and zero weights give the weighted mean of the rest.
+    #[test]
+    fn weighted_blur_is_the_normalised_gaussian_and_ignores_unweighted_pixels() {
+        let (n, sigma) = (21, 1.5);
+        let ones = Plane::from_fn(n, n, |_, _| 1.0);
+        let impulse = Plane::from_fn(n, n, |x, y| (x == 10 && y == 10) as u8 as Real);
+        let b = weighted_blur(&impulse, &ones, sigma);
+        let g = |k: i64| (-0.5 * (k as Real / sigma).powi(2)).exp();
+        let sum: Real = (-5..=5).map(g).sum();
+        for (x, y) in [(10, 10), (11, 10), (12, 13), (14, 10)] {
+            let want = g(x as i64 - 10) * g(y as i64 - 10) / (sum * sum);
+            assert!(
+                (b.at(x, y) - want).abs() < 1e-15,
+                "({x}, {y}): {} vs {want}",
+                b.at(x, y)
+            );
+        }
+        assert_eq!(b.at(10, 16), 0.0, "beyond 3σ");
+        let c = weighted_blur(&Plane::from_fn(n, n, |_, _| 0.7), &ones, sigma);
+        assert!(c.data.iter().all(|v| (v - 0.7).abs() < 1e-15));
+        // Left half weighted 0 and holding garbage: the right half's value everywhere it
+        // reaches, 0 where no weight reaches.
+        let half = Plane::from_fn(n, n, |x, _| (x >= 10) as u8 as Real);
+        let vals = Plane::from_fn(n, n, |x, _| if x >= 10 { 2.0 } else { 1e9 });
+        let h = weighted_blur(&vals, &half, sigma);
+        assert!((h.at(8, 5) - 2.0).abs() < 1e-12);
+        assert_eq!(h.at(0, 5), 0.0);
+    }
+}

@@ -1023,7 +1023,7 @@ pub fn preview(sim: &crate::smoke::sim::Sim, size: usize) -> crate::raster::Imag
         height: h,
         data: vec![1.0; w * h],
     };
-    let pl = crate::raster::weighted_blur(&pl, &ones, (size as Real / 256.0).max(1.0));
+    let mut pl = crate::raster::weighted_blur(&pl, &ones, (size as Real / 256.0).max(1.0));
     let peak = pl.data.iter().copied().fold(0.0, Real::max);
     let occupied: Vec<Real> = pl
         .data
@@ -1036,7 +1036,6 @@ pub fn preview(sim: &crate::smoke::sim::Sim, size: usize) -> crate::raster::Imag
     } else {
         occupied.iter().sum::<Real>() / occupied.len() as Real
     };
-    let mut pl = pl;
     for v in &mut pl.data {
         *v = 1.0 - (-*v / scale).exp();
     }

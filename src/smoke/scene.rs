@@ -833,7 +833,7 @@ impl SceneObstacle {
     pub fn sdf_at(&self, t: Real) -> ObstacleSdf {
         let pose = self.pose_at(t);
         let Some(seq) = &self.sequence else {
-            return ObstacleSdf::Placed(self.at(t));
+            return ObstacleSdf::Placed(PlacedShape::new(self.shape.clone(), pose));
         };
         let (f0, f1) = (seq.frame_at(t, false), seq.frame_at(t, true));
         let placed = |f: i64| PlacedShape::new(seq.mesh(f).unwrap_or(self.shape.clone()), pose);

@@ -210,28 +210,11 @@ fn openvdb_reads_a_hand_built_grid_pair_value_by_value() {
     }
 }
 
-/// The particles of a binary PLY written by `iterfx smoke` (x, y, z as float32 first).
+/// The particles of a PLY written by `iterfx smoke`, through the project's reader.
 fn ply_positions(path: &Path) -> Vec<[f64; 3]> {
-    let b = fs::read(path).unwrap();
-    let end = b.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
-    let head = std::str::from_utf8(&b[..end]).unwrap();
-    assert!(
-        head.contains("property uint id\nproperty float age\n"),
-        "{head}"
-    );
-    let n: usize = head
-        .lines()
-        .find_map(|l| l.strip_prefix("element vertex "))
+    iterfx::io::particles::read_particles(path)
         .unwrap()
-        .parse()
-        .unwrap();
-    assert_eq!(b.len() - end, 20 * n);
-    b[end..]
-        .chunks_exact(20)
-        .map(|r| {
-            [0, 1, 2].map(|a| f32::from_le_bytes(r[4 * a..4 * a + 4].try_into().unwrap()) as f64)
-        })
-        .collect()
+        .positions
 }
 
 /// Cloud-in-cell splat (the docs/smoke.md definition, written again here): voxel centres
