@@ -599,13 +599,21 @@ fn check_writable(path: &Path, img: &Image, format: &str) -> Result<(u32, u32), 
     Ok((img.width as u32, img.height as u32))
 }
 
-/// `v` clamped to `[0, 1]` (NaN as 0) on `levels` + 1 levels, rounded to nearest.
+/// `v` clamped to `[0, 1]` (NaN as 0) on `levels` + 1 levels, rounded to nearest (halves
+/// up, as `round`). Written with a truncating cast: `x − ⌊x⌋` is exact for 0 ≤ x < 2³², and
+/// `round` is a library call per sample on the baseline x86-64 target.
 #[inline]
 fn quantize(v: Real, levels: Real) -> Real {
     if v.is_nan() {
         0.0
     } else {
-        (v.clamp(0.0, 1.0) * levels).round()
+        let x = v.clamp(0.0, 1.0) * levels;
+        let t = x as u32 as Real;
+        if x - t >= 0.5 {
+            t + 1.0
+        } else {
+            t
+        }
     }
 }
 
@@ -649,14 +657,14 @@ pub fn write_png16(path: &Path, img: &Image) -> Result<(), IoError> {
 /// Writes an 8-bit PNG (previews, pictures for the docs); like [`write_png16`] with 256 levels.
 pub fn write_png8(path: &Path, img: &Image) -> Result<(), IoError> {
     let (w, h) = check_writable(path, img, "PNG")?;
-    let n = img.width * img.height;
-    let mut bytes = Vec::with_capacity(n * img.channels.len());
-    for i in 0..n {
-        for p in &img.channels {
-            bytes.push(quantize(p.data[i], 255.0) as u8);
+    let c = img.channels.len();
+    let mut bytes = vec![0u8; img.width * img.height * c];
+    for (ch, p) in img.channels.iter().enumerate() {
+        for (b, &v) in bytes[ch..].iter_mut().step_by(c).zip(&p.data) {
+            *b = quantize(v, 255.0) as u8;
         }
     }
-    let color = if img.channels.len() == 1 {
+    let color = if c == 1 {
         ExtendedColorType::L8
     } else {
         ExtendedColorType::Rgb8
@@ -752,6 +760,25 @@ pub fn map_image(img: &mut Image, f: fn(Real) -> Real) {
 mod tests {
     use super::*;
     use std::fs;
+
+    /// The cast-based rounding is `round` on every sample it sees: exact halves, the
+    /// neighbours of halves one ulp either side, the ends, and a dense sweep; NaN is 0.
+    #[test]
+    fn quantize_rounds_like_round() {
+        for levels in [255.0, 65535.0] {
+            let mut xs: Vec<Real> = (0..=200_000).map(|i| i as Real / 200_000.0).collect();
+            for k in 0..levels as u32 {
+                let half = (k as Real + 0.5) / levels;
+                xs.extend([half, half.next_up(), half.next_down()]);
+            }
+            xs.extend([-1.0, 0.0, 1.0, 2.0, Real::INFINITY, Real::NEG_INFINITY]);
+            for &x in &xs {
+                let want = (x.clamp(0.0, 1.0) * levels).round();
+                assert_eq!(quantize(x, levels), want, "{x} on {levels}");
+            }
+        }
+        assert_eq!(quantize(Real::NAN, 255.0), 0.0);
+    }
 
     /// Deterministic pseudo-random sequence (LCG), so PNG data does not compress away.
     fn lcg(seed: u64) -> impl FnMut() -> u64 {

@@ -37,13 +37,16 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
     let n = view.size;
     let px = n as Real / (2.0 * half.max(1e-300));
     let mut depth = vec![Real::NEG_INFINITY; n * n];
-    let mut rgb = [Plane::zeros(n, n), Plane::zeros(n, n), Plane::zeros(n, n)];
-    for p in rgb.iter_mut() {
-        p.data.iter_mut().for_each(|v| *v = 0.08);
-    }
+    // The background, overwritten by the splats' colours, then lit where covered.
+    let background = Plane {
+        width: n,
+        height: n,
+        data: vec![0.08; n * n],
+    };
+    let mut rgb = [background.clone(), background.clone(), background];
     let rpx = (radius * px).max(0.75);
-    // Splat: per pixel the nearest point's depth and colour.
-    let mut colour = [Plane::zeros(n, n), Plane::zeros(n, n), Plane::zeros(n, n)];
+    // Splat: per pixel the nearest point's depth and colour; the covered rows' range.
+    let (mut row0, mut row1) = (n, 0);
     for (i, &x) in points.iter().enumerate() {
         let d = x - c;
         let (u, v, w) = (d.dot(right), d.dot(up), d.dot(back));
@@ -72,9 +75,13 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
             (cy - rpx).floor().max(0.0) as usize,
             (cy + rpx).ceil().min(n as Real - 1.0).max(0.0) as usize,
         );
+        if y0 <= y1 {
+            (row0, row1) = (row0.min(y0), row1.max(y1));
+        }
         for y in y0..=y1 {
+            let dy = y as Real + 0.5 - cy;
             for xx in x0..=x1 {
-                let (dx, dy) = (xx as Real + 0.5 - cx, y as Real + 0.5 - cy);
+                let dx = xx as Real + 0.5 - cx;
                 if dx * dx + dy * dy > rpx * rpx {
                     continue;
                 }
@@ -82,7 +89,7 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
                 if w > depth[k] {
                     depth[k] = w;
                     for ch in 0..3 {
-                        colour[ch].data[k] = col[ch];
+                        rgb[ch].data[k] = col[ch];
                     }
                 }
             }
@@ -114,7 +121,7 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
         (smooth.data[a] - smooth.data[b]) * px / steps.max(1.0)
             * (covered.data[k] > 0.0) as u8 as Real
     };
-    for y in 0..n {
+    for y in row0..=row1.min(n - 1) {
         for x in 0..n {
             let k = y * n + x;
             if covered.data[k] == 0.0 {
@@ -129,7 +136,7 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
             let nrm = V3::new(-du, -dv, 1.0).normalized();
             let lambert = 0.25 + 0.75 * nrm.dot(light).max(0.0);
             for ch in 0..3 {
-                rgb[ch].data[k] = (colour[ch].data[k] * lambert).clamp(0.0, 1.0);
+                rgb[ch].data[k] = (rgb[ch].data[k] * lambert).clamp(0.0, 1.0);
             }
         }
     }
