@@ -8,7 +8,6 @@
 // Index loops over small fixed dimensions (displays, channels) read like the equations.
 #![allow(clippy::needless_range_loop)]
 
-pub mod bench;
 pub mod cli;
 pub mod decompose;
 pub mod diff;
@@ -17,7 +16,6 @@ pub mod geom;
 pub mod io;
 pub mod math;
 pub mod pipeline;
-pub mod plot;
 pub mod raster;
 pub mod smoke;
 pub mod spatial;

@@ -18,8 +18,6 @@ mod upres_cli;
 #[path = "integration/smoke_cli.rs"]
 mod smoke_cli;
 
-#[path = "integration/bench_cli.rs"]
-mod bench_cli;
 #[path = "integration/chunks_cli.rs"]
 mod chunks_cli;
 #[path = "integration/diff_cli.rs"]

@@ -20,10 +20,18 @@ use clap::{FromArgMatches, Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 
+/// The version and commit `iterfx --version` prints (also `iterfx-bench --version`).
+pub const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("ITERFX_GIT_HASH"),
+    ")"
+);
+
 #[derive(Parser, Debug)]
 #[command(
     name = "iterfx",
-    version = concat!(env!("CARGO_PKG_VERSION"), " (", env!("ITERFX_GIT_HASH"), ")"),
+    version = VERSION,
     about = "Iterative solvers for physics-based effects and multifocal displays",
     long_about = "Iterative solvers for physics-based effects and multifocal displays \
                   (O. Mercier, 2018), as batch processors of frame directories.\n\n\
@@ -52,8 +60,6 @@ pub enum Command {
     FocalStack(focal_stack::Args),
     /// Run every subcommand on its embedded default scene and print where outputs went.
     Demo(demo::Args),
-    /// Benchmarks and speed–accuracy curves (results for docs/BENCHMARKS.md).
-    Bench(demo::BenchArgs),
     /// Run a command on a render farm: Slurm job arrays and chains of chunks (docs/farm.md).
     Farm(farm::Args),
     /// Compare two outputs within tolerances (regression checks; docs/diff.md).
@@ -69,14 +75,14 @@ pub fn command() -> clap::Command {
     negatives(<Cli as clap::CommandFactory>::command())
 }
 
-/// Parse, run, and map the result to an exit code.
 /// Keeps freed heap memory in the process instead of returning it to the kernel after
 /// every large free (glibc's defaults trim the heap top beyond 128 KiB and map blocks of
 /// 128 KiB or more separately). The solvers allocate and free per-iteration buffers of a
 /// few hundred KiB thousands of times; with the defaults each one came back as fresh,
 /// zero-filled pages (page faults were most of upres's system time). Only the allocator's
-/// policy changes, never a result.
-fn keep_freed_memory() {
+/// policy changes, never a result. Public for `iterfx-bench`, whose timings must see the
+/// same allocator policy as `iterfx`.
+pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator tuning parameters; called before any thread
     // other than the main one exists.
@@ -86,6 +92,7 @@ fn keep_freed_memory() {
     }
 }
 
+/// Parse, run, and map the result to an exit code.
 pub fn main<I, T>(args: I) -> ExitCode
 where
     I: IntoIterator<Item = T>,
@@ -116,7 +123,6 @@ where
         Command::Smoke(a) => done(smoke::run(a)),
         Command::FocalStack(a) => done(focal_stack::run(&a)),
         Command::Demo(a) => done(demo::run(&a)),
-        Command::Bench(a) => done(demo::bench(&a)),
         Command::Farm(a) => done(farm::run(&a)),
         // Its own exit codes (0 same, 1 different, 2 trouble), as cmp and diff.
         Command::Diff(a) => Ok(diff::run(&a)),

@@ -560,6 +560,34 @@ fn thread_count_does_not_change_the_bytes() {
     }
 }
 
+/// The benchmarks live in `iterfx-bench` (bench/): `iterfx` lists no `bench` subcommand and
+/// refuses one as a usage error.
+#[test]
+fn the_iterfx_binary_has_no_benchmarks() {
+    let r = crate::util::run(crate::util::bin().arg("--help"));
+    assert_eq!(r.code, 0);
+    let commands: Vec<&str> = r
+        .stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert!(
+        commands.contains(&"upres") && commands.contains(&"demo"),
+        "{commands:?}"
+    );
+    assert!(!commands.contains(&"bench"), "{commands:?}");
+    let r = crate::util::run(crate::util::bin().args(["bench", "upres", "--quick"]));
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("unrecognized subcommand 'bench'"),
+        "{}",
+        r.stderr
+    );
+}
+
 #[test]
 fn documented_help_is_current() {
     // docs/cli-help.md holds the --help text of every subcommand; regenerate with
@@ -575,7 +603,6 @@ fn documented_help_is_current() {
         Some("smoke basis"),
         Some("focal-stack"),
         Some("demo"),
-        Some("bench"),
         Some("diff"),
     ] {
         let mut cmd = crate::util::bin();

@@ -1,4 +1,4 @@
-//! `iterfx bench decompose`: speed and accuracy of the multifocal decomposition solvers
+//! `iterfx-bench decompose`: speed and accuracy of the multifocal decomposition solvers
 //! (thesis §4.6.1–4.6.3, Fig. 4.8, Table 4.2, Fig. 4.12; SPEC §4–5).
 //!
 //! Scene: the embedded layered RGB-D scene ([`scene::layered`]), green channel,
@@ -22,19 +22,19 @@
 //! (`admm`) and through [`admm::solve`] with `track_objective: false`
 //! (`admm-untracked`); the iterates are the same.
 
-use super::{median, MachineInfo};
-use crate::decompose::admm;
-use crate::decompose::geometry::{uniform_slices, Geometry};
-use crate::decompose::log::{SolveLog, StopReason};
-use crate::decompose::metrics::rmse;
-use crate::decompose::scene;
-use crate::decompose::solve::{reconstruct, ConvChoice, Decomposer, SolveParams, SolverKind};
-use crate::decompose::synth;
-use crate::decompose::system::NormalSystem;
-use crate::math::Real;
+use crate::common::{median, MachineInfo};
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
-use crate::raster::Plane;
 use anyhow::Context;
+use iterfx::decompose::admm;
+use iterfx::decompose::geometry::{uniform_slices, Geometry};
+use iterfx::decompose::log::{SolveLog, StopReason};
+use iterfx::decompose::metrics::rmse;
+use iterfx::decompose::scene;
+use iterfx::decompose::solve::{reconstruct, ConvChoice, Decomposer, SolveParams, SolverKind};
+use iterfx::decompose::synth;
+use iterfx::decompose::system::NormalSystem;
+use iterfx::math::Real;
+use iterfx::raster::Plane;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -42,7 +42,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// Options of `iterfx bench decompose`.
+/// Options of `iterfx-bench decompose`.
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
     /// Image width = height in pixels (ignored with `quick`, which uses 128).
@@ -1306,7 +1306,7 @@ fn write_files(
     t_start: Instant,
 ) -> anyhow::Result<()> {
     let dir = &opts.out_dir;
-    let mut out = super::OutFiles::new(dir)?;
+    let mut out = crate::common::OutFiles::new(dir)?;
     let mut put = |name: &str, bytes: &[u8]| out.put(name, bytes);
     let mut csv = String::from("solver,iterations,seconds,rmse\n");
     let l = &report.linear;
@@ -1471,7 +1471,7 @@ pub fn markdown(r: &BenchReport) -> String {
     let c = &r.config;
     let _ = writeln!(
         s,
-        "### Decompose (`iterfx bench decompose{}`)\n",
+        "### Decompose (`iterfx-bench decompose{}`)\n",
         if c.quick { " --quick" } else { "" }
     );
     let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
@@ -1822,7 +1822,7 @@ mod tests {
         let csv = std::fs::read_to_string(opts.out_dir.join("decompose_curves.csv")).unwrap();
         assert!(csv.starts_with("solver,iterations,seconds,rmse\n"));
         assert!(csv.lines().count() > 20);
-        let png = crate::io::image::read_image(&opts.out_dir.join("decompose_error_vs_time.png"))
+        let png = iterfx::io::image::read_image(&opts.out_dir.join("decompose_error_vs_time.png"))
             .unwrap();
         assert_eq!((png.width, png.height), (1200, 800));
 
@@ -1883,7 +1883,7 @@ mod tests {
         assert!(md.contains("| jacobi |") && md.contains("Equal time"));
     }
 
-    /// The full benchmark (minutes): `cargo test --release --lib bench::decompose::tests::full -- --ignored --nocapture`
+    /// The full benchmark (minutes): `cargo test --release -p iterfx-bench --lib decompose::tests::full -- --ignored --nocapture`
     /// writes into `$ITERFX_BENCH_OUT` (default `/tmp/bench_out`) and prints the markdown.
     #[test]
     #[ignore]

@@ -1,4 +1,4 @@
-//! Equal quality against the reference implementation: `iterfx bench upres`'s section that
+//! Equal quality against the reference implementation: `iterfx-bench upres`'s section that
 //! runs the reference settings (`configs/upres-mantaflow.json`) on a sequence for which
 //! mantaflow's surface-turbulence plugin's own output is at hand, compares the undisplaced
 //! iterfx surface with the plugin's points on every frame both have ([`compare`]), and times
@@ -10,13 +10,13 @@
 //! 0–75, reference every 5th frame) is `--reference-data ../shared/data/wall_splash
 //! --reference ../shared/data/wall_splash_surfturb --reference-frames 0-75`.
 
-use super::median;
-use super::upres::{load_frames, mantaflow_params, run_sequence, LAMBDA_C};
-use crate::geom::V3;
-use crate::io::particles::read_particles;
-use crate::math::Real;
-use crate::upres::compare::{compare, Comparison};
+use crate::common::median;
+use crate::upres::{load_frames, mantaflow_params, run_sequence, LAMBDA_C};
 use anyhow::anyhow;
+use iterfx::geom::V3;
+use iterfx::io::particles::read_particles;
+use iterfx::math::Real;
+use iterfx::upres::compare::{compare, Comparison};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -46,7 +46,7 @@ pub struct ReferenceOptions {
 
 impl Default for ReferenceOptions {
     fn default() -> Self {
-        let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/upres");
+        let fixtures = crate::common::repo_path("tests/fixtures/upres");
         ReferenceOptions {
             data_dir: fixtures.join("wall_splash"),
             reference_dir: fixtures.join("wall_splash_surfturb"),

@@ -1,4 +1,4 @@
-//! `iterfx bench upres`: speed and accuracy of the surface-turbulence pipeline (thesis ch. 2,
+//! `iterfx-bench upres`: speed and accuracy of the surface-turbulence pipeline (thesis ch. 2,
 //! Table 2.1, §2.5; SPEC §2, §5; issue 3 item 6) on the double_drop FLIP sequence.
 //!
 //! Everything runs [`Upres`] in memory (no file output; the frames are read once, before any
@@ -20,20 +20,20 @@
 //!    hard-wired to the grid, so the whole frame is not rerun on the kd-tree; the per-frame
 //!    figure is the sum of the measured queries, not a measured frame.
 
-pub use super::upres_reference::ReferenceOptions;
-use super::upres_reference::{self, ReferenceReport};
-use super::{median, MachineInfo};
-use crate::geom::V3;
-use crate::io::particles::{read_particles, ParticleFrame};
-use crate::math::Real;
+use crate::common::{load_average, median, repo_path, MachineInfo};
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
-use crate::spatial::{Grid, KdTree};
-use crate::upres::band::Band;
-use crate::upres::ghost::{Mirror, Walls};
-use crate::upres::laplacian::LaplacianKind;
-use crate::upres::params::Params;
-use crate::upres::sim::{FrameStats, Upres};
+pub use crate::upres_reference::ReferenceOptions;
+use crate::upres_reference::{self, ReferenceReport};
 use anyhow::{anyhow, Context};
+use iterfx::geom::V3;
+use iterfx::io::particles::{read_particles, ParticleFrame};
+use iterfx::math::Real;
+use iterfx::spatial::{Grid, KdTree};
+use iterfx::upres::band::Band;
+use iterfx::upres::ghost::{Mirror, Walls};
+use iterfx::upres::laplacian::LaplacianKind;
+use iterfx::upres::params::Params;
+use iterfx::upres::sim::{FrameStats, Upres};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -46,26 +46,31 @@ pub const LAMBDA_C: Real = 1.0 / 32.0;
 /// The reference implementation's example settings (`configs/upres-mantaflow.json`).
 const MANTAFLOW_JSON: &str = include_str!(concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/configs/upres-mantaflow.json"
+    "/../configs/upres-mantaflow.json"
 ));
 
 /// The walls of double_drop and wall_splash (two solid cell layers of the 32³ grid).
 const WALLS: [Real; 6] = [0.0625, 0.0625, 0.0625, 0.9375, 0.9375, 0.9375];
 
 /// The reference implementation's settings (`configs/upres-mantaflow.json`), walls included.
-pub(super) fn mantaflow_params() -> anyhow::Result<Params> {
+pub(crate) fn mantaflow_params() -> anyhow::Result<Params> {
     let mut p: Params =
         serde_json::from_str(MANTAFLOW_JSON).context("configs/upres-mantaflow.json")?;
     p.walls.get_or_insert(WALLS);
     Ok(p)
 }
 
-/// The double_drop frames next to the repository (`../shared/data/double_drop`).
+/// The double_drop frames 4–11 in the repository (`tests/fixtures/upres/double_drop`, the
+/// embedded default scene of `iterfx upres`); the full sequence (frames 0–…) is the shared
+/// data set, passed with `--data`.
 pub fn default_data_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/double_drop")
+    repo_path("tests/fixtures/upres/double_drop")
 }
 
-/// Options of `iterfx bench upres`.
+/// The frames of [`default_data_dir`].
+pub const DEFAULT_FRAMES: (i64, i64) = (4, 11);
+
+/// Options of `iterfx-bench upres`.
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
     /// Directory with `frame_0000.ply …` of double_drop.
@@ -89,8 +94,8 @@ impl Default for BenchOptions {
         BenchOptions {
             data_dir: default_data_dir(),
             out_dir: PathBuf::from("bench_out"),
-            frames: (0, 20),
-            stage_frames: (0, 30),
+            frames: DEFAULT_FRAMES,
+            stage_frames: DEFAULT_FRAMES,
             quick: false,
             repeats: 3,
             reference: ReferenceOptions::default(),
@@ -269,19 +274,19 @@ pub struct NeighbourFrame {
 
 /// A surface at the end of one frame.
 #[derive(Clone, Debug, Default)]
-pub(super) struct Snap {
-    pub(super) pos: Vec<V3>,
+pub(crate) struct Snap {
+    pub(crate) pos: Vec<V3>,
     normal: Vec<V3>,
     wave: Vec<Real>,
 }
 
 /// A run: per-frame statistics, wall times and surfaces.
-pub(super) struct Run {
-    pub(super) stats: Vec<FrameStats>,
-    pub(super) wall: Vec<Real>,
-    pub(super) snaps: Vec<Snap>,
+pub(crate) struct Run {
+    pub(crate) stats: Vec<FrameStats>,
+    pub(crate) wall: Vec<Real>,
+    pub(crate) snaps: Vec<Snap>,
     /// Process CPU seconds (all threads) over the frames after the first.
-    pub(super) cpu_later: Option<Real>,
+    pub(crate) cpu_later: Option<Real>,
 }
 
 /// CPU seconds (user + system, all threads) of this process so far, from
@@ -303,7 +308,7 @@ fn walls_of(p: &Params) -> Walls {
     }
 }
 
-pub(super) fn run_sequence(
+pub(crate) fn run_sequence(
     p: &Params,
     frames: &[ParticleFrame],
     keep: bool,
@@ -820,7 +825,7 @@ fn neighbour_bench(
     }
 }
 
-pub(super) fn load_frames(dir: &Path, range: (i64, i64)) -> anyhow::Result<Vec<ParticleFrame>> {
+pub(crate) fn load_frames(dir: &Path, range: (i64, i64)) -> anyhow::Result<Vec<ParticleFrame>> {
     if !dir.is_dir() {
         return Err(anyhow!(
             "particle frames not found at {} (frame_0000.ply …); pass --data DIR",
@@ -833,17 +838,6 @@ pub(super) fn load_frames(dir: &Path, range: (i64, i64)) -> anyhow::Result<Vec<P
             read_particles(&path).map_err(|e| anyhow!("frame {f} ({}): {e}", path.display()))
         })
         .collect()
-}
-
-/// The 1, 5 and 15 minute load averages of `/proc/loadavg` (Linux only).
-pub fn load_average() -> Option<[Real; 3]> {
-    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
-    let v: Vec<Real> = s
-        .split_whitespace()
-        .take(3)
-        .filter_map(|x| x.parse().ok())
-        .collect();
-    (v.len() == 3).then(|| [v[0], v[1], v[2]])
 }
 
 fn pool(n: usize) -> anyhow::Result<rayon::ThreadPool> {
@@ -1214,7 +1208,7 @@ fn observations(r: &BenchReport) -> Vec<String> {
 }
 
 fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow::Result<()> {
-    let mut out = super::OutFiles::new(dir)?;
+    let mut out = crate::common::OutFiles::new(dir)?;
     let mut put = |name: &str, bytes: &[u8]| out.put(name, bytes);
     let mut csv = String::from(STAGES_HEADER);
     csv.push('\n');
@@ -1391,11 +1385,11 @@ pub fn markdown(r: &BenchReport) -> String {
     let c = &r.config;
     let _ = writeln!(
         s,
-        "### `iterfx bench upres{}`\n",
+        "### `iterfx-bench upres{}`\n",
         if c.quick { " --quick" } else { "" }
     );
     let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
-    let load = super::load_text;
+    let load = crate::common::load_text;
     let _ = writeln!(
         s,
         "Load average (1 / 5 / 15 min) at the start {}, at the end {} (on {} cores: above that, timings include waiting for other processes).\n",
@@ -1684,7 +1678,7 @@ mod tests {
         };
         let band = Band::new(
             &[V3::new(0.5, 0.5, 0.5 - LAMBDA_C)],
-            crate::upres::band::BandParams::paper(LAMBDA_C),
+            iterfx::upres::band::BandParams::paper(LAMBDA_C),
         );
         let cmp = Compare {
             band: &band,

@@ -1,22 +1,74 @@
-//! `iterfx bench upres --quick` on the repository's fixtures: the harness writes its files,
-//! its numbers are sane, and the reference settings are at equal quality with the reference
-//! implementation's own surfaces (wall_splash frames 0, 5, 10).
+//! The `iterfx-bench` binary. `iterfx-bench upres --quick` on its default data, the
+//! repository's fixtures: the harness writes its files, its numbers are sane, and the
+//! reference settings are at equal quality with the reference implementation's own surfaces
+//! (wall_splash frames 0, 5, 10). `iterfx-bench smoke --quick` writes its tables and plots.
 
-use std::path::PathBuf;
+use std::path::Path;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_iterfx-bench"))
+}
+
+struct Run {
+    code: i32,
+    stdout: String,
+    stderr: String,
+}
+
+fn run(cmd: &mut Command) -> Run {
+    let out = cmd.output().expect("binary runs");
+    Run {
+        code: out.status.code().unwrap_or(-1),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    }
+}
+
+/// A failed run printed one error line naming `needle`, exited with `code`, did not panic.
+fn assert_one_line_error(r: &Run, code: i32, needle: &str) {
+    assert_eq!(r.code, code, "exit code; stderr: {}", r.stderr);
+    assert!(!r.stderr.contains("panicked"), "panic: {}", r.stderr);
+    let lines: Vec<&str> = r.stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one error line expected, got: {lines:?}");
+    assert!(
+        lines[0].contains(needle),
+        "{:?} should name {needle:?}",
+        lines[0]
+    );
+}
+
+/// An 8-bit RGB plot of 1200 × 800 pixels that is not blank: a white background, black
+/// ink (frame, ticks, labels) and coloured series.
+fn assert_is_a_plot(png: &Path) {
+    let img = iterfx::io::image::read_image(png).unwrap();
+    assert_eq!(
+        (img.width, img.height, img.num_channels()),
+        (1200, 800, 3),
+        "{png:?}"
+    );
+    let n = img.width * img.height;
+    let rgb = |i: usize| [0, 1, 2].map(|c| img.channels[c].data[i]);
+    let white = (0..n).filter(|&i| rgb(i).iter().all(|&v| v > 0.99)).count();
+    let black = (0..n).filter(|&i| rgb(i).iter().all(|&v| v < 0.2)).count();
+    let coloured = (0..n)
+        .filter(|&i| {
+            let c = rgb(i);
+            let (lo, hi) = (c[0].min(c[1]).min(c[2]), c[0].max(c[1]).max(c[2]));
+            hi - lo > 0.3
+        })
+        .count();
+    assert!(white > n / 2, "{png:?}: {white} white of {n}");
+    assert!(black > 2000, "{png:?}: {black} black pixels");
+    assert!(coloured > 2000, "{png:?}: {coloured} coloured pixels");
+}
 
 #[test]
 fn bench_upres_quick_measures_equal_quality_and_writes_its_files() {
-    let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/upres");
-    let data = fixtures.join("double_drop");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("bench");
-    let r = crate::util::run(
-        crate::util::bin()
-            .args(["bench", "upres", "--quick", "--frames", "4-11", "--data"])
-            .arg(&data)
-            .arg("-o")
-            .arg(&out),
-    );
+    // No --data: the default is the double_drop frames 4-11 in tests/fixtures.
+    let r = run(bin().args(["upres", "--quick", "-o"]).arg(&out));
     assert_eq!(r.code, 0, "stderr: {}", r.stderr);
     assert!(r.stdout.contains("Against the reference implementation"));
     assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
@@ -155,38 +207,30 @@ fn bench_upres_quick_measures_equal_quality_and_writes_its_files() {
     assert!(reference["median_s"].as_f64().unwrap() > 0.0);
     let csv = std::fs::read_to_string(out.join("upres_reference.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
+    assert_eq!(json["config"]["frames"], serde_json::json!([4, 7]));
     for png in ["upres_error_vs_time.png", "upres_wave_error_vs_time.png"] {
-        assert!(
-            std::fs::metadata(out.join(png)).unwrap().len() > 1000,
-            "{png}"
-        );
+        assert_is_a_plot(&out.join(png));
     }
 }
 
 #[test]
 fn bench_upres_reports_a_missing_data_dir_on_one_line() {
     let dir = tempfile::tempdir().unwrap();
-    let r = crate::util::run(
-        crate::util::bin()
-            .args(["bench", "upres", "--quick", "--data"])
-            .arg(dir.path().join("nowhere"))
-            .arg("-o")
-            .arg(dir.path().join("out")),
-    );
-    crate::util::assert_one_line_error(&r, 1, "nowhere");
+    let r = run(bin()
+        .args(["upres", "--quick", "--data"])
+        .arg(dir.path().join("nowhere"))
+        .arg("-o")
+        .arg(dir.path().join("out")));
+    assert_one_line_error(&r, 1, "nowhere");
 }
 
-/// `iterfx bench smoke --quick`: the 2D speed–accuracy harness writes its three CSVs (with
+/// `iterfx-bench smoke --quick`: the 2D speed–accuracy harness writes its three CSVs (with
 /// rows for both tilings and the reference), both plots and the summary.
 #[test]
 fn bench_smoke_quick_writes_csv_json_and_plots() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("bench");
-    let r = crate::util::run(
-        crate::util::bin()
-            .args(["bench", "smoke", "--quick", "-o"])
-            .arg(&out),
-    );
+    let r = run(bin().args(["smoke", "--quick", "-o"]).arg(&out));
     assert_eq!(r.code, 0, "stderr: {}", r.stderr);
     assert!(r.stdout.contains("Gauss–Seidel sweeps vs residual"));
     for (name, col, rows) in [
@@ -201,7 +245,7 @@ fn bench_smoke_quick_writes_csv_json_and_plots() {
         assert_eq!(lines.count(), rows, "{name}");
     }
     for png in ["smoke_error_vs_time.png", "smoke_gs_sweeps.png"] {
-        assert!(std::fs::metadata(out.join(png)).unwrap().len() > 1000);
+        assert_is_a_plot(&out.join(png));
     }
     let v: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("smoke_summary.json")).unwrap()).unwrap();
@@ -226,4 +270,38 @@ fn bench_smoke_quick_writes_csv_json_and_plots() {
     assert!(error("cg", 4) < error("cg-jacobi", 4));
     assert_eq!(v["config"]["reference_levels"], 2);
     assert_eq!(v["runs"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn bad_frame_ranges_are_usage_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run(bin()
+        .args(["upres", "--frames", "7-5", "-o"])
+        .arg(dir.path().join("out")));
+    assert_one_line_error(&r, 2, "--frames");
+    assert!(!dir.path().join("out").exists());
+}
+
+#[test]
+fn documented_help_is_current() {
+    // docs/bench-help.md holds `iterfx-bench --help`; regenerate with
+    // `ITERFX_UPDATE_HELP=1 cargo test --release -p iterfx-bench documented_help`.
+    let r = run(bin().arg("--help").env("COLUMNS", "100"));
+    assert_eq!(r.code, 0);
+    for what in ["decompose", "upres", "smoke", "--data", "--quick"] {
+        assert!(r.stdout.contains(what), "--help lacks {what}");
+    }
+    let doc = format!(
+        "# `iterfx-bench --help`\n\nGenerated from the binary (see bench/tests/bench_cli.rs); do not edit.\n\n```text\n{}```\n",
+        r.stdout
+    );
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/bench-help.md");
+    if std::env::var_os("ITERFX_UPDATE_HELP").is_some() {
+        std::fs::write(&path, &doc).unwrap();
+    }
+    let have = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        have == doc,
+        "docs/bench-help.md is stale: rerun with ITERFX_UPDATE_HELP=1"
+    );
 }

@@ -2,10 +2,10 @@
 //! linear or logarithmic axes, anti-aliased thick (optionally dashed) polylines,
 //! markers, tick labels, axis labels, a title and a legend, drawn with an embedded
 //! 5×7 bitmap font. The result is an RGB [`Image`] with samples in `[0, 1]`, ready
-//! for [`crate::io::image::write_png8`].
+//! for [`iterfx::io::image::write_png8`].
 
-use crate::math::Real;
-use crate::raster::{Image, Plane};
+use iterfx::math::Real;
+use iterfx::raster::{Image, Plane};
 
 /// An 8-bit sRGB colour.
 pub type Rgb = [u8; 3];

@@ -1,19 +1,18 @@
-//! `iterfx bench …`: benchmarks whose results (with the machine and commit) go into
-//! `docs/BENCHMARKS.md` (SPEC §5). Each benchmark is a library function returning a
-//! serialisable report and writing its CSV / JSON / PNG files; the CLI only parses
-//! flags and prints.
-
-pub mod decompose;
-pub mod smoke;
-pub mod upres;
-pub mod upres_reference;
+//! What every benchmark shares: the machine and commit it ran on, the load average, the
+//! median of repeats, and the output directory that writes each file atomically.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::Serialize;
 
-use crate::io::atomic::write_atomic_bytes;
+use iterfx::io::atomic::write_atomic_bytes;
+
+/// `rel` in the iterfx repository (the parent of this crate), where the benchmarks' default
+/// data lie (`tests/fixtures/…`, `configs/…`).
+pub fn repo_path(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
 
 /// A load average (1 / 5 / 15 min) for the Markdown reports, or "unknown".
 pub fn load_text(l: Option<[f64; 3]>) -> String {
@@ -50,7 +49,7 @@ impl OutFiles {
     /// Renders `plot` at 1200 × 800 into `dir/name` (PNG).
     pub fn plot(&mut self, name: &str, plot: &crate::plot::LinePlot) -> anyhow::Result<()> {
         let p = self.dir.join(name);
-        crate::io::image::write_png8(&p, &plot.render(1200, 800))?;
+        iterfx::io::image::write_png8(&p, &plot.render(1200, 800))?;
         self.files.push(p);
         Ok(())
     }
@@ -69,6 +68,17 @@ impl OutFiles {
         write_atomic_bytes(&json, &serde_json::to_vec_pretty(report)?)?;
         Ok(())
     }
+}
+
+/// The 1, 5 and 15 minute load averages of `/proc/loadavg` (Linux only).
+pub fn load_average() -> Option<[f64; 3]> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let v: Vec<f64> = s
+        .split_whitespace()
+        .take(3)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    (v.len() == 3).then(|| [v[0], v[1], v[2]])
 }
 
 /// The machine and commit a benchmark ran on.

@@ -1,4 +1,4 @@
-//! `iterfx bench smoke`: the speed–accuracy table of issue 4, item 7, on a 2D plume.
+//! `iterfx-bench smoke`: the speed–accuracy table of issue 4, item 7, on a 2D plume.
 //!
 //! Three measurements, all single-threaded (a dedicated 1-thread rayon pool; every output
 //! except the timings is the same at any thread count):
@@ -30,23 +30,23 @@
 //! Files (prefix `smoke_`): `smoke_gs_sweeps.csv`, `smoke_projection.csv`, `smoke_runs.csv`,
 //! `smoke_error_vs_time.png`, `smoke_gs_sweeps.png`, `smoke_summary.json`.
 
-use super::upres::load_average;
-use super::{median, MachineInfo};
-use crate::geom::V3;
-use crate::math::Real;
+use crate::common::load_average;
+use crate::common::{median, MachineInfo};
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
-use crate::smoke::basis::Tiling;
-use crate::smoke::build::SIM_CELLS;
-use crate::smoke::cascade::CascadeParams;
-use crate::smoke::dictionary::Dictionary;
-use crate::smoke::lattice::LatticeSpec;
-use crate::smoke::model::{ForceSample, Model};
-use crate::smoke::model2::Model2;
-use crate::smoke::project::{GsParams, Solver};
-use crate::smoke::scene::Scene;
-use crate::smoke::sim::{divergence, FrameStats, Sim, StageTimes};
-use crate::smoke::transport::Method;
 use anyhow::{anyhow, Context};
+use iterfx::geom::V3;
+use iterfx::math::Real;
+use iterfx::smoke::basis::Tiling;
+use iterfx::smoke::build::SIM_CELLS;
+use iterfx::smoke::cascade::CascadeParams;
+use iterfx::smoke::dictionary::Dictionary;
+use iterfx::smoke::lattice::LatticeSpec;
+use iterfx::smoke::model::{ForceSample, Model};
+use iterfx::smoke::model2::Model2;
+use iterfx::smoke::project::{GsParams, Solver};
+use iterfx::smoke::scene::Scene;
+use iterfx::smoke::sim::{divergence, FrameStats, Sim, StageTimes};
+use iterfx::smoke::transport::Method;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -292,7 +292,7 @@ fn converged(tol: Real, max: usize) -> GsParams {
     }
 }
 
-/// Builds the 2D model of `scene` as [`crate::smoke::build::build_model`] does (templates
+/// Builds the 2D model of `scene` as [`iterfx::smoke::build::build_model`] does (templates
 /// tabulated at `dict.cells()` cells, [`SIM_CELLS`] in the benchmark), but with one interaction
 /// dictionary shared by every model of the benchmark (the same keys recur across φ and
 /// levels, and the reference is built first), so later builds are mostly look-ups.
@@ -695,7 +695,7 @@ pub const PROJECTION_HEADER: &str = "phi,levels,bases,reference,converged_sweeps
 pub const RUNS_HEADER: &str = "phi,levels,reference,bases,active_mean,particles,velocity_error,u_rms,particle_offset_rms,divergence_relative_max,gs_residual_mean,coverage_s,emit_s,buoyancy_s,basis_advection_s,energy_s,particle_advection_s,seconds_per_frame,build_seconds";
 
 fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow::Result<()> {
-    let mut out = super::OutFiles::new(dir)?;
+    let mut out = crate::common::OutFiles::new(dir)?;
     let mut put = |name: &str, bytes: &[u8]| out.put(name, bytes);
     let mut csv = format!("{SWEEPS_HEADER}\n");
     for r in &report.sweeps {
@@ -875,11 +875,11 @@ pub fn markdown(r: &BenchReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "### `iterfx bench smoke{}`\n",
+        "### `iterfx-bench smoke{}`\n",
         if c.quick { " --quick" } else { "" }
     );
     let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
-    let load = super::load_text;
+    let load = crate::common::load_text;
     let _ = writeln!(
         s,
         "Load average (1 / 5 / 15 min) at the start {}, at the end {}. Timings on {} thread(s). Total {:.0} s.\n",
@@ -1000,7 +1000,7 @@ pub fn markdown(r: &BenchReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::project::gram_apply;
+    use iterfx::smoke::project::gram_apply;
 
     /// A 2D model on [0, 2]² without layer offsets, so that the lattice of (φ, L) is a
     /// subset of the lattice of (1/4, L' ≥ L): same templates, centres on (φ/k)ℤ².
