@@ -49,7 +49,7 @@ impl OutFiles {
     /// Renders `plot` at 1200 × 800 into `dir/name` (PNG).
     pub fn plot(&mut self, name: &str, plot: &crate::plot::LinePlot) -> anyhow::Result<()> {
         let p = self.dir.join(name);
-        iterfx::io::image::write_png8(&p, &plot.render(1200, 800))?;
+        iterfx::io::image::write_png8(&p, &plot.render(1200, 800)?)?;
         self.files.push(p);
         Ok(())
     }

@@ -1,11 +1,17 @@
-//! A tiny self-contained plot rasteriser for benchmark reports: line plots with
-//! linear or logarithmic axes, anti-aliased thick (optionally dashed) polylines,
-//! markers, tick labels, axis labels, a title and a legend, drawn with an embedded
-//! 5×7 bitmap font. The result is an RGB [`Image`] with samples in `[0, 1]`, ready
-//! for [`iterfx::io::image::write_png8`].
+//! Line plots for the benchmark reports, drawn with plotters' bitmap backend: linear or
+//! logarithmic axes, solid or dashed polylines, markers, tick labels, axis labels, a title
+//! and a legend. Text is DejaVu Sans (`bench/assets/`, embedded in the binary) through
+//! plotters' ab_glyph renderer, so a plot looks the same on every machine, with or without
+//! system fonts. The result is an RGB [`Image`] with samples in `[0, 1]`, ready for
+//! [`iterfx::io::image::write_png8`].
 
+use anyhow::anyhow;
 use iterfx::math::Real;
 use iterfx::raster::{Image, Plane};
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
+use plotters::element::DashedPathElement;
+use plotters::prelude::*;
+use std::sync::OnceLock;
 
 /// An 8-bit sRGB colour.
 pub type Rgb = [u8; 3];
@@ -22,6 +28,11 @@ pub const PALETTE: [Rgb; 8] = [
     [127, 127, 127],
 ];
 
+/// The font of every label (DejaVu Sans 2.37; licence in `bench/assets/`).
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+/// The family name the font is registered under with plotters.
+const FAMILY: &str = "sans-serif";
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Marker {
     None,
@@ -35,6 +46,7 @@ pub enum Marker {
 /// One polyline of the plot, drawn in point order.
 #[derive(Clone, Debug)]
 pub struct Series {
+    /// The legend entry; series without a name are left out of the legend.
     pub name: String,
     pub color: Rgb,
     pub points: Vec<(Real, Real)>,
@@ -65,7 +77,8 @@ impl Series {
     }
 }
 
-/// A line plot. Ranges default to the data's (positive values only on log axes).
+/// A line plot. Ranges default to the data's (positive values only on log axes) plus a
+/// margin of 4 % (of the decades on log axes).
 #[derive(Clone, Debug)]
 pub struct LinePlot {
     pub title: String,
@@ -78,87 +91,60 @@ pub struct LinePlot {
     pub y_range: Option<(Real, Real)>,
 }
 
-/// Where the plot area lies in the image and how data maps onto it.
-#[derive(Clone, Copy, Debug)]
-struct Layout {
-    scale: usize,
-    left: Real,
-    right: Real,
-    top: Real,
-    bottom: Real,
-    x: Axis,
-    y: Axis,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct Axis {
-    lo: Real,
-    hi: Real,
-    log: bool,
+/// The data range of one axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Axis {
+    pub lo: Real,
+    pub hi: Real,
+    pub log: bool,
 }
 
 impl Axis {
-    fn t(&self, v: Real) -> Option<Real> {
-        if !v.is_finite() || (self.log && v <= 0.0) {
-            return None;
-        }
-        let (a, b, v) = if self.log {
-            (self.lo.log10(), self.hi.log10(), v.log10())
+    /// Whether `v` can be drawn on this axis (finite, and positive on a log axis).
+    fn drawable(&self, v: Real) -> bool {
+        v.is_finite() && (!self.log || v > 0.0)
+    }
+
+    fn contains(&self, v: Real) -> bool {
+        (self.lo..=self.hi).contains(&v)
+    }
+
+    /// Where `v` lies in the axis' own space: `log10 v` on a log axis, else `v`.
+    fn axis_space(self, v: Real) -> Real {
+        if self.log {
+            v.log10()
         } else {
-            (self.lo, self.hi, v)
-        };
-        Some((v - a) / (b - a))
-    }
-}
-
-impl Layout {
-    fn map(&self, x: Real, y: Real) -> Option<(Real, Real)> {
-        let tx = self.x.t(x)?;
-        let ty = self.y.t(y)?;
-        Some((
-            self.left + tx * (self.right - self.left),
-            self.bottom - ty * (self.bottom - self.top),
-        ))
-    }
-}
-
-impl LinePlot {
-    pub fn new(title: &str, x_label: &str, y_label: &str) -> Self {
-        LinePlot {
-            title: title.to_string(),
-            series: Vec::new(),
-            x_label: x_label.to_string(),
-            y_label: y_label.to_string(),
-            log_x: false,
-            log_y: false,
-            x_range: None,
-            y_range: None,
+            v
         }
     }
 
-    /// The pixel position (x right, y down, in pixels of a `w × h` render) of the
-    /// data point `(x, y)`; `None` when it cannot be drawn (non-finite, ≤ 0 on a
-    /// log axis). Points outside the range map outside the plot area.
-    pub fn to_pixel(&self, w: usize, h: usize, x: Real, y: Real) -> Option<(Real, Real)> {
-        self.layout(w, h).map(x, y)
+    fn value_at(self, u: Real) -> Real {
+        if self.log {
+            (10.0 as Real).powf(u)
+        } else {
+            u
+        }
     }
 
-    fn axis(&self, log: bool, fixed: Option<(Real, Real)>, values: Vec<Real>) -> Axis {
+    /// `fixed` when it is a valid range, else the range of the drawable `values` with a
+    /// margin; an empty or single-valued range is widened.
+    fn fit(log: bool, fixed: Option<(Real, Real)>, values: impl Iterator<Item = Real>) -> Axis {
         if let Some((lo, hi)) = fixed {
             if lo < hi && (!log || lo > 0.0) {
                 return Axis { lo, hi, log };
             }
         }
-        let vals: Vec<Real> = values
-            .into_iter()
-            .filter(|v| v.is_finite() && (!log || *v > 0.0))
-            .collect();
-        let (mut lo, mut hi) = vals
-            .iter()
-            .fold((Real::INFINITY, Real::NEG_INFINITY), |(a, b), &v| {
+        let probe = Axis {
+            lo: 0.0,
+            hi: 0.0,
+            log,
+        };
+        let (mut lo, mut hi) = values
+            .filter(|&v| probe.drawable(v))
+            .fold((Real::INFINITY, Real::NEG_INFINITY), |(a, b), v| {
                 (a.min(v), b.max(v))
             });
-        if vals.is_empty() {
+        if lo > hi {
             (lo, hi) = if log { (1.0, 10.0) } else { (0.0, 1.0) };
         }
         if log {
@@ -186,256 +172,292 @@ impl LinePlot {
             }
         }
     }
-
-    fn layout(&self, w: usize, h: usize) -> Layout {
-        let scale = (w.min(h) / 400).max(1);
-        let s = scale as Real;
-        let x = self.axis(
-            self.log_x,
-            self.x_range,
-            self.series
-                .iter()
-                .flat_map(|sr| sr.points.iter().map(|p| p.0))
-                .collect(),
-        );
-        let y = self.axis(
-            self.log_y,
-            self.y_range,
-            self.series
-                .iter()
-                .flat_map(|sr| sr.points.iter().map(|p| p.1))
-                .collect(),
-        );
-        let label_chars = ticks(y)
-            .iter()
-            .filter(|t| t.label.is_some())
-            .map(|t| t.label.as_ref().map_or(0, |l| l.chars().count()))
-            .max()
-            .unwrap_or(1);
-        let left = (label_chars as Real * 6.0 * s + 14.0 * s + 12.0 * s).min(0.4 * w as Real);
-        let top = if self.title.is_empty() {
-            8.0 * s
-        } else {
-            20.0 * s
-        };
-        Layout {
-            scale,
-            left: left.round(),
-            right: (w as Real - 12.0 * s).round().max(left + 1.0),
-            top: top.round(),
-            bottom: (h as Real - 30.0 * s).round().max(top + 1.0),
-            x,
-            y,
-        }
-    }
-
-    /// Render at `w × h` pixels (RGB, samples in `[0, 1]`).
-    pub fn render(&self, w: usize, h: usize) -> Image {
-        let lay = self.layout(w, h);
-        let s = lay.scale as Real;
-        let mut c = Canvas::new(w, h);
-        let (l, r, t, b) = (lay.left, lay.right, lay.top, lay.bottom);
-        let grid = [225, 225, 225];
-        let minor_grid = [242, 242, 242];
-        let ink = [0, 0, 0];
-        // Grid and ticks.
-        for tk in ticks(lay.x) {
-            let Some((px, _)) = lay.map(tk.value, lay.y.lo.max(Real::MIN_POSITIVE)) else {
-                continue;
-            };
-            if px < l - 0.5 || px > r + 0.5 {
-                continue;
-            }
-            let major = tk.label.is_some();
-            c.line(px, t, px, b, s * 0.5, if major { grid } else { minor_grid });
-            let len = if major { 5.0 } else { 3.0 } * s;
-            c.line(px, b, px, b + len, s * 0.5, ink);
-            if let Some(lab) = tk.label {
-                c.text(px, b + 7.0 * s, &lab, lay.scale, ink, Align::Center, false);
-            }
-        }
-        for tk in ticks(lay.y) {
-            let Some((_, py)) = lay.map(lay.x.lo.max(Real::MIN_POSITIVE), tk.value) else {
-                continue;
-            };
-            if py < t - 0.5 || py > b + 0.5 {
-                continue;
-            }
-            let major = tk.label.is_some();
-            c.line(l, py, r, py, s * 0.5, if major { grid } else { minor_grid });
-            let len = if major { 5.0 } else { 3.0 } * s;
-            c.line(l - len, py, l, py, s * 0.5, ink);
-            if let Some(lab) = tk.label {
-                c.text(
-                    l - 7.0 * s,
-                    py - 3.5 * s,
-                    &lab,
-                    lay.scale,
-                    ink,
-                    Align::Right,
-                    false,
-                );
-            }
-        }
-        // Series, clipped to the plot area.
-        c.clip = (l, t, r, b);
-        for sr in &self.series {
-            let pts: Vec<(Real, Real)> = sr
-                .points
-                .iter()
-                .filter_map(|&(x, y)| lay.map(x, y))
-                .collect();
-            c.polyline(&pts, 1.5 * s, sr.color, sr.dashed, s);
-            for &(px, py) in &pts {
-                c.marker(px, py, 4.0 * s, sr.marker, sr.color);
-            }
-        }
-        c.clip = (0.0, 0.0, w as Real, h as Real);
-        // Frame.
-        for (x0, y0, x1, y1) in [(l, t, r, t), (l, b, r, b), (l, t, l, b), (r, t, r, b)] {
-            c.line(x0, y0, x1, y1, s * 0.5, ink);
-        }
-        // Labels and title.
-        c.text(
-            0.5 * (l + r),
-            b + 18.0 * s,
-            &self.x_label,
-            lay.scale,
-            ink,
-            Align::Center,
-            false,
-        );
-        c.text(
-            4.0 * s,
-            0.5 * (t + b),
-            &self.y_label,
-            lay.scale,
-            ink,
-            Align::Center,
-            true,
-        );
-        if !self.title.is_empty() {
-            c.text(
-                0.5 * (l + r),
-                6.0 * s,
-                &self.title,
-                lay.scale,
-                ink,
-                Align::Center,
-                false,
-            );
-        }
-        self.legend(&mut c, &lay);
-        c.into_image()
-    }
-
-    fn legend(&self, c: &mut Canvas, lay: &Layout) {
-        let named: Vec<&Series> = self.series.iter().filter(|s| !s.name.is_empty()).collect();
-        if named.is_empty() {
-            return;
-        }
-        let s = lay.scale as Real;
-        let chars = named
-            .iter()
-            .map(|sr| sr.name.chars().count())
-            .max()
-            .unwrap_or(0);
-        let row = 12.0 * s;
-        let sample = 24.0 * s;
-        let bw = 6.0 * s + sample + 6.0 * s + chars as Real * 6.0 * s + 6.0 * s;
-        let bh = named.len() as Real * row + 6.0 * s;
-        let x0 = lay.right - bw - 6.0 * s;
-        let y0 = lay.top + 6.0 * s;
-        c.rect(x0, y0, x0 + bw, y0 + bh, [255, 255, 255]);
-        for (x1, y1, x2, y2) in [
-            (x0, y0, x0 + bw, y0),
-            (x0, y0 + bh, x0 + bw, y0 + bh),
-            (x0, y0, x0, y0 + bh),
-            (x0 + bw, y0, x0 + bw, y0 + bh),
-        ] {
-            c.line(x1, y1, x2, y2, 0.5 * s, [160, 160, 160]);
-        }
-        for (i, sr) in named.iter().enumerate() {
-            let cy = y0 + 3.0 * s + (i as Real + 0.5) * row;
-            let (lx0, lx1) = (x0 + 6.0 * s, x0 + 6.0 * s + sample);
-            c.polyline(&[(lx0, cy), (lx1, cy)], 1.5 * s, sr.color, sr.dashed, s);
-            c.marker(0.5 * (lx0 + lx1), cy, 4.0 * s, sr.marker, sr.color);
-            c.text(
-                lx1 + 6.0 * s,
-                cy - 3.5 * s,
-                &sr.name,
-                lay.scale,
-                [0, 0, 0],
-                Align::Left,
-                false,
-            );
-        }
-    }
 }
 
-struct Tick {
-    value: Real,
-    /// Major ticks are labelled.
-    label: Option<String>,
-}
-
-/// Tick positions for an axis: decades (plus 2× and 5× when the range is short)
-/// labelled on log axes with unlabelled minor ticks; 1-2-5 steps on linear axes.
-fn ticks(a: Axis) -> Vec<Tick> {
-    let mut out = Vec::new();
-    if a.log {
-        let (la, lb) = (a.lo.log10(), a.hi.log10());
-        let span = lb - la;
-        let labelled: &[i32] = if span < 1.2 {
-            &[1, 2, 3, 5, 7]
-        } else if span < 2.5 {
-            &[1, 2, 5]
-        } else {
-            &[1]
-        };
-        let step = if span > 8.0 {
-            (span / 6.0).ceil() as i32
-        } else {
-            1
-        };
-        let (k0, k1) = (la.floor() as i32, lb.ceil() as i32);
-        for k in k0..=k1 {
-            let decade = (10.0 as Real).powi(k);
-            for m in 1..10 {
-                let v = m as Real * decade;
-                if v < a.lo * (1.0 - 1e-9) || v > a.hi * (1.0 + 1e-9) {
-                    continue;
-                }
-                let lab = labelled.contains(&m) && (m != 1 || k.rem_euclid(step) == 0);
-                out.push(Tick {
-                    value: v,
-                    label: lab.then(|| format_tick(v)),
-                });
+/// The parts of the polyline `pts` (drawable points) inside the range `x × y`, each a
+/// polyline of two points or more: every segment is clipped (Liang–Barsky) where it is
+/// straight on the plot, in the axes' own space (log10 on log axes). Plotters itself
+/// would pin points outside the range to the border.
+fn clip(pts: &[(Real, Real)], x: Axis, y: Axis) -> Vec<Vec<(Real, Real)>> {
+    let mut out: Vec<Vec<(Real, Real)>> = Vec::new();
+    // Whether the last piece ends at the last segment's unclipped end.
+    let mut open = false;
+    for w in pts.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let (ua, va) = (x.axis_space(a.0), y.axis_space(a.1));
+        let (du, dv) = (x.axis_space(b.0) - ua, y.axis_space(b.1) - va);
+        let (mut t0, mut t1): (Real, Real) = (0.0, 1.0);
+        let bounds = [
+            (-du, ua - x.axis_space(x.lo)),
+            (du, x.axis_space(x.hi) - ua),
+            (-dv, va - y.axis_space(y.lo)),
+            (dv, y.axis_space(y.hi) - va),
+        ];
+        let mut inside = true;
+        for (p, q) in bounds {
+            if p == 0.0 {
+                inside &= q >= 0.0;
+            } else if p < 0.0 {
+                t0 = t0.max(q / p);
+            } else {
+                t1 = t1.min(q / p);
             }
         }
-    } else {
-        let span = a.hi - a.lo;
-        let raw = span / 6.0;
-        let mag = (10.0 as Real).powf(raw.log10().floor());
-        let step = [1.0, 2.0, 5.0, 10.0]
-            .iter()
-            .map(|m| m * mag)
-            .find(|st| *st >= raw)
-            .unwrap_or(10.0 * mag);
-        let mut v = (a.lo / step).ceil() * step;
-        while v <= a.hi + 1e-9 * step {
-            let vv = if v.abs() < 1e-9 * step { 0.0 } else { v };
-            out.push(Tick {
-                value: vv,
-                label: Some(format_tick(vv)),
-            });
-            v += step;
+        if !inside || t0 > t1 {
+            open = false;
+            continue;
         }
+        let at = |t: Real, end: (Real, Real)| {
+            if t == 0.0 || t == 1.0 {
+                end
+            } else {
+                (x.value_at(ua + t * du), y.value_at(va + t * dv))
+            }
+        };
+        let (p, q) = (at(t0, a), at(t1, b));
+        match out.last_mut() {
+            Some(last) if open && t0 == 0.0 => last.push(q),
+            _ => out.push(vec![p, q]),
+        }
+        open = t1 == 1.0;
     }
     out
 }
 
-/// Short tick labels: `0.002`, `0.5`, `20`, `3e-6`, `1e+06`-style for extremes.
+/// Registers [`FONT`] with plotters once per process.
+fn font() -> anyhow::Result<()> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED
+        .get_or_init(|| plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
+    ok.then_some(()).ok_or_else(|| {
+        anyhow!("the embedded plot font (bench/assets/DejaVuSans.ttf) is unreadable")
+    })
+}
+
+/// A plotters error as an [`anyhow::Error`] (its error types borrow the backend).
+fn drawing(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("drawing the plot: {e}")
+}
+
+impl LinePlot {
+    pub fn new(title: &str, x_label: &str, y_label: &str) -> Self {
+        LinePlot {
+            title: title.to_string(),
+            series: Vec::new(),
+            x_label: x_label.to_string(),
+            y_label: y_label.to_string(),
+            log_x: false,
+            log_y: false,
+            x_range: None,
+            y_range: None,
+        }
+    }
+
+    /// The x and y ranges drawn, fitted to the points drawable on both axes.
+    pub fn axes(&self) -> (Axis, Axis) {
+        let probe = |log| Axis {
+            lo: 0.0,
+            hi: 0.0,
+            log,
+        };
+        let (px, py) = (probe(self.log_x), probe(self.log_y));
+        let points = || {
+            self.series
+                .iter()
+                .flat_map(|s| s.points.iter())
+                .filter(|p| px.drawable(p.0) && py.drawable(p.1))
+        };
+        (
+            Axis::fit(self.log_x, self.x_range, points().map(|p| p.0)),
+            Axis::fit(self.log_y, self.y_range, points().map(|p| p.1)),
+        )
+    }
+
+    /// Renders at `w × h` pixels (RGB, samples in `[0, 1]`).
+    pub fn render(&self, w: usize, h: usize) -> anyhow::Result<Image> {
+        font()?;
+        let (x, y) = self.axes();
+        let mut buf = vec![255u8; w * h * 3];
+        {
+            let root =
+                BitMapBackend::with_buffer(&mut buf, (w as u32, h as u32)).into_drawing_area();
+            root.fill(&WHITE).map_err(drawing)?;
+            let (xr, yr) = (x.lo..x.hi, y.lo..y.hi);
+            match (x.log, y.log) {
+                (false, false) => self.draw(&root, (x, y), xr, yr),
+                (true, false) => self.draw(&root, (x, y), xr.log_scale(), yr),
+                (false, true) => self.draw(&root, (x, y), xr, yr.log_scale()),
+                (true, true) => self.draw(&root, (x, y), xr.log_scale(), yr.log_scale()),
+            }?;
+            root.present().map_err(drawing)?;
+        }
+        let plane =
+            |c: usize| Plane::from_fn(w, h, |i, j| buf[3 * (j * w + i) + c] as Real / 255.0);
+        Ok(Image::from_planes(vec![plane(0), plane(1), plane(2)]))
+    }
+
+    /// Draws the chart on `root` with coordinates `xc × yc` (linear or log) spanning `axes`.
+    fn draw<X, Y>(
+        &self,
+        root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+        axes: (Axis, Axis),
+        xc: X,
+        yc: Y,
+    ) -> anyhow::Result<()>
+    where
+        X: AsRangedCoord<Value = Real>,
+        Y: AsRangedCoord<Value = Real>,
+        X::CoordDescType: ValueFormatter<Real>,
+        Y::CoordDescType: ValueFormatter<Real>,
+    {
+        let (w, h) = root.dim_in_pixel();
+        // Sizes are given for 1200 × 800 and scale with the smaller side.
+        let s = w.min(h) as Real / 800.0;
+        let px = |v: Real| ((v * s).round() as u32).max(1);
+        let mut builder = ChartBuilder::on(root);
+        builder
+            .margin(px(16.0))
+            .x_label_area_size(px(64.0))
+            .y_label_area_size(px(96.0));
+        if !self.title.is_empty() {
+            builder.caption(&self.title, (FAMILY, px(24.0)));
+        }
+        let mut chart = builder.build_cartesian_2d(xc, yc).map_err(drawing)?;
+        chart
+            .configure_mesh()
+            .x_desc(&self.x_label)
+            .y_desc(&self.y_label)
+            .x_label_formatter(&|v| format_tick(*v))
+            .y_label_formatter(&|v| format_tick(*v))
+            .label_style((FAMILY, px(17.0)))
+            .axis_desc_style((FAMILY, px(19.0)))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .light_line_style(RGBColor(240, 240, 240))
+            .draw()
+            .map_err(drawing)?;
+        let (r, width) = (px(5.0) as i32, px(2.5));
+        for sr in &self.series {
+            let color = RGBColor(sr.color[0], sr.color[1], sr.color[2]);
+            let line = color.stroke_width(width);
+            let pts: Vec<(Real, Real)> = sr
+                .points
+                .iter()
+                .copied()
+                .filter(|&(a, b)| axes.0.drawable(a) && axes.1.drawable(b))
+                .collect();
+            let pieces = clip(&pts, axes.0, axes.1);
+            let anno = if sr.dashed {
+                let (dash, gap) = (px(12.0), px(7.0));
+                chart.draw_series(
+                    pieces
+                        .into_iter()
+                        .map(|p| DashedPathElement::new(p, dash, gap, line)),
+                )
+            } else {
+                chart.draw_series(pieces.into_iter().map(|p| PathElement::new(p, line)))
+            }
+            .map_err(drawing)?;
+            if !sr.name.is_empty() {
+                // The legend's sample: a line (two dashes if dashed) right of the anchor,
+                // with the marker in its middle.
+                let l = 3 * r + 12;
+                let (a, b) = if sr.dashed {
+                    (l / 3, 2 * l / 3)
+                } else {
+                    (l, l)
+                };
+                let shape: Vec<(i32, i32)> = marker_polygon(sr.marker, r)
+                    .into_iter()
+                    .map(|(x, y)| (x + l / 2, y))
+                    .collect();
+                anno.label(sr.name.as_str()).legend(move |at| {
+                    EmptyElement::at(at)
+                        + PathElement::new(vec![(0, 0), (a, 0)], line)
+                        + PathElement::new(vec![(b, 0), (l, 0)], line)
+                        + Polygon::new(shape.clone(), color.filled())
+                });
+            }
+            if sr.marker != Marker::None {
+                let shape = marker_polygon(sr.marker, r);
+                chart
+                    .draw_series(
+                        pts.iter()
+                            .filter(|p| axes.0.contains(p.0) && axes.1.contains(p.1))
+                            .map(|&p| {
+                                EmptyElement::at(p) + Polygon::new(shape.clone(), color.filled())
+                            }),
+                    )
+                    .map_err(drawing)?;
+            }
+        }
+        if self.series.iter().any(|s| !s.name.is_empty()) {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .margin(px(10.0))
+                .legend_area_size(px(44.0))
+                .label_font((FAMILY, px(17.0)))
+                .background_style(WHITE.mix(0.9))
+                .border_style(RGBColor(160, 160, 160))
+                .draw()
+                .map_err(drawing)?;
+        }
+        Ok(())
+    }
+}
+
+/// The outline of a marker of radius `r` pixels around `(0, 0)` (pixels, y down): every
+/// marker is a filled polygon (a circle one of 20 sides, a cross a rotated plus); none for
+/// [`Marker::None`].
+fn marker_polygon(m: Marker, r: i32) -> Vec<(i32, i32)> {
+    let rf = r as Real;
+    let round = |p: &[(Real, Real)]| -> Vec<(i32, i32)> {
+        p.iter()
+            .map(|&(x, y)| (x.round() as i32, y.round() as i32))
+            .collect()
+    };
+    match m {
+        Marker::None => Vec::new(),
+        Marker::Circle => round(
+            &(0..20)
+                .map(|k| {
+                    let a = k as Real * std::f64::consts::TAU / 20.0;
+                    (rf * a.cos(), rf * a.sin())
+                })
+                .collect::<Vec<_>>(),
+        ),
+        Marker::Square => vec![(-r, -r), (r, -r), (r, r), (-r, r)],
+        Marker::Triangle => {
+            let t = 1.25 * rf;
+            round(&[(0.0, -t), (t, 0.75 * t), (-t, 0.75 * t)])
+        }
+        Marker::Diamond => {
+            let d = 1.35 * rf;
+            round(&[(0.0, -d), (d, 0.0), (0.0, d), (-d, 0.0)])
+        }
+        Marker::Cross => {
+            let (a, k) = (1.3 * rf, 0.3 * rf);
+            let plus = [
+                (k, a),
+                (-k, a),
+                (-k, k),
+                (-a, k),
+                (-a, -k),
+                (-k, -k),
+                (-k, -a),
+                (k, -a),
+                (k, -k),
+                (a, -k),
+                (a, k),
+                (k, k),
+            ];
+            let s = std::f64::consts::FRAC_1_SQRT_2;
+            round(&plus.map(|(x, y)| (s * (x - y), s * (x + y))))
+        }
+    }
+}
+
+/// Short tick labels: `0.002`, `0.5`, `20`, `3e-6`, `1e6`-style for extremes.
 pub fn format_tick(v: Real) -> String {
     if v == 0.0 {
         return "0".to_string();
@@ -460,414 +482,177 @@ fn trim(s: &str) -> String {
     }
 }
 
-#[derive(Clone, Copy)]
-enum Align {
-    Left,
-    Center,
-    Right,
-}
-
-/// Linear-RGB-free canvas: blends 8-bit sRGB colours directly (good enough for plots).
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<[Real; 3]>,
-    /// Drawing is restricted to `x0 ≤ x < x1`, `y0 ≤ y < y1` (pixel edges).
-    clip: (Real, Real, Real, Real),
-}
-
-impl Canvas {
-    fn new(w: usize, h: usize) -> Self {
-        Canvas {
-            w,
-            h,
-            px: vec![[1.0; 3]; w * h],
-            clip: (0.0, 0.0, w as Real, h as Real),
-        }
-    }
-
-    fn blend(&mut self, x: isize, y: isize, color: Rgb, alpha: Real) {
-        if x < 0 || y < 0 || x as usize >= self.w || y as usize >= self.h || alpha <= 0.0 {
-            return;
-        }
-        let (cx, cy) = (x as Real + 0.5, y as Real + 0.5);
-        let (x0, y0, x1, y1) = self.clip;
-        if cx < x0 - 0.5 || cx > x1 + 0.5 || cy < y0 - 0.5 || cy > y1 + 0.5 {
-            return;
-        }
-        let a = alpha.min(1.0);
-        let p = &mut self.px[y as usize * self.w + x as usize];
-        for k in 0..3 {
-            p[k] = p[k] * (1.0 - a) + a * color[k] as Real / 255.0;
-        }
-    }
-
-    fn rect(&mut self, x0: Real, y0: Real, x1: Real, y1: Real, color: Rgb) {
-        for y in y0.floor() as isize..y1.ceil() as isize {
-            for x in x0.floor() as isize..x1.ceil() as isize {
-                self.blend(x, y, color, 1.0);
-            }
-        }
-    }
-
-    /// Anti-aliased segment of width `width` (pixels), round caps.
-    fn line(&mut self, x0: Real, y0: Real, x1: Real, y1: Real, width: Real, color: Rgb) {
-        let half = 0.5 * width.max(1.0);
-        let (dx, dy) = (x1 - x0, y1 - y0);
-        let len2 = dx * dx + dy * dy;
-        let pad = half + 1.0;
-        let (bx0, bx1) = (x0.min(x1) - pad, x0.max(x1) + pad);
-        let (by0, by1) = (y0.min(y1) - pad, y0.max(y1) + pad);
-        // Thin lines of width < 1 are drawn at width 1 with proportional alpha.
-        let strength = width.clamp(0.25, 1.0);
-        for y in by0.floor().max(-1.0) as isize..=by1.ceil().min(self.h as Real) as isize {
-            for x in bx0.floor().max(-1.0) as isize..=bx1.ceil().min(self.w as Real) as isize {
-                let (px, py) = (x as Real + 0.5, y as Real + 0.5);
-                let t = if len2 > 0.0 {
-                    (((px - x0) * dx + (py - y0) * dy) / len2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                let (qx, qy) = (x0 + t * dx - px, y0 + t * dy - py);
-                let d = (qx * qx + qy * qy).sqrt();
-                let cov = (half + 0.5 - d).clamp(0.0, 1.0);
-                if cov > 0.0 {
-                    self.blend(x, y, color, cov * strength);
-                }
-            }
-        }
-    }
-
-    fn polyline(&mut self, pts: &[(Real, Real)], width: Real, color: Rgb, dashed: bool, s: Real) {
-        if pts.len() == 1 {
-            return;
-        }
-        let (on, off) = (9.0 * s, 6.0 * s);
-        let mut phase = 0.0; // distance along the dash pattern
-        for w in pts.windows(2) {
-            let ((x0, y0), (x1, y1)) = (w[0], w[1]);
-            if !dashed {
-                self.line(x0, y0, x1, y1, width, color);
-                continue;
-            }
-            let len = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt();
-            let mut pos = 0.0;
-            while pos < len {
-                let in_on = phase < on;
-                let left = if in_on { on - phase } else { on + off - phase };
-                let step = left.min(len - pos);
-                if in_on && len > 0.0 {
-                    let (a, b) = (pos / len, (pos + step) / len);
-                    self.line(
-                        x0 + a * (x1 - x0),
-                        y0 + a * (y1 - y0),
-                        x0 + b * (x1 - x0),
-                        y0 + b * (y1 - y0),
-                        width,
-                        color,
-                    );
-                }
-                pos += step;
-                phase = (phase + step) % (on + off);
-            }
-        }
-    }
-
-    /// A filled marker of "radius" `r` (4×4 supersampled coverage).
-    fn marker(&mut self, cx: Real, cy: Real, r: Real, m: Marker, color: Rgb) {
-        if m == Marker::None {
-            return;
-        }
-        if m == Marker::Cross {
-            let k = 0.8 * r;
-            self.line(cx - k, cy - k, cx + k, cy + k, 0.5 * r, color);
-            self.line(cx - k, cy + k, cx + k, cy - k, 0.5 * r, color);
-            return;
-        }
-        let inside = |dx: Real, dy: Real| -> bool {
-            match m {
-                Marker::Circle => dx * dx + dy * dy <= r * r,
-                Marker::Square => dx.abs() <= 0.85 * r && dy.abs() <= 0.85 * r,
-                Marker::Diamond => dx.abs() + dy.abs() <= 1.2 * r,
-                Marker::Triangle => {
-                    // Upward triangle with its centroid at the centre.
-                    let (top, base) = (-1.1 * r, 0.75 * r);
-                    dy <= base && dy >= top && dx.abs() <= (dy - top) / (base - top) * 1.1 * r
-                }
-                Marker::None | Marker::Cross => false,
-            }
-        };
-        let ext = 1.3 * r + 1.0;
-        for y in (cy - ext).floor() as isize..=(cy + ext).ceil() as isize {
-            for x in (cx - ext).floor() as isize..=(cx + ext).ceil() as isize {
-                let mut n = 0;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let px = x as Real + (sx as Real + 0.5) / 4.0;
-                        let py = y as Real + (sy as Real + 0.5) / 4.0;
-                        if inside(px - cx, py - cy) {
-                            n += 1;
-                        }
-                    }
-                }
-                if n > 0 {
-                    self.blend(x, y, color, n as Real / 16.0);
-                }
-            }
-        }
-    }
-
-    /// Text in the 5×7 font at integer `scale`; `(x, y)` is the top of the text at
-    /// the alignment point (for vertical text: the left edge, centre of the run).
-    #[allow(clippy::too_many_arguments)]
-    fn text(
-        &mut self,
-        x: Real,
-        y: Real,
-        text: &str,
-        scale: usize,
-        color: Rgb,
-        align: Align,
-        vertical: bool,
-    ) {
-        let n = text.chars().count();
-        let adv = 6 * scale;
-        let len = (n * adv).saturating_sub(scale) as Real;
-        let start = match align {
-            Align::Left => 0.0,
-            Align::Center => -0.5 * len,
-            Align::Right => -len,
-        };
-        let (x0, y0) = (x.round() as isize, y.round() as isize);
-        let st = start.round() as isize;
-        for (i, ch) in text.chars().enumerate() {
-            let (g, drop) = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                let row = row + drop;
-                for col in 0..5 {
-                    if bits & (0x10 >> col) == 0 {
-                        continue;
-                    }
-                    for sy in 0..scale {
-                        for sx in 0..scale {
-                            // Along the run: u; across: v (downwards for horizontal).
-                            let u = st + (i * adv + col * scale + sx) as isize;
-                            let v = (row * scale + sy) as isize;
-                            let (px, py) = if vertical {
-                                // Rotated 90° counter-clockwise: reads bottom to top.
-                                (x0 + v, y0 - u)
-                            } else {
-                                (x0 + u, y0 + v)
-                            };
-                            self.blend(px, py, color, 1.0);
-                        }
-                    }
-                }
-            }
-        }
-    }
-
-    fn into_image(self) -> Image {
-        let mut planes: Vec<Plane> = (0..3).map(|_| Plane::zeros(self.w, self.h)).collect();
-        for (i, p) in self.px.iter().enumerate() {
-            for k in 0..3 {
-                planes[k].data[i] = p[k];
-            }
-        }
-        Image::from_planes(planes)
-    }
-}
-
-/// Rows of a glyph (bit 4 = leftmost column) and how many rows it is drawn below
-/// the line top (lower-case descenders); unknown characters draw as `?`.
-fn glyph(c: char) -> ([u8; 7], usize) {
-    let code = c as u32;
-    match c {
-        // Descenders: x-height body in the first five rows, two rows below the baseline.
-        'g' => ([0x0f, 0x11, 0x11, 0x11, 0x0f, 0x01, 0x0e], 2),
-        'p' => ([0x1e, 0x11, 0x11, 0x11, 0x1e, 0x10, 0x10], 2),
-        'q' => ([0x0f, 0x11, 0x11, 0x11, 0x0f, 0x01, 0x01], 2),
-        'y' => ([0x11, 0x11, 0x11, 0x11, 0x0f, 0x01, 0x0e], 2),
-        'α' => ([0x00, 0x00, 0x0d, 0x12, 0x12, 0x12, 0x0d], 0),
-        'β' => ([0x0e, 0x11, 0x1e, 0x11, 0x11, 0x1e, 0x10], 0),
-        'ρ' => ([0x0e, 0x11, 0x11, 0x11, 0x1e, 0x10, 0x10], 2),
-        '×' => ([0x00, 0x11, 0x0a, 0x04, 0x0a, 0x11, 0x00], 0),
-        _ if (32..127).contains(&code) => (FONT[(code - 32) as usize], 0),
-        _ => (FONT[('?' as u32 - 32) as usize], 0),
-    }
-}
-
-/// 5×7 glyphs for ASCII 32–126, one row per byte, top to bottom.
-#[rustfmt::skip]
-const FONT: [[u8; 7]; 95] = [
-    [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00], // ' '
-    [0x04, 0x04, 0x04, 0x04, 0x04, 0x00, 0x04], // '!'
-    [0x0a, 0x0a, 0x00, 0x00, 0x00, 0x00, 0x00], // '"'
-    [0x0a, 0x0a, 0x1f, 0x0a, 0x1f, 0x0a, 0x0a], // '#'
-    [0x04, 0x0f, 0x14, 0x0e, 0x05, 0x1e, 0x04], // '$'
-    [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03], // '%'
-    [0x0c, 0x12, 0x14, 0x08, 0x15, 0x12, 0x0d], // '&'
-    [0x04, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00], // "'"
-    [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02], // '('
-    [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08], // ')'
-    [0x00, 0x04, 0x15, 0x0e, 0x15, 0x04, 0x00], // '*'
-    [0x00, 0x04, 0x04, 0x1f, 0x04, 0x04, 0x00], // '+'
-    [0x00, 0x00, 0x00, 0x00, 0x06, 0x04, 0x08], // ','
-    [0x00, 0x00, 0x00, 0x1f, 0x00, 0x00, 0x00], // '-'
-    [0x00, 0x00, 0x00, 0x00, 0x00, 0x0c, 0x0c], // '.'
-    [0x00, 0x01, 0x02, 0x04, 0x08, 0x10, 0x00], // '/'
-    [0x0e, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0e], // '0'
-    [0x04, 0x0c, 0x04, 0x04, 0x04, 0x04, 0x0e], // '1'
-    [0x0e, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1f], // '2'
-    [0x1f, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0e], // '3'
-    [0x02, 0x06, 0x0a, 0x12, 0x1f, 0x02, 0x02], // '4'
-    [0x1f, 0x10, 0x1e, 0x01, 0x01, 0x11, 0x0e], // '5'
-    [0x06, 0x08, 0x10, 0x1e, 0x11, 0x11, 0x0e], // '6'
-    [0x1f, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08], // '7'
-    [0x0e, 0x11, 0x11, 0x0e, 0x11, 0x11, 0x0e], // '8'
-    [0x0e, 0x11, 0x11, 0x0f, 0x01, 0x02, 0x0c], // '9'
-    [0x00, 0x0c, 0x0c, 0x00, 0x0c, 0x0c, 0x00], // ':'
-    [0x00, 0x0c, 0x0c, 0x00, 0x0c, 0x08, 0x10], // ';'
-    [0x02, 0x04, 0x08, 0x10, 0x08, 0x04, 0x02], // '<'
-    [0x00, 0x00, 0x1f, 0x00, 0x1f, 0x00, 0x00], // '='
-    [0x08, 0x04, 0x02, 0x01, 0x02, 0x04, 0x08], // '>'
-    [0x0e, 0x11, 0x01, 0x02, 0x04, 0x00, 0x04], // '?'
-    [0x0e, 0x11, 0x01, 0x0d, 0x15, 0x15, 0x0e], // '@'
-    [0x0e, 0x11, 0x11, 0x1f, 0x11, 0x11, 0x11], // 'A'
-    [0x1e, 0x11, 0x11, 0x1e, 0x11, 0x11, 0x1e], // 'B'
-    [0x0e, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0e], // 'C'
-    [0x1c, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1c], // 'D'
-    [0x1f, 0x10, 0x10, 0x1e, 0x10, 0x10, 0x1f], // 'E'
-    [0x1f, 0x10, 0x10, 0x1e, 0x10, 0x10, 0x10], // 'F'
-    [0x0e, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0f], // 'G'
-    [0x11, 0x11, 0x11, 0x1f, 0x11, 0x11, 0x11], // 'H'
-    [0x0e, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0e], // 'I'
-    [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0c], // 'J'
-    [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11], // 'K'
-    [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1f], // 'L'
-    [0x11, 0x1b, 0x15, 0x15, 0x11, 0x11, 0x11], // 'M'
-    [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11], // 'N'
-    [0x0e, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0e], // 'O'
-    [0x1e, 0x11, 0x11, 0x1e, 0x10, 0x10, 0x10], // 'P'
-    [0x0e, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0d], // 'Q'
-    [0x1e, 0x11, 0x11, 0x1e, 0x14, 0x12, 0x11], // 'R'
-    [0x0f, 0x10, 0x10, 0x0e, 0x01, 0x01, 0x1e], // 'S'
-    [0x1f, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04], // 'T'
-    [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0e], // 'U'
-    [0x11, 0x11, 0x11, 0x11, 0x11, 0x0a, 0x04], // 'V'
-    [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0a], // 'W'
-    [0x11, 0x11, 0x0a, 0x04, 0x0a, 0x11, 0x11], // 'X'
-    [0x11, 0x11, 0x11, 0x0a, 0x04, 0x04, 0x04], // 'Y'
-    [0x1f, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1f], // 'Z'
-    [0x0e, 0x08, 0x08, 0x08, 0x08, 0x08, 0x0e], // '['
-    [0x00, 0x10, 0x08, 0x04, 0x02, 0x01, 0x00], // '\\'
-    [0x0e, 0x02, 0x02, 0x02, 0x02, 0x02, 0x0e], // ']'
-    [0x04, 0x0a, 0x11, 0x00, 0x00, 0x00, 0x00], // '^'
-    [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x1f], // '_'
-    [0x08, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00], // '`'
-    [0x00, 0x00, 0x0e, 0x01, 0x0f, 0x11, 0x0f], // 'a'
-    [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x1e], // 'b'
-    [0x00, 0x00, 0x0e, 0x10, 0x10, 0x11, 0x0e], // 'c'
-    [0x01, 0x01, 0x0d, 0x13, 0x11, 0x11, 0x0f], // 'd'
-    [0x00, 0x00, 0x0e, 0x11, 0x1f, 0x10, 0x0e], // 'e'
-    [0x06, 0x09, 0x08, 0x1c, 0x08, 0x08, 0x08], // 'f'
-    [0x00, 0x0f, 0x11, 0x11, 0x0f, 0x01, 0x0e], // 'g'
-    [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x11], // 'h'
-    [0x04, 0x00, 0x0c, 0x04, 0x04, 0x04, 0x0e], // 'i'
-    [0x02, 0x00, 0x06, 0x02, 0x02, 0x12, 0x0c], // 'j'
-    [0x10, 0x10, 0x12, 0x14, 0x18, 0x14, 0x12], // 'k'
-    [0x0c, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0e], // 'l'
-    [0x00, 0x00, 0x1a, 0x15, 0x15, 0x11, 0x11], // 'm'
-    [0x00, 0x00, 0x16, 0x19, 0x11, 0x11, 0x11], // 'n'
-    [0x00, 0x00, 0x0e, 0x11, 0x11, 0x11, 0x0e], // 'o'
-    [0x00, 0x00, 0x1e, 0x11, 0x1e, 0x10, 0x10], // 'p'
-    [0x00, 0x00, 0x0d, 0x13, 0x0f, 0x01, 0x01], // 'q'
-    [0x00, 0x00, 0x16, 0x19, 0x10, 0x10, 0x10], // 'r'
-    [0x00, 0x00, 0x0e, 0x10, 0x0e, 0x01, 0x1e], // 's'
-    [0x08, 0x08, 0x1c, 0x08, 0x08, 0x09, 0x06], // 't'
-    [0x00, 0x00, 0x11, 0x11, 0x11, 0x13, 0x0d], // 'u'
-    [0x00, 0x00, 0x11, 0x11, 0x11, 0x0a, 0x04], // 'v'
-    [0x00, 0x00, 0x11, 0x11, 0x15, 0x15, 0x0a], // 'w'
-    [0x00, 0x00, 0x11, 0x0a, 0x04, 0x0a, 0x11], // 'x'
-    [0x00, 0x00, 0x11, 0x11, 0x0f, 0x01, 0x0e], // 'y'
-    [0x00, 0x00, 0x1f, 0x02, 0x04, 0x08, 0x1f], // 'z'
-    [0x02, 0x04, 0x04, 0x08, 0x04, 0x04, 0x02], // '{'
-    [0x04, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04], // '|'
-    [0x08, 0x04, 0x04, 0x02, 0x04, 0x04, 0x08], // '}'
-    [0x00, 0x00, 0x08, 0x15, 0x02, 0x00, 0x00], // '~'
-
-];
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn px(img: &Image, x: usize, y: usize) -> [Real; 3] {
+    fn rgb(img: &Image, x: usize, y: usize) -> [Real; 3] {
         let i = y * img.width + x;
-        [
-            img.channels[0].data[i],
-            img.channels[1].data[i],
-            img.channels[2].data[i],
-        ]
+        [0, 1, 2].map(|c| img.channels[c].data[i])
+    }
+
+    /// Pixels within 0.12 of `c` in every channel, in the rectangle `[x0, x1) × [y0, y1)`.
+    fn count(img: &Image, c: Rgb, (x0, x1): (usize, usize), (y0, y1): (usize, usize)) -> usize {
+        let c = c.map(|v| v as Real / 255.0);
+        (y0..y1)
+            .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+            .filter(|&(x, y)| {
+                let p = rgb(img, x, y);
+                (0..3).all(|k| (p[k] - c[k]).abs() < 0.12)
+            })
+            .count()
+    }
+
+    fn two_series() -> LinePlot {
+        let mut p = LinePlot::new("test plot", "seconds", "rmse against the reference");
+        p.log_x = true;
+        p.log_y = true;
+        p.series.push(
+            Series::new(
+                "a",
+                [220, 0, 0],
+                vec![(1e-3, 1e-1), (1e-1, 1e-3), (1.0, 2e-3)],
+            )
+            .marker(Marker::Square),
+        );
+        p.series.push(
+            Series::new("flat", [0, 0, 200], vec![(1e-3, 5e-2), (1.0, 5e-2)])
+                .dashed(true)
+                .marker(Marker::None),
+        );
+        p
     }
 
     #[test]
-    fn renders_lines_at_their_mapped_positions() {
-        let mut p = LinePlot::new("test plot", "seconds", "rmse");
-        p.log_x = true;
-        p.log_y = true;
-        let red = [220, 0, 0];
-        p.series.push(
-            Series::new("a", red, vec![(1e-3, 1e-1), (1e-1, 1e-3), (1.0, 2e-3)])
-                .marker(Marker::Square),
-        );
-        p.series
-            .push(Series::new("flat", [0, 0, 200], vec![(1e-3, 5e-2), (1.0, 5e-2)]).dashed(true));
-        let (w, h) = (600, 400);
-        let img = p.render(w, h);
+    fn a_plot_shows_its_series_labels_and_legend() {
+        let p = two_series();
+        let (w, h) = (1200, 800);
+        let img = p.render(w, h).unwrap();
         assert_eq!((img.width, img.height, img.num_channels()), (w, h, 3));
         assert!(img
             .channels
             .iter()
             .all(|c| c.data.iter().all(|v| (0.0..=1.0).contains(v))));
-        // Along the first segment (log-linear between the points), pixels are reddish.
-        let mut hits = 0;
-        for k in 1..10 {
-            let t = k as Real / 10.0;
-            let x = (10.0 as Real).powf(-3.0 + 2.0 * t);
-            let y = (10.0 as Real).powf(-1.0 - 2.0 * t);
-            let (fx, fy) = p.to_pixel(w, h, x, y).unwrap();
-            let c = px(&img, fx as usize, fy as usize);
-            assert!(c != [1.0, 1.0, 1.0], "background on the line at t={t}");
-            if c[0] > c[1] + 0.3 && c[0] > c[2] + 0.3 {
-                hits += 1;
-            }
+        // Mostly white background.
+        let white = count(&img, [255, 255, 255], (0, w), (0, h));
+        assert!(white > w * h / 2, "{white}");
+        // Both series are drawn, each in its colour, the left half of the plot included
+        // (the lines, not only the legend in the upper right).
+        for c in [[220, 0, 0], [0, 0, 200]] {
+            let n = count(&img, c, (0, w / 2), (0, h));
+            assert!(n > 100, "{c:?}: {n} pixels");
         }
-        assert!(hits >= 8, "only {hits} red samples along the line");
-        // A pixel far from every series, inside the plot area, is background or grid.
-        let (fx, fy) = p.to_pixel(w, h, 0.5, 0.5).unwrap();
-        let c = px(&img, fx as usize, fy as usize);
-        assert!(c.iter().all(|v| *v > 0.8), "{c:?}");
-        // The dashed line has gaps: along it, some pixels are off.
-        let (mut on, mut off) = (0, 0);
-        let (x0, y0) = p.to_pixel(w, h, 2e-3, 5e-2).unwrap();
-        let (x1, _) = p.to_pixel(w, h, 5e-2, 5e-2).unwrap();
-        for x in x0 as usize..x1 as usize {
-            let c = px(&img, x, y0 as usize);
-            if c[2] > c[0] + 0.3 {
-                on += 1;
-            } else {
-                off += 1;
-            }
-        }
-        assert!(on > 10 && off > 5, "dash pattern: on {on}, off {off}");
-        // Text was drawn: the bottom band (tick labels) holds black pixels.
-        let (_, by) = p.to_pixel(w, h, 1e-3, 1e-3).unwrap();
-        let band_dark = (by as usize + 4..h)
-            .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .filter(|&(x, y)| px(&img, x, y)[0] < 0.2)
+        // The solid line is longer in pixels than the dashed one of a similar length.
+        let red = count(&img, [220, 0, 0], (0, w), (0, h));
+        let blue = count(&img, [0, 0, 200], (0, w), (0, h));
+        assert!(blue < red, "dashed {blue} vs solid {red}");
+        // Black ink below the plot area (tick labels, x label), left of it (tick labels,
+        // the rotated y label), above it (the title).
+        let ink = |(x0, x1): (usize, usize), (y0, y1): (usize, usize)| {
+            (y0..y1)
+                .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+                .filter(|&(x, y)| rgb(&img, x, y).iter().all(|&v| v < 0.5))
+                .count()
+        };
+        assert!(
+            ink((0, w), (h - 50, h)) > 100,
+            "{}",
+            ink((0, w), (h - 50, h))
+        );
+        assert!(ink((0, 40), (0, h)) > 50, "{}", ink((0, 40), (0, h)));
+        assert!(
+            ink((w / 4, 3 * w / 4), (0, 45)) > 50,
+            "{}",
+            ink((w / 4, 3 * w / 4), (0, 45))
+        );
+    }
+
+    #[test]
+    fn titles_labels_and_names_change_the_picture() {
+        let a = two_series().render(1200, 800).unwrap();
+        let mut q = two_series();
+        q.series[0].name.clear();
+        q.series[1].name.clear();
+        let b = q.render(1200, 800).unwrap();
+        // Without names there is no legend: the upper right corner differs.
+        let differ = (900..1200)
+            .flat_map(|x| (0..200).map(move |y| (x, y)))
+            .filter(|&(x, y)| rgb(&a, x, y) != rgb(&b, x, y))
             .count();
-        assert!(band_dark > 50, "{band_dark}");
+        assert!(differ > 200, "{differ}");
+    }
+
+    #[test]
+    fn undrawable_points_and_empty_plots_render() {
+        // Non-positive values on log axes and non-finite ones are left out, not an error.
+        let mut p = LinePlot::new("", "x", "y");
+        p.log_y = true;
+        p.series.push(Series::new(
+            "s",
+            PALETTE[0],
+            vec![
+                (0.0, 0.0),
+                (1.0, -1.0),
+                (Real::NAN, 1.0),
+                (2.0, 1e-3),
+                (3.0, 1e-2),
+            ],
+        ));
+        let (x, y) = p.axes();
+        assert!(x.lo < 2.0 && x.lo > 1.9 && x.hi > 3.0 && x.hi < 3.1 && !x.log);
+        assert!(y.lo < 1e-3 && y.lo > 5e-4 && y.hi > 1e-2 && y.hi < 2e-2 && y.log);
+        assert!(count(&p.render(400, 300).unwrap(), PALETTE[0], (0, 400), (0, 300)) > 20);
+        let empty = LinePlot::new("", "", "").render(400, 300).unwrap();
+        assert_eq!((empty.width, empty.height), (400, 300));
+        // A fixed range is kept as given.
+        let mut p = LinePlot::new("", "x", "y");
+        p.y_range = Some((1e-17, 1e6));
+        p.log_y = true;
+        assert_eq!(
+            p.axes().1,
+            Axis {
+                lo: 1e-17,
+                hi: 1e6,
+                log: true
+            }
+        );
+    }
+
+    #[test]
+    fn lines_leaving_the_range_are_cut_at_its_border() {
+        let lin = Axis {
+            lo: 0.0,
+            hi: 1.0,
+            log: false,
+        };
+        // In, out through the top (cut at y = 1), back in: two pieces.
+        let pieces = clip(&[(0.0, 0.5), (0.5, 1.5), (1.0, 0.5)], lin, lin);
+        assert_eq!(
+            pieces,
+            [vec![(0.0, 0.5), (0.25, 1.0)], vec![(0.75, 1.0), (1.0, 0.5)]]
+        );
+        // Wholly outside: nothing; wholly inside: the polyline itself.
+        assert!(clip(&[(2.0, 0.5), (3.0, 0.5)], lin, lin).is_empty());
+        let inside = [(0.1, 0.1), (0.2, 0.3), (0.9, 0.9)];
+        assert_eq!(clip(&inside, lin, lin), [inside.to_vec()]);
+        // On a log axis the cut is where the line is straight on the plot: from 1e-4 to
+        // 1e4 at x 0 → 1, the border 1e-2 of the range [1e-2, 1e2] is crossed at x = 0.25.
+        let log = Axis {
+            lo: 1e-2,
+            hi: 1e2,
+            log: true,
+        };
+        let cut = clip(&[(0.0, 1e-4), (1.0, 1e4)], lin, log);
+        assert_eq!(cut.len(), 1);
+        let [(x0, y0), (x1, y1)] = [cut[0][0], cut[0][1]];
+        assert!(
+            (x0 - 0.25).abs() < 1e-12 && (y0 - 1e-2).abs() < 1e-14,
+            "{x0} {y0}"
+        );
+        assert!(
+            (x1 - 0.75).abs() < 1e-12 && (y1 - 1e2).abs() < 1e-10,
+            "{x1} {y1}"
+        );
     }
 
     #[test]
@@ -878,12 +663,6 @@ mod tests {
         assert_eq!(format_tick(1.0), "1");
         assert_eq!(format_tick(0.25), "0.25");
         assert_eq!(format_tick(3e-6), "3e-6");
-        let t = ticks(Axis {
-            lo: 0.011,
-            hi: 0.2,
-            log: true,
-        });
-        let labels: Vec<String> = t.into_iter().filter_map(|t| t.label).collect();
-        assert_eq!(labels, ["0.02", "0.05", "0.1", "0.2"]);
+        assert_eq!(format_tick(1e6), "1e6");
     }
 }

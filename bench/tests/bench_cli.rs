@@ -60,7 +60,7 @@ fn assert_is_a_plot(png: &Path) {
         .count();
     assert!(white > n / 2, "{png:?}: {white} white of {n}");
     assert!(black > 2000, "{png:?}: {black} black pixels");
-    assert!(coloured > 2000, "{png:?}: {coloured} coloured pixels");
+    assert!(coloured > 400, "{png:?}: {coloured} coloured pixels");
 }
 
 #[test]

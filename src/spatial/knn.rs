@@ -1,6 +1,6 @@
 //! A kd-tree over a fixed point set (kiddo's `ImmutableKdTree`), with the fixed-radius query
 //! of [`super::Grid`], for k-NN and sparse queries and for comparing the two structures
-//! (`iterfx bench upres`; thesis §2.5 names neighbour search as the bottleneck).
+//! (`iterfx-bench upres`; thesis §2.5 names neighbour search as the bottleneck).
 //!
 //! kiddo's types stay inside this file (STYLE: its v6 rewrote the API). Queries return the
 //! same neighbours as [`super::Grid::for_each_within`] bit for bit: kiddo is asked for a

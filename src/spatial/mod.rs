@@ -4,7 +4,7 @@
 //! structure of thesis §2.5). [`Neighbours`] stores the result for a whole point set in
 //! compressed rows, with a weight per pair, so each solver stage walks flat arrays.
 //! [`knn::KdTree`] wraps kiddo's kd-tree behind the same query (k-NN, sparse sets, and the
-//! grid-vs-tree comparison of `iterfx bench upres`).
+//! grid-vs-tree comparison of `iterfx-bench upres`).
 
 pub mod grid;
 pub mod knn;
