@@ -59,11 +59,11 @@ pub struct Args {
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum What {
-    /// Multifocal decomposition solvers (issue 2).
+    /// Multifocal decomposition solvers.
     Decompose,
-    /// Surface turbulence on double_drop: stages, speed–accuracy, grid vs kd-tree (issue 3).
+    /// Surface turbulence on double_drop: stages, speed–accuracy, grid vs kd-tree.
     Upres,
-    /// 2D smoke plume: Gauss–Seidel sweeps vs residual, φ and levels vs time and velocity error (issue 4).
+    /// 2D smoke plume: Gauss–Seidel sweeps vs residual, φ and levels vs time and velocity error.
     Smoke,
 }
 

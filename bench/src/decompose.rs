@@ -1,5 +1,5 @@
 //! `iterfx-bench decompose`: speed and accuracy of the multifocal decomposition solvers
-//! (thesis §4.6.1–4.6.3, Fig. 4.8, Table 4.2, Fig. 4.12; SPEC §4–5).
+//! (thesis §4.6.1–4.6.3, Fig. 4.8, Table 4.2, Fig. 4.12).
 //!
 //! Scene: the embedded layered RGB-D scene ([`scene::layered`]), green channel,
 //! displays at 0.6 / 1.2 / 1.8 D, F = 12 focal slices uniform over [0.6, 1.8] D,

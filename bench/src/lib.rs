@@ -1,5 +1,5 @@
 //! `iterfx-bench`: benchmarks of the iterfx solvers whose results (with the machine and
-//! commit) go into `docs/BENCHMARKS.md` (SPEC §5). Each benchmark is a function returning a
+//! commit) go into `docs/BENCHMARKS.md`. Each benchmark is a function returning a
 //! serialisable report and writing its CSV / JSON / PNG files; [`cli`] only parses flags
 //! and prints. The crate uses only iterfx's public API, so the `iterfx` binary carries none
 //! of this code.

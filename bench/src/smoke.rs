@@ -1,4 +1,4 @@
-//! `iterfx-bench smoke`: the speed–accuracy table of issue 4, item 7, on a 2D plume.
+//! `iterfx-bench smoke`: the speed–accuracy table of the smoke solver on a 2D plume.
 //!
 //! Three measurements, all single-threaded (a dedicated 1-thread rayon pool; every output
 //! except the timings is the same at any thread count):

@@ -1,5 +1,5 @@
 //! `iterfx-bench upres`: speed and accuracy of the surface-turbulence pipeline (thesis ch. 2,
-//! Table 2.1, §2.5; SPEC §2, §5; issue 3 item 6) on the double_drop FLIP sequence.
+//! Table 2.1, §2.5) on the double_drop FLIP sequence.
 //!
 //! Everything runs [`Upres`] in memory (no file output; the frames are read once, before any
 //! timing). Three measurements:

@@ -253,7 +253,7 @@ pub struct Args {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub curvature_max: Option<Real>,
 
-    // wrinkles (§2.C, issue 5) -----------------------------------------------------------
+    // wrinkles (§2.C) -----------------------------------------------------------
     /// Displacement model: surface waves (§2.4) or viscous wrinkles (§2.C) [default: waves].
     #[arg(long, value_enum, help_heading = "Wrinkles")]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -1,5 +1,5 @@
 //! Focal stack synthesis from RGB-D with occlusion-aware thin-lens defocus
-//! (SPEC §4; the thesis renders with 64 pupil samples, §4.4.3). We composite depth
+//! (the thesis renders with 64 pupil samples, §4.4.3). We composite depth
 //! layers back to front, each blurred with the same disk kernels as the solver
 //! (Eq. 4.5): `out ← out·(1 − K∗α_l) + K∗(α_l·c)`. A single fronto-parallel plane is
 //! therefore exactly the disk-blurred image, and occluders' blurred edges cover

@@ -398,14 +398,12 @@ mod tests {
         );
     }
 
-    /// The first frame of the shared `double_drop` sequence (skipped when it is absent).
+    /// A frame of the double_drop FLIP sequence as mantaflow wrote it (the repository's
+    /// fixture, frames 4–11).
     #[test]
-    fn reads_double_drop_first_frame() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/double_drop");
-        let path = dir.join("frame_0000.ply");
-        if !path.exists() {
-            return;
-        }
+    fn reads_a_double_drop_frame() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/upres/double_drop/frame_0004.ply");
         let f = read_particles(&path).unwrap();
         // README: 20321 particles in every frame, positions only, domain [0,1]³ with liquid in
         // [0.0625, 0.9375]³.

@@ -1,4 +1,4 @@
-//! Frame sequences, the run report, and the one frame loop of every subcommand (SPEC §1):
+//! Frame sequences, the run report, and the one frame loop of every subcommand:
 //! a subcommand implements [`job::Read`], [`job::Job`] and [`job::Write`]; [`run::run`]
 //! owns the range, read-ahead, the ordered output thread, `--skip-missing`, `--resume`,
 //! checkpoints, hand-over between chunks, progress and the report. Formats live in `io`;

@@ -1,4 +1,4 @@
-//! The one frame loop of every subcommand (SPEC §1): frame range, read-ahead of the next
+//! The one frame loop of every subcommand: frame range, read-ahead of the next
 //! input, the ordered output thread, `--skip-missing`, `--resume`, `--checkpoint-every`,
 //! hand-over between chunks (`--start-from`), progress and the report.
 //!

@@ -1,7 +1,7 @@
 //! Rigid transport of basis coefficients, thesis §3.5.2, Eqs. 3.21–3.23: each basis moves
 //! by Δt Σ_j ũ_j t_ij (Eq. 3.21) and its coefficient is redistributed onto the lattice.
 //!
-//! * [`Method::Linear`], Eq. 3.23 with the corrected node weights (notes §1.8, SPEC §3):
+//! * [`Method::Linear`], Eq. 3.23 with the node weights corrected so they sum to 1 (as printed they do not):
 //!   corner (i, j) of the lattice cell containing the new centre gets
 //!   (1 − |i − α/φ|)(1 − |j − β/φ|), L¹-normalised over the corners that exist (a basis
 //!   moving towards the domain wall keeps its coefficient). Moving a lone basis anywhere

@@ -1,10 +1,10 @@
-//! Two surface point sets compared (issue 14): how much of a reference surface a result
+//! Two surface point sets compared: how much of a reference surface a result
 //! covers, and how far each set lies from the other's surface. Speed claims against
 //! mantaflow's surface-turbulence plugin are made at equal quality by these numbers
 //! (docs/BENCHMARKS.md): coverage ≥ 98 % and mean point-to-plane distance ≤ 0.08λc.
 //!
 //! - **Coverage**: the fraction of the reference's points that have one of ours within
-//!   `radius` (0.5λc in the issue); **precision** the same the other way round.
+//!   `radius` (0.5λc by default); **precision** the same the other way round.
 //! - **Point-to-plane distance** from a point `p` to a set `S`: take `p`'s nearest point of
 //!   `S`, fit a plane to the points of `S` within `plane_radius` of it (centroid and the
 //!   covariance's smallest eigenvector), and measure `|(p − centroid)·n|`. Points with no

@@ -1,6 +1,6 @@
 //! Coarse-particle displacements between two frames, the input of the surface-point
-//! advection of §2.3.1 (Eq. 2.4). SPEC §2 "Inputs": use the per-particle velocity when
-//! present (displacement = v·Δt), else match particles by `id`, else by index when the
+//! advection of §2.3.1 (Eq. 2.4). The thesis reads displacements off its own simulator; from
+//! files we use the per-particle velocity when present (displacement = v·Δt), else match particles by `id`, else by index when the
 //! count is unchanged; otherwise stop and say which attribute to export. Particles that
 //! are new or deleted contribute no displacement.
 
@@ -182,23 +182,25 @@ mod tests {
 
     #[test]
     fn double_drop_frames_match_by_index() {
-        let dir =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/double_drop");
-        let (f0, f1) = (dir.join("frame_0000.ply"), dir.join("frame_0001.ply"));
-        if !f0.is_file() || !f1.is_file() {
-            return;
-        }
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/upres/double_drop");
+        let (f0, f1) = (dir.join("frame_0004.ply"), dir.join("frame_0005.ply"));
         let a = crate::io::particles::read_particles(&f0).unwrap();
         let b = crate::io::particles::read_particles(&f1).unwrap();
         let d = displacements(&a, &b, 1.0).unwrap();
         assert_eq!(d.matching, Matching::Index);
-        // One frame of a FLIP solve moves particles well under a coarse cell (λc = 1/32).
-        let max = d
+        // Frames 4 → 5: the pool is at rest and the drop falls rigidly, 1.48 coarse cells
+        // (λc = 1/32) in the frame. A wrong matching would move the median particle by a
+        // good part of the tank.
+        let mut len: Vec<Real> = d
             .of_previous
             .iter()
             .flatten()
-            .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
-            .fold(0.0, Real::max);
-        assert!(max < 1.0 / 32.0, "largest displacement {max}");
+            .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() * 32.0)
+            .collect();
+        len.sort_by(Real::total_cmp);
+        let (median, max) = (len[len.len() / 2], len[len.len() - 1]);
+        assert!(median < 1e-3, "median displacement {median} λc");
+        assert!(max > 1.4 && max < 1.5, "largest displacement {max} λc");
     }
 }

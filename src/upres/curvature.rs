@@ -9,8 +9,8 @@
 //! uniform point density, where `W` becomes the triangular kernel `K` of Eq. 2.1 — for a
 //! kernel radius `ρ·λc`, on the drop (sphere of radius λc) and on the thin sheet (a half
 //! cylinder of radius λc capped by the planes `|z| = λc` below its axis). For ρ = 1 they give
-//! `c_max = 3/20·λc` and `c_min = 0.0771413·λc`; SPEC §2 asks for the values of the radius
-//! actually used.
+//! `c_max = 3/20·λc` and `c_min = 0.0771413·λc`; for another radius the thresholds are
+//! recomputed, since the paper's values hold for ρ = 1 only.
 //!
 //! The 2D integrals reduce to 1D ones: along any straight line at distance `q` from the
 //! evaluation point (a cylinder ruling or a horizontal line of a plane), the kernel integrates

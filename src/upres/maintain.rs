@@ -1,5 +1,5 @@
-//! Point insertion and deletion, thesis §2.3.4 (last paragraph), and the culling rules of
-//! SPEC §2.
+//! Point insertion and deletion, thesis §2.3.4 (last paragraph), and the culling of points
+//! that no longer belong to the surface (below).
 //!
 //! Deletion: of two points closer than `delete_dist` (paper 3/4·λf), the more recently
 //! created one goes (larger serial number; ties by index). All decisions are made against

@@ -1,4 +1,4 @@
-//! `iterfx upres`: surface turbulence for particle liquids, thesis chapter 2 (issue 3).
+//! `iterfx upres`: surface turbulence for particle liquids, thesis chapter 2.
 //!
 //! One file per stage of Figure 2.2: [`init`] (§2.3.2), [`advect`] (Eq. 2.4), [`band`]
 //! (Eqs. 2.5–2.9), [`normals`] (Algorithm 2.1), [`regularise`] (Eqs. 2.10–2.12),

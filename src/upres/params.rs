@@ -2,7 +2,7 @@
 //!
 //! Lengths are in the input's units, relative factors say what they multiply (λc, R, λf);
 //! time is in frames unless `frame_time` says how many time units a frame lasts (only
-//! velocities `vx,vy,vz` in the files use it). Defaults are the paper's (SPEC §2); the
+//! velocities `vx,vy,vz` in the files use it). Defaults are the paper's (Table 2.1); the
 //! reference implementation's values are given where they differ.
 
 use serde::{Deserialize, Serialize};
@@ -83,7 +83,7 @@ pub struct Params {
     /// Refuse runs whose surface would need more than this many GB (10⁹ bytes).
     pub max_memory_gb: Real,
     pub seed: u64,
-    // wrinkles (§2.C, issue 5)
+    // wrinkles (§2.C)
     pub model: super::wrinkle::Model,
     pub alpha_h: Real,
     pub alpha_laplacian: Real,

@@ -10,7 +10,7 @@
 //! with radial normals both signs give 0). `factor` is 1 in the paper; the reference
 //! implementation damps it to 0.75.
 //!
-//! Tangent step (Eq. 2.12, SPEC clarification: *away* from the neighbours):
+//! Tangent step (Eq. 2.12, read as moving *away* from the neighbours: the sign that spreads points out, which the printed equation leaves ambiguous):
 //! `x_i ← x_i + s·λf Σ_j W_i^{λf}(x_j) TN_i(x_i − x_j)`, TN_i the projection onto the tangent
 //! plane of i followed by normalisation; s = 0.5 in the paper (0.25 in the reference).
 //!

@@ -20,7 +20,7 @@ use super::laplacian::laplacian;
 use super::params::{Lengths, Params};
 use super::surface::{Surface, SurfaceParams};
 use super::wave::{self, WaveParams, WaveState};
-// wrinkles (§2.C, issue 5)
+// wrinkles (§2.C)
 use super::wrinkle::{self, Deformation, Model, WrinkleState, WrinkleStats};
 use crate::geom::V3;
 use crate::io::checkpoint::Checkpoint;
@@ -50,7 +50,7 @@ pub struct FrameStats {
     pub wave_s: Real,
     /// Sub-stages of regularisation: band, normals, normal step, tangent step, deletion, insertion.
     pub regularisation_stages_s: [Real; 6],
-    /// `--model wrinkles` only: iterations, final change, convergence (§2.C, issue 5).
+    /// `--model wrinkles` only: iterations, final change, convergence (§2.C).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wrinkles: Option<WrinkleStats>,
 }

@@ -20,7 +20,7 @@
 //!
 //! `S` saturates smoothly to `±max_height` ([`saturate`]) and ω ∈ (0, 1] under-relaxes.
 //!
-//! Convergence (issue 5). On the viscous-pour demo the plain iteration (ω = 1, hard clamp,
+//! Convergence. On the viscous-pour demo the plain iteration (ω = 1, hard clamp,
 //! a fresh random gradient every iteration) reached the tolerance on 3 of 16 frames with
 //! the cap of 100. Three separate causes, each measured by switching it alone:
 //! * the footnote-1 gradients were redrawn every iteration, so `F` was a random map with
