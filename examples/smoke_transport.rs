@@ -4,6 +4,7 @@
 //! and time per moved basis on a lattice.
 //! `cargo run --release --example smoke_transport`.
 
+use iterfx::math::SplitMix64;
 use iterfx::smoke::basis::{Basis2, Tiling};
 use iterfx::smoke::lattice::{Lattice, LatticeSpec};
 use iterfx::smoke::transport::{shift_quality, Method, Transporter};
@@ -51,13 +52,8 @@ fn main() -> anyhow::Result<()> {
     })?;
     let n = lat.len();
     let sp = lat.layers()[0].spacing;
-    let mut seed = 12345u64;
-    let mut rnd = || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    let mut rng = SplitMix64::new(12345);
+    let mut rnd = || rng.uniform() - 0.5;
     let disp: Vec<[f64; 2]> = (0..n)
         .map(|_| [rnd() * 2.0 * sp[0], rnd() * 2.0 * sp[1]])
         .collect();

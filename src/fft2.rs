@@ -198,13 +198,7 @@ impl Fft2 {
 mod tests {
     use super::*;
     use crate::decompose::kernels::disk_kernel;
-
-    fn lcg(seed: &mut u64) -> Real {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as Real) / ((1u64 << 53) as Real)
-    }
+    use crate::math::SplitMix64;
 
     #[test]
     fn good_sizes() {
@@ -216,11 +210,11 @@ mod tests {
 
     #[test]
     fn round_trip_with_offsets() {
-        let mut s = 7;
-        let p = Plane::from_fn(13, 9, |_, _| lcg(&mut s.clone()) + 0.0);
+        let mut rng = SplitMix64::new(7);
         let p = Plane {
-            data: p.data.iter().map(|_| lcg(&mut s)).collect(),
-            ..p
+            width: 13,
+            height: 9,
+            data: (0..13 * 9).map(|_| rng.uniform()).collect(),
         };
         let f = Fft2::new(20, 15);
         let mut spec = f.zero_spectrum();
@@ -234,12 +228,12 @@ mod tests {
 
     #[test]
     fn fft_convolution_matches_direct_linear_convolution() {
-        let mut s = 11;
+        let mut rng = SplitMix64::new(11);
         let (w, h) = (17, 12);
-        let img = Plane::from_fn(w, h, |_, _| 0.0);
         let img = Plane {
-            data: img.data.iter().map(|_| lcg(&mut s)).collect(),
-            ..img
+            width: w,
+            height: h,
+            data: (0..w * h).map(|_| rng.uniform()).collect(),
         };
         let k = disk_kernel(2.6);
         let r = k.radius;

@@ -71,6 +71,16 @@ impl SplitMix64 {
     pub fn uniform(&mut self) -> Real {
         (self.next_u64() >> 11) as Real / (1u64 << 53) as Real
     }
+
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: Real, hi: Real) -> Real {
+        lo + (hi - lo) * self.uniform()
+    }
+
+    /// An index in `0..n` (`0` when `n` is 0; the modulo bias is irrelevant for tests).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
 }
 
 #[cfg(test)]

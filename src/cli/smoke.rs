@@ -825,52 +825,27 @@ pub fn grid_dims(scene: &crate::smoke::scene::Scene, n: usize) -> [usize; 3] {
     })
 }
 
-/// Writes the particles as PLY: `float x, y, z`, `uint id`, `float age` (atomically).
+/// Writes the particles as PLY: `float x, y, z`, `uint id`, `float age` (atomically), with
+/// `comment` on one line.
 pub fn write_particles(
     path: &std::path::Path,
     p: &crate::smoke::particles::Particles,
     ascii: bool,
     comment: &str,
 ) -> Result<(), crate::io::IoError> {
-    crate::io::atomic::write_atomic(path, |w| {
-        let fmt = if ascii {
-            "ascii"
-        } else {
-            "binary_little_endian"
-        };
-        write!(
-            w,
-            "ply\nformat {fmt} 1.0\ncomment {}\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uint id\nproperty float age\nend_header\n",
-            comment.replace(['\n', '\r'], " "),
-            p.len()
-        )?;
-        let mut buf = Vec::with_capacity(20 * p.len().min(1 << 16));
-        for i in 0..p.len() {
-            let x = p.pos[i];
-            // Ids beyond u32 wrap (4 billion particles per run are not expected).
-            let id = p.id[i] as u32;
-            if ascii {
-                buf.extend_from_slice(
-                    format!(
-                        "{} {} {} {} {}\n",
-                        x[0] as f32, x[1] as f32, x[2] as f32, id, p.age[i] as f32
-                    )
-                    .as_bytes(),
-                );
-            } else {
-                for v in [x[0] as f32, x[1] as f32, x[2] as f32] {
-                    buf.extend_from_slice(&v.to_le_bytes());
-                }
-                buf.extend_from_slice(&id.to_le_bytes());
-                buf.extend_from_slice(&(p.age[i] as f32).to_le_bytes());
-            }
-            if buf.len() >= 1 << 20 {
-                w.write_all(&buf)?;
-                buf.clear();
-            }
-        }
-        w.write_all(&buf)
-    })
+    use crate::io::ply_out::{write_points, Column};
+    let axis = |a: usize| -> Vec<Real> { p.pos.iter().map(|x| x[a]).collect() };
+    let (x, y, z) = (axis(0), axis(1), axis(2));
+    // Ids beyond u32 wrap (4 billion particles per run are not expected).
+    let id: Vec<u32> = p.id.iter().map(|&i| i as u32).collect();
+    let columns = [
+        Column::float("x", &x),
+        Column::float("y", &y),
+        Column::float("z", &z),
+        Column::uint("id", &id),
+        Column::float("age", &p.age),
+    ];
+    write_points(path, &columns, ascii, &comment.replace(['\n', '\r'], " "))
 }
 
 /// The velocity (fluid + obstacle coupling) on the grid of [`grid_dims`], x fastest.

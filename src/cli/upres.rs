@@ -880,45 +880,18 @@ fn write_frame(out: &Path, frame: i64, sim: &Upres, p: &Outputs) -> Result<Vec<P
         crate::pipeline::report::VERSION
     );
     let mut cols = vec![
-        Column {
-            name: "x",
-            values: &x,
-        },
-        Column {
-            name: "y",
-            values: &y,
-        },
-        Column {
-            name: "z",
-            values: &z,
-        },
-        Column {
-            name: "nx",
-            values: &nx,
-        },
-        Column {
-            name: "ny",
-            values: &ny,
-        },
-        Column {
-            name: "nz",
-            values: &nz,
-        },
-        Column {
-            name: "wave",
-            values: &wave,
-        },
+        Column::float("x", &x),
+        Column::float("y", &y),
+        Column::float("z", &z),
+        Column::float("nx", &nx),
+        Column::float("ny", &ny),
+        Column::float("nz", &nz),
+        Column::float("wave", &wave),
     ];
     let seed = sim.waves.s.clone();
     if p.extras {
-        cols.push(Column {
-            name: "seed",
-            values: &seed,
-        });
-        cols.push(Column {
-            name: "curvature",
-            values: &sim.out.curvature,
-        });
+        cols.push(Column::float("seed", &seed));
+        cols.push(Column::float("curvature", &sim.out.curvature));
     }
     write_points(
         &out.join(format!("surface_{frame:04}.ply")),
@@ -937,18 +910,9 @@ fn write_frame(out: &Path, frame: i64, sim: &Upres, p: &Outputs) -> Result<Vec<P
     write_points(
         &out.join(format!("displaced_{frame:04}.ply")),
         &[
-            Column {
-                name: "x",
-                values: &dx,
-            },
-            Column {
-                name: "y",
-                values: &dy,
-            },
-            Column {
-                name: "z",
-                values: &dz,
-            },
+            Column::float("x", &dx),
+            Column::float("y", &dy),
+            Column::float("z", &dz),
         ],
         p.ascii,
         &comment,

@@ -19,6 +19,7 @@ use super::system::{
 use crate::fft2::{OperatorWork, C64};
 use crate::math::Real;
 use crate::raster::Plane;
+use nalgebra::{Cholesky, DMatrix};
 use rayon::prelude::*;
 
 /// The padded problem embedded in a torus (interior at the origin).
@@ -48,41 +49,27 @@ pub fn inverses(sys: &NormalSystem, rho: Real) -> Vec<Real> {
     let n = plan.spectrum_len();
     let mut out = vec![0.0; n * d * d];
     out.par_chunks_mut(d * d).enumerate().for_each(|(k, inv)| {
-        let mut a = vec![0.0; d * d];
-        for i in 0..d {
-            for j in 0..d {
-                a[i * d + j] = -neg_c[k * d * d + i * d + j] + if i == j { rho } else { 0.0 };
-            }
-        }
-        invert_spd(&mut a, inv, d);
+        let c = &neg_c[k * d * d..(k + 1) * d * d];
+        let a = DMatrix::from_fn(d, d, |i, j| -c[i * d + j] + if i == j { rho } else { 0.0 });
+        invert_spd(a, inv);
     });
     out
 }
 
-/// Gauss–Jordan inverse of a small symmetric positive-definite matrix.
-fn invert_spd(a: &mut [Real], inv: &mut [Real], d: usize) {
-    for i in 0..d {
-        for j in 0..d {
-            inv[i * d + j] = if i == j { 1.0 } else { 0.0 };
-        }
-    }
-    for col in 0..d {
-        let p = a[col * d + col];
-        for j in 0..d {
-            a[col * d + j] /= p;
-            inv[col * d + j] /= p;
-        }
-        for row in 0..d {
-            if row != col {
-                let f = a[row * d + col];
-                if f != 0.0 {
-                    for j in 0..d {
-                        a[row * d + j] -= f * a[col * d + j];
-                        inv[row * d + j] -= f * inv[col * d + j];
-                    }
-                }
+/// The inverse of a small symmetric positive-definite matrix by Cholesky, written row-major
+/// into `inv`; LU if rounding left it indefinite, NaN if it is singular.
+fn invert_spd(a: DMatrix<Real>, inv: &mut [Real]) {
+    let d = a.nrows();
+    match Cholesky::new(a.clone())
+        .map(|c| c.inverse())
+        .or_else(|| a.try_inverse())
+    {
+        Some(m) => {
+            for (k, v) in inv.iter_mut().enumerate() {
+                *v = m[(k / d, k % d)];
             }
         }
+        None => inv.fill(Real::NAN),
     }
 }
 
@@ -347,4 +334,33 @@ fn finish(
         }
     }
     z.iter().map(|p| p.crop(0, 0, width, height)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::SplitMix64;
+
+    #[test]
+    fn spd_inverse_is_the_inverse_and_singular_gives_nan() {
+        // A = BᵀB + ρI for a random 4×4 B: A·A⁻¹ = I.
+        let d = 4;
+        let mut rng = SplitMix64::new(5);
+        let b: Vec<Real> = (0..d * d).map(|_| rng.uniform() - 0.5).collect();
+        let a = DMatrix::from_fn(d, d, |i, j| {
+            (0..d).map(|k| b[k * d + i] * b[k * d + j]).sum::<Real>()
+                + if i == j { 0.1 } else { 0.0 }
+        });
+        let mut inv = vec![0.0; d * d];
+        invert_spd(a.clone(), &mut inv);
+        for i in 0..d {
+            for j in 0..d {
+                let p: Real = (0..d).map(|k| a[(i, k)] * inv[k * d + j]).sum();
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((p - want).abs() < 1e-12, "(A·A⁻¹)[{i}][{j}] = {p}");
+            }
+        }
+        invert_spd(DMatrix::from_element(2, 2, 1.0), &mut inv[..4]);
+        assert!(inv[..4].iter().all(|v| v.is_nan()));
+    }
 }

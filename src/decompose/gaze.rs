@@ -369,26 +369,11 @@ fn cross(a: [Real; 3], b: [Real; 3]) -> [Real; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Deterministic 64-bit LCG (Knuth's MMIX constants), uniform in [0, 1).
-    struct Lcg(u64);
-
-    impl Lcg {
-        fn next(&mut self) -> Real {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as Real / (1u64 << 53) as Real
-        }
-        fn range(&mut self, lo: Real, hi: Real) -> Real {
-            lo + (hi - lo) * self.next()
-        }
-    }
+    use crate::math::SplitMix64;
 
     const T: [Real; 2] = [0.7, 0.45];
 
-    fn random_pose(rng: &mut Lcg) -> EyePose {
+    fn random_pose(rng: &mut SplitMix64) -> EyePose {
         // Offsets up to ±2 cm, gaze within about ±30° of the axis.
         let offset_m = [
             rng.range(-0.02, 0.02),
@@ -405,8 +390,8 @@ mod tests {
         pose
     }
 
-    fn random_image(rng: &mut Lcg, w: usize, h: usize) -> Plane {
-        let data = (0..w * h).map(|_| rng.next()).collect();
+    fn random_image(rng: &mut SplitMix64, w: usize, h: usize) -> Plane {
+        let data = (0..w * h).map(|_| rng.uniform()).collect();
         Plane {
             width: w,
             height: h,
@@ -430,7 +415,7 @@ mod tests {
 
     #[test]
     fn closed_form_matches_ray_plane_reference() {
-        let mut rng = Lcg(0x5eed_1234);
+        let mut rng = SplitMix64::new(0x5eed_1234);
         let (mut hits, mut total) = (0usize, 0usize);
         for _ in 0..500 {
             let pose = random_pose(&mut rng);
@@ -497,13 +482,13 @@ mod tests {
                     assert_eq!(e, if i == j { 1.0 } else { 0.0 }, "H[{i}][{j}] at d = {d}");
                 }
             }
-            let mut rng = Lcg(7);
+            let mut rng = SplitMix64::new(7);
             for _ in 0..100 {
                 let n = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
                 assert_eq!(h.apply(n), Some(n));
             }
         }
-        let mut rng = Lcg(42);
+        let mut rng = SplitMix64::new(42);
         for (w, ht) in [(37, 23), (64, 48), (1, 5), (5, 1)] {
             let img = random_image(&mut rng, w, ht);
             let t = tan_half_fov(60.0, w, ht);
@@ -547,7 +532,7 @@ mod tests {
 
     #[test]
     fn rotation_only_is_independent_of_display_depth() {
-        let mut rng = Lcg(99);
+        let mut rng = SplitMix64::new(99);
         for _ in 0..100 {
             let mut pose = random_pose(&mut rng);
             pose.offset_m = [0.0; 3];
@@ -570,7 +555,7 @@ mod tests {
 
     #[test]
     fn printed_eq_4_11_vs_derivation() {
-        let mut rng = Lcg(2018);
+        let mut rng = SplitMix64::new(2018);
         for _ in 0..200 {
             let pose = random_pose(&mut rng);
             let dpt = rng.range(0.5, 3.0);
@@ -687,7 +672,7 @@ mod tests {
             }
         }
         // A whole-pixel shift moves a random image exactly.
-        let mut rng = Lcg(3);
+        let mut rng = SplitMix64::new(3);
         let img = random_image(&mut rng, w, ht);
         let delta = -3.0 * 2.0 * t[0] / (w as Real * d);
         let pose = EyePose {

@@ -730,7 +730,8 @@ impl Grid {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::geom::shape::tests::Rng;
+    use crate::geom::shape::tests::RandomV3;
+    use crate::math::SplitMix64;
 
     /// An icosahedron subdivided `levels` times, vertices on the unit sphere, outward.
     pub(crate) fn icosphere(levels: usize) -> (Vec<V3>, Vec<[u32; 3]>) {
@@ -833,7 +834,7 @@ pub(crate) mod tests {
 
     #[test]
     fn triangle_regions_match_dense_sampling() {
-        let mut rng = Rng(11);
+        let mut rng = SplitMix64::new(11);
         for _ in 0..200 {
             let a = rng.v3(-1.0, 1.0);
             let b = rng.v3(-1.0, 1.0);
@@ -883,7 +884,7 @@ pub(crate) mod tests {
             .map(|(t, n)| mesh.vertices()[t[0] as usize].dot(*n))
             .fold(Real::INFINITY, Real::min);
         assert!(r_in > 0.99 && r_in < 1.0, "{r_in}");
-        let mut rng = Rng(3);
+        let mut rng = SplitMix64::new(3);
         for _ in 0..2000 {
             let p = rng.v3(-1.6, 1.6);
             let d = mesh.sdf(p);
@@ -899,7 +900,7 @@ pub(crate) mod tests {
     fn icosphere_sign_near_vertices_and_edges() {
         let (v, f) = icosphere(2);
         let mesh = TriMesh::new(v, f).unwrap();
-        let mut rng = Rng(5);
+        let mut rng = SplitMix64::new(5);
         // Radial offsets from vertices and edge midpoints of a convex polytope containing the
         // origin: outward is outside, inward is inside.
         let mut probes: Vec<V3> = mesh.vertices().to_vec();
@@ -959,7 +960,7 @@ pub(crate) mod tests {
             let [a, b, c] = corners(mesh.vertices(), t);
             assert!(a.dot(b.cross(c)) > 0.0);
         }
-        let mut rng = Rng(9);
+        let mut rng = SplitMix64::new(9);
         let mut checked = 0;
         for _ in 0..1500 {
             let dir = rng.v3(-1.0, 1.0).normalized();
@@ -994,7 +995,7 @@ pub(crate) mod tests {
         let v: Vec<V3> = v.iter().map(|&p| p * radius(p)).collect();
         let mesh = TriMesh::new(v, f).unwrap();
         assert!(mesh.grid_dims().iter().product::<usize>() > 8);
-        let mut rng = Rng(21);
+        let mut rng = SplitMix64::new(21);
         for i in 0..600 {
             // Near, inside, and far away (up to 20 mesh sizes).
             let scale = [1.5, 0.5, 20.0][i % 3];
@@ -1012,7 +1013,7 @@ pub(crate) mod tests {
     fn closest_within_agrees_with_closest() {
         let (v, f) = icosphere(3);
         let mesh = TriMesh::new(v, f).unwrap();
-        let mut rng = Rng(13);
+        let mut rng = SplitMix64::new(13);
         for _ in 0..500 {
             let p = rng.v3(-2.0, 2.0);
             let full = mesh.closest(p);
@@ -1029,7 +1030,7 @@ pub(crate) mod tests {
     fn closest_point_normal_and_mirror_are_consistent() {
         let (v, f) = icosphere(2);
         let mesh = TriMesh::new(v, f).unwrap();
-        let mut rng = Rng(8);
+        let mut rng = SplitMix64::new(8);
         for _ in 0..300 {
             let p = rng.v3(-1.5, 1.5);
             let c = mesh.closest(p);

@@ -321,7 +321,8 @@ impl KeyframedObstacle {
 mod tests {
     use super::*;
     use crate::geom::mesh::tests::box_mesh;
-    use crate::geom::shape::tests::Rng;
+    use crate::geom::shape::tests::RandomV3;
+    use crate::math::SplitMix64;
 
     fn check_unit_gradient(s: &dyn Sdf, p: V3, tol: Real) {
         let g = s.gradient(p);
@@ -334,7 +335,7 @@ mod tests {
     fn sdf_sphere_values_sign_and_gradient() {
         let c = V3::new(0.2, -0.1, 0.3);
         let s = Shape::sphere(c, 0.5).unwrap();
-        let mut rng = Rng(11);
+        let mut rng = SplitMix64::new(11);
         for _ in 0..1000 {
             let p = rng.v3(-1.5, 1.5);
             let r = (p - c).norm();
@@ -353,7 +354,7 @@ mod tests {
         let mesh = TriMesh::new(v, f).unwrap();
         assert!(mesh.is_closed());
         let ms = Shape::Mesh(Arc::new(mesh.clone()));
-        let mut rng = Rng(12);
+        let mut rng = SplitMix64::new(12);
         let mut worst: Real = 0.0;
         for _ in 0..3000 {
             let p = rng.v3(-1.2, 1.6);
@@ -382,7 +383,7 @@ mod tests {
         let local = Shape::cuboid(V3::new(-0.5, -0.3, -0.2), V3::new(0.5, 0.3, 0.2)).unwrap();
         let placed = PlacedShape::new(local.clone(), t);
         let w = Walls::new(V3::ZERO, V3::new(2.0, 1.0, 1.5)).unwrap();
-        let mut rng = Rng(13);
+        let mut rng = SplitMix64::new(13);
         for _ in 0..500 {
             let p = rng.v3(-1.0, 2.5);
             assert!((placed.distance(p) - local.distance(t.apply_inverse(p))).abs() < 1e-12);
@@ -408,7 +409,7 @@ mod tests {
         let walls = Walls::new(V3::new(0.0, 0.0, -0.5), V3::new(1.0, 1.0, 0.5)).unwrap();
         let dom3 = FluidDomain::new(Some(walls), vec![a.clone(), b.clone()], 3);
         let dom2 = FluidDomain::new(Some(walls), vec![a.clone(), b.clone()], 2);
-        let mut rng = Rng(14);
+        let mut rng = SplitMix64::new(14);
         for _ in 0..2000 {
             let p = rng.v3(-0.3, 1.3);
             let (da, db) = (a.distance(p), b.distance(p));

@@ -668,26 +668,16 @@ impl Walls {
 pub(crate) mod tests {
     use super::*;
     use crate::geom::mesh::tests::box_mesh;
+    use crate::math::SplitMix64;
 
-    /// SplitMix64: a tiny deterministic generator for tests.
-    pub(crate) struct Rng(pub u64);
+    /// Random points for the geometry tests, from the crate's seeded generator.
+    pub(crate) trait RandomV3 {
+        /// Each coordinate uniform in `[lo, hi)`.
+        fn v3(&mut self, lo: Real, hi: Real) -> V3;
+    }
 
-    impl Rng {
-        pub(crate) fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            z ^ (z >> 31)
-        }
-
-        /// Uniform in `[lo, hi)`.
-        pub(crate) fn range(&mut self, lo: Real, hi: Real) -> Real {
-            let u = (self.next_u64() >> 11) as Real / (1u64 << 53) as Real;
-            lo + (hi - lo) * u
-        }
-
-        pub(crate) fn v3(&mut self, lo: Real, hi: Real) -> V3 {
+    impl RandomV3 for SplitMix64 {
+        fn v3(&mut self, lo: Real, hi: Real) -> V3 {
             V3::new(self.range(lo, hi), self.range(lo, hi), self.range(lo, hi))
         }
     }
@@ -719,7 +709,7 @@ pub(crate) mod tests {
     fn sphere_matches_analytic_values() {
         let center = V3::new(0.3, -0.2, 1.0);
         let s = Shape::sphere(center, 0.7).unwrap();
-        let mut rng = Rng(1);
+        let mut rng = SplitMix64::new(1);
         for _ in 0..2000 {
             let p = rng.v3(-2.0, 2.0);
             let r = (p - center).norm();
@@ -750,7 +740,7 @@ pub(crate) mod tests {
     fn box_matches_face_distance_oracle() {
         let (min, max) = (V3::new(-1.0, 0.0, 0.5), V3::new(0.5, 2.0, 1.0));
         let b = Shape::cuboid(min, max).unwrap();
-        let mut rng = Rng(2);
+        let mut rng = SplitMix64::new(2);
         for _ in 0..4000 {
             let p = rng.v3(-2.0, 3.0);
             let mut unsigned = Real::INFINITY;
@@ -789,7 +779,7 @@ pub(crate) mod tests {
         let (v, f) = box_mesh(min, max);
         let mesh = Shape::Mesh(Arc::new(TriMesh::new(v, f).unwrap()));
         let b = Shape::cuboid(min, max).unwrap();
-        let mut rng = Rng(4);
+        let mut rng = SplitMix64::new(4);
         for _ in 0..2000 {
             let p = rng.v3(-1.5, 3.0);
             assert!((mesh.sdf(p) - b.sdf(p)).abs() < 1e-12, "{p:?}");
@@ -802,7 +792,7 @@ pub(crate) mod tests {
     fn transforms_compose_invert_and_move_shapes() {
         let t = Transform::from_euler_xyz([0.3, -1.1, 2.0], V3::new(1.0, 2.0, -3.0)).unwrap();
         assert!(t.is_rigid(1e-12));
-        let mut rng = Rng(6);
+        let mut rng = SplitMix64::new(6);
         for _ in 0..100 {
             let p = rng.v3(-5.0, 5.0);
             assert!((t.apply_inverse(t.apply(p)) - p).norm() < 1e-12);
@@ -848,7 +838,7 @@ pub(crate) mod tests {
     #[test]
     fn walls_distance_closest_and_corner_images() {
         let w = Walls::new(V3::ZERO, V3::new(1.0, 2.0, 3.0)).unwrap();
-        let mut rng = Rng(7);
+        let mut rng = SplitMix64::new(7);
         for _ in 0..1000 {
             let p = rng.v3(-0.5, 3.5);
             let c = w.closest(p);

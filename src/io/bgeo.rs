@@ -53,6 +53,7 @@ use std::io::Read;
 use std::path::Path;
 
 use super::error::{one_line, IoError};
+use super::guard::check_fits;
 use super::particles::ParticleFrame;
 use crate::math::Real;
 
@@ -184,21 +185,22 @@ fn parse_plain(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, IoError> {
 
 /// Refuses a header whose points need more bytes than `available` (the whole file).
 fn check_points_fit(path: &Path, header: &Header, available: usize) -> Result<(), IoError> {
-    if header.points_end() > available as u128 {
-        return Err(IoError::corrupt(
-            path,
-            FORMAT,
+    check_fits(
+        path,
+        FORMAT,
+        header.points_end(),
+        available as u128,
+        |_, _| {
             format!(
                 "header claims {} points of {} bytes each ({} bytes), but only {} bytes \
-                 follow the attribute definitions",
+             follow the attribute definitions",
                 header.points,
                 header.record_bytes(),
                 header.points as u128 * header.record_bytes() as u128,
                 available.saturating_sub(header.data_start)
-            ),
-        ));
-    }
-    Ok(())
+            )
+        },
+    )
 }
 
 /// A big-endian reader over bytes whose end is reported as [`Stop::Short`].
@@ -1187,18 +1189,6 @@ mod tests {
         );
     }
 
-    /// The crate's seeded RNG, with a helper for indices below `n`.
-    struct Rng(crate::math::SplitMix64);
-
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0.next_u64()
-        }
-        fn below(&mut self, n: usize) -> usize {
-            (self.next() % n.max(1) as u64) as usize
-        }
-    }
-
     /// Random byte flips, word overwrites and truncations of valid files (plain and gzip):
     /// every outcome is Ok or a one-line error naming the file, never a panic.
     #[test]
@@ -1209,7 +1199,7 @@ mod tests {
         attrs.push(idx);
         attrs.push(Attr::floats("density", 1, &[1.0, 2.0, 3.0]));
         let plain = write_bgeo(&pts, &attrs, None);
-        let mut rng = Rng(crate::math::SplitMix64::new(0x9e37_79b9_7f4a_7c15));
+        let mut rng = crate::math::SplitMix64::new(0x9e37_79b9_7f4a_7c15);
         let (mut ok, mut refused) = (0, 0);
         let t = std::time::Instant::now();
         for iter in 0..600 {
@@ -1222,7 +1212,7 @@ mod tests {
                     }
                     1 if !b.is_empty() => {
                         let at = rng.below(b.len());
-                        b[at] = rng.next() as u8;
+                        b[at] = rng.next_u64() as u8;
                     }
                     2 if b.len() >= 4 => {
                         let at = rng.below(b.len() - 3);

@@ -22,7 +22,6 @@
 use std::fmt;
 use std::fs::File;
 use std::io::{BufReader, Cursor, Seek, SeekFrom};
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
 use ::image::codecs::png::{PngDecoder, PngEncoder};
@@ -31,6 +30,7 @@ use rayon::prelude::*;
 
 use super::atomic::write_atomic_bytes;
 use super::error::{one_line, IoError};
+use super::guard::no_panic;
 use crate::math::Real;
 use crate::raster::{Image, Plane};
 
@@ -182,12 +182,6 @@ fn file_size(path: &Path, file: &File) -> Result<u64, IoError> {
         .map_err(|e| IoError::read(path, "read", e))
 }
 
-/// Runs a decoder step, turning a panic inside a dependency into an error naming the file.
-fn no_panic<T>(path: &Path, format: &'static str, f: impl FnOnce() -> T) -> Result<T, IoError> {
-    catch_unwind(AssertUnwindSafe(f))
-        .map_err(|_| IoError::corrupt(path, format, "decoder panicked"))
-}
-
 /// Validates claimed dimensions; returns the pixel count.
 fn check_size(path: &Path, width: u64, height: u64) -> Result<usize, IoError> {
     if width == 0 || height == 0 {
@@ -263,7 +257,7 @@ fn png_header(path: &Path) -> Result<PngHeader, IoError> {
     let file_bytes = file_size(path, &file)?;
     let mut limits = Limits::default();
     limits.max_alloc = Some(PNG_METADATA_LIMIT);
-    let decoder = no_panic(path, "PNG", || {
+    let decoder = no_panic(path, "PNG", "decoder", || {
         PngDecoder::with_limits(BufReader::new(file), limits)
     })?
     .map_err(|e| png_error(path, e))?;
@@ -335,7 +329,8 @@ fn read_png(path: &Path) -> Result<(Image, SourceFormat), IoError> {
     } = png_header(path)?;
     let bytes_per_pixel = stride * if wide { 2 } else { 1 };
     let mut buf = alloc(path, total, Some(0u8))?;
-    no_panic(path, "PNG", || decoder.read_image(&mut buf))?.map_err(|e| png_error(path, e))?;
+    no_panic(path, "PNG", "decoder", || decoder.read_image(&mut buf))?
+        .map_err(|e| png_error(path, e))?;
 
     let mut planes = Vec::with_capacity(keep);
     for c in 0..keep {
@@ -395,7 +390,7 @@ fn exr_meta_from(
     file_bytes: u64,
 ) -> Result<exr::meta::MetaData, IoError> {
     use exr::compression::Compression;
-    let meta = no_panic(path, "EXR", || {
+    let meta = no_panic(path, "EXR", "decoder", || {
         exr::meta::MetaData::read_from_buffered(reader, false)
     })?
     .map_err(|e| exr_error(path, e))?;
@@ -409,11 +404,11 @@ fn exr_meta_from(
                 _ => MAX_EXPANSION,
             };
             let what = format!("a {w}×{h} layer of {} channels", header.channels.list.len());
-            let pixels = no_panic(path, "EXR", || header.total_pixel_bytes())?;
+            let pixels = no_panic(path, "EXR", "decoder", || header.total_pixel_bytes())?;
             check_decodable(path, "EXR", &what, pixels as u64, file_bytes, expansion)?;
             // The decoder reserves up to a block's size per chunk read (a tile may be larger
             // than its layer, so this is not implied by the check above).
-            let block = no_panic(path, "EXR", || header.max_block_byte_size())?;
+            let block = no_panic(path, "EXR", "decoder", || header.max_block_byte_size())?;
             check_decodable(
                 path,
                 "EXR",
@@ -457,7 +452,7 @@ fn read_exr(path: &Path) -> Result<(Image, SourceFormat), IoError> {
         .seek(SeekFrom::Start(0))
         .map_err(|e| IoError::read(path, "read", e))?;
 
-    let exr_image = no_panic(path, "EXR", || {
+    let exr_image = no_panic(path, "EXR", "decoder", || {
         read()
             .no_deep_data()
             .largest_resolution_level()
@@ -751,25 +746,15 @@ pub fn map_image(img: &mut Image, f: fn(Real) -> Real) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::SplitMix64;
     use std::fs;
 
-    /// Deterministic pseudo-random sequence (LCG), so PNG data does not compress away.
-    fn lcg(seed: u64) -> impl FnMut() -> u64 {
-        let mut s = seed;
-        move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            s >> 33
-        }
-    }
-
     fn test_image(w: usize, h: usize, nc: usize, levels: u64, seed: u64) -> Image {
-        let mut r = lcg(seed);
+        let mut rng = SplitMix64::new(seed);
         let planes = (0..nc)
             .map(|_| {
                 let data = (0..w * h)
-                    .map(|_| (r() % (levels + 1)) as Real / levels as Real)
+                    .map(|_| (rng.next_u64() % (levels + 1)) as Real / levels as Real)
                     .collect();
                 Plane {
                     width: w,
@@ -1053,18 +1038,18 @@ mod tests {
         let src_exr = dir.path().join("src.exr");
         write_png8(&src_png, &test_image(16, 16, 3, 255, 1)).unwrap();
         write_exr(&src_exr, &test_image(16, 16, 3, 1000, 2)).unwrap();
-        let mut r = lcg(99);
+        let mut rng = SplitMix64::new(99);
         for (src, name) in [(&src_png, "bad.png"), (&src_exr, "bad.exr")] {
             let bytes = fs::read(src).unwrap();
             let p = dir.path().join(name);
             for round in 0..300 {
                 let mut b = bytes.clone();
                 for _ in 0..1 + round % 4 {
-                    let i = r() as usize % b.len();
-                    b[i] ^= 1 << (r() % 8);
+                    let i = rng.below(b.len());
+                    b[i] ^= 1 << rng.below(8);
                 }
                 if round % 3 == 0 {
-                    b.truncate(r() as usize % b.len());
+                    b.truncate(rng.below(b.len()));
                 }
                 fs::write(&p, &b).unwrap();
                 if let Err(e) = read_image(&p) {

@@ -29,7 +29,8 @@ use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{Header, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType};
 
 use super::error::{one_line, IoError};
-use super::ply::{check_counts_fit, describe, no_panic, Skip};
+use super::guard::no_panic;
+use super::ply::{check_counts_fit, describe, Skip};
 use crate::geom::{TriMesh, V3};
 use crate::math::Real;
 
@@ -229,8 +230,10 @@ fn read_ply_mesh_data<R: BufRead + Seek>(
     file_len: u64,
 ) -> Result<MeshData, IoError> {
     let mut reader = Reader::new(input);
-    let header = no_panic(path, || Parser::<Skip>::new().read_header(&mut reader))?
-        .map_err(|e| IoError::corrupt(path, PLY, format!("header: {e}")))?;
+    let header = no_panic(path, "PLY", "parser", || {
+        Parser::<Skip>::new().read_header(&mut reader)
+    })?
+    .map_err(|e| IoError::corrupt(path, PLY, format!("header: {e}")))?;
     let header_len = reader
         .get_mut()
         .stream_position()
@@ -251,7 +254,7 @@ fn read_ply_mesh_data<R: BufRead + Seek>(
         }
         match name.as_str() {
             "vertex" => {
-                let v = no_panic(path, || {
+                let v = no_panic(path, "PLY", "parser", || {
                     Parser::<PlyVertex>::new().read_payload_for_element(&mut reader, def, &header)
                 })?
                 .map_err(|e| IoError::corrupt(path, PLY, format!("element vertex: {e}")))?;
@@ -259,14 +262,14 @@ fn read_ply_mesh_data<R: BufRead + Seek>(
             }
             "face" => {
                 let parser = Parser::<PlyFace>::new();
-                let f = no_panic(path, || {
+                let f = no_panic(path, "PLY", "parser", || {
                     parser.read_payload_for_element(&mut reader, def, &header)
                 })?
                 .map_err(|e| IoError::corrupt(path, PLY, format!("element face: {e}")))?;
                 faces = Some(f);
             }
             _ => {
-                no_panic(path, || {
+                no_panic(path, "PLY", "parser", || {
                     Parser::<Skip>::new().read_payload_for_element(&mut reader, def, &header)
                 })?
                 .map_err(|e| IoError::corrupt(path, PLY, format!("element {name}: {e}")))?;
@@ -472,8 +475,9 @@ impl PropertyAccess for PlyFace {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::geom::shape::tests::Rng;
+    use crate::geom::shape::tests::RandomV3;
     use crate::geom::Shape;
+    use crate::math::SplitMix64;
     use std::path::PathBuf;
     use std::sync::Arc;
 
@@ -513,7 +517,7 @@ f 2 4 8 6\n";
         assert!((mesh.volume() - 1.0).abs() < 1e-15);
         let m = Shape::Mesh(Arc::new(mesh));
         let b = Shape::cuboid(V3::ZERO, V3::new(1.0, 1.0, 1.0)).unwrap();
-        let mut rng = Rng(17);
+        let mut rng = SplitMix64::new(17);
         for _ in 0..2000 {
             let q = rng.v3(-1.0, 2.0);
             assert!((m.sdf(q) - b.sdf(q)).abs() < 1e-12, "{q:?}");
@@ -665,7 +669,7 @@ property int vertex1\nend_header\n",
             assert_eq!(mesh.triangles().len(), 12);
             assert!(mesh.is_closed());
             let m = Shape::Mesh(Arc::new(mesh));
-            let mut rng = Rng(19);
+            let mut rng = SplitMix64::new(19);
             for _ in 0..300 {
                 let q = rng.v3(-1.0, 2.0);
                 assert!((m.sdf(q) - b.sdf(q)).abs() < 1e-12);

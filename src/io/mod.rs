@@ -10,6 +10,7 @@ pub mod atomic;
 pub mod bgeo;
 pub mod checkpoint;
 pub mod error;
+pub(crate) mod guard;
 pub mod hash;
 pub mod image;
 pub mod json;

@@ -17,7 +17,6 @@
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Seek};
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
 use ply_rs_bw::parser::{Parser, Reader};
@@ -26,6 +25,7 @@ use ply_rs_bw::ply::{
 };
 
 use super::error::IoError;
+use super::guard::{check_fits, no_panic};
 use super::particles::ParticleFrame;
 use crate::math::Real;
 
@@ -57,8 +57,10 @@ fn read_ply_particles_from<R: BufRead + Seek>(
 ) -> Result<ParticleFrame, IoError> {
     let mut reader = Reader::new(input);
 
-    let header = no_panic(path, || Parser::<Skip>::new().read_header(&mut reader))?
-        .map_err(|e| IoError::corrupt(path, FORMAT, format!("header: {e}")))?;
+    let header = no_panic(path, FORMAT, "parser", || {
+        Parser::<Skip>::new().read_header(&mut reader)
+    })?
+    .map_err(|e| IoError::corrupt(path, FORMAT, format!("header: {e}")))?;
     let header_len = reader
         .get_mut()
         .stream_position()
@@ -73,13 +75,13 @@ fn read_ply_particles_from<R: BufRead + Seek>(
 
     for (name, def) in &header.elements {
         if name == "vertex" {
-            let vertices = no_panic(path, || {
+            let vertices = no_panic(path, FORMAT, "parser", || {
                 Parser::<Vertex>::new().read_payload_for_element(&mut reader, def, &header)
             })?
             .map_err(|e| IoError::corrupt(path, FORMAT, e))?;
             return to_frame(path, &layout, vertices);
         }
-        no_panic(path, || {
+        no_panic(path, FORMAT, "parser", || {
             Parser::<Skip>::new().read_payload_for_element(&mut reader, def, &header)
         })?
         .map_err(|e| IoError::corrupt(path, FORMAT, format!("element {name}: {e}")))?;
@@ -234,17 +236,19 @@ pub(crate) fn check_counts_fit(
             ));
         }
         needed += def.count as u128 * each as u128;
-        if needed > available as u128 {
-            return Err(IoError::corrupt(
-                path,
-                FORMAT,
+        check_fits(
+            path,
+            FORMAT,
+            needed,
+            available as u128,
+            |needed, available| {
                 format!(
                     "header claims {} {name} elements (at least {needed} bytes), \
-                     but only {available} bytes follow the header",
+                 but only {available} bytes follow the header",
                     def.count
-                ),
-            ));
-        }
+                )
+            },
+        )?;
         if needed_elements.contains(&name.as_str()) {
             seen += 1;
             if seen == needed_elements.len() {
@@ -278,11 +282,6 @@ fn to_frame(path: &Path, layout: &Layout, vertices: Vec<Vertex>) -> Result<Parti
         velocities,
         ids,
     })
-}
-
-/// Runs a parser step, turning a panic inside the dependency into an error naming the file.
-pub(crate) fn no_panic<T>(path: &Path, f: impl FnOnce() -> T) -> Result<T, IoError> {
-    catch_unwind(AssertUnwindSafe(f)).map_err(|_| IoError::corrupt(path, FORMAT, "parser panicked"))
 }
 
 /// An element we do not need: every property is ignored.

@@ -38,6 +38,7 @@
 use std::path::Path;
 
 use super::error::{one_line, IoError};
+use super::guard::check_fits;
 use super::particles::ParticleFrame;
 use crate::math::Real;
 
@@ -660,13 +661,12 @@ impl<'a> Cursor<'a> {
         } else {
             (2 * values).saturating_sub(1)
         };
-        if needed > rest {
-            let enc = if self.binary { "binary" } else { "ASCII" };
-            return Err(self.corrupt(format!(
+        let enc = if self.binary { "binary" } else { "ASCII" };
+        check_fits(self.path, FORMAT, needed, rest, |needed, rest| {
+            format!(
                 "{claim} (at least {needed} bytes of {enc} data), but only {rest} bytes are left"
-            )));
-        }
-        Ok(())
+            )
+        })
     }
 
     /// Reads `count` values of `dtype`, passing each to `sink` (or skipping them when there is

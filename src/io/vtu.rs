@@ -59,13 +59,13 @@
 //! [`crate::io::particles::read_particles`].
 
 use std::io::Read;
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
 use quick_xml::events::{BytesStart, Event};
 use quick_xml::{Reader, XmlVersion};
 
 use super::error::{one_line, IoError};
+use super::guard::no_panic;
 use super::particles::ParticleFrame;
 use super::vtk::{is_id_name, is_velocity_name, Num};
 use crate::math::Real;
@@ -97,8 +97,7 @@ pub fn parse_vtu_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, I
 
 /// [`parse_vtu_particles`] with the inflation limit as a parameter (for tests).
 fn parse_with_limit(path: &Path, bytes: &[u8], limit: u64) -> Result<ParticleFrame, IoError> {
-    let doc = catch_unwind(AssertUnwindSafe(|| scan(path, bytes)))
-        .map_err(|_| IoError::corrupt(path, FORMAT, "XML parser panicked"))??;
+    let doc = no_panic(path, FORMAT, "XML parser", || scan(path, bytes))??;
     let mut ctx = Decoder {
         path,
         doc: &doc,
@@ -1001,17 +1000,18 @@ impl Decoder<'_, '_> {
             let block = take(src, c, "compressed block")?;
             let want = block_bytes(k) as u64;
             let before = out.len();
-            let inflated = catch_unwind(AssertUnwindSafe(|| {
-                flate2::read::ZlibDecoder::new(&block[..])
-                    .take(want + 1)
-                    .read_to_end(&mut out)
-            }));
-            match inflated {
-                Ok(Ok(_)) => {}
-                Ok(Err(e)) => {
-                    return Err(self.corrupt(format!("{what}: zlib block {k}: {e}")));
-                }
-                Err(_) => return Err(self.corrupt(format!("{what}: zlib block {k}: panicked"))),
+            let inflated = no_panic(
+                self.path,
+                FORMAT,
+                format_args!("{what}: zlib block {k}:"),
+                || {
+                    flate2::read::ZlibDecoder::new(&block[..])
+                        .take(want + 1)
+                        .read_to_end(&mut out)
+                },
+            )?;
+            if let Err(e) = inflated {
+                return Err(self.corrupt(format!("{what}: zlib block {k}: {e}")));
             }
             let got = (out.len() - before) as u64;
             if got != want {
@@ -1807,18 +1807,6 @@ mod tests {
         );
     }
 
-    /// The crate's seeded RNG, with a helper for indices below `n`.
-    struct Rng(crate::math::SplitMix64);
-
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0.next_u64()
-        }
-        fn below(&mut self, n: usize) -> usize {
-            (self.next() % n.max(1) as u64) as usize
-        }
-    }
-
     /// Random byte flips, overwrites, digit changes and truncations of VTK-written files:
     /// every outcome is Ok (with consistent lengths) or a one-line error naming the file.
     #[test]
@@ -1834,7 +1822,7 @@ mod tests {
         .iter()
         .map(|n| std::fs::read(fixture(n)).unwrap())
         .collect();
-        let mut rng = Rng(crate::math::SplitMix64::new(0x9e37_79b9_7f4a_7c15));
+        let mut rng = crate::math::SplitMix64::new(0x9e37_79b9_7f4a_7c15);
         let (mut ok, mut refused) = (0, 0);
         let t = std::time::Instant::now();
         for iter in 0..600 {
@@ -1847,7 +1835,7 @@ mod tests {
                     }
                     1 if !b.is_empty() => {
                         let at = rng.below(b.len());
-                        b[at] = rng.next() as u8;
+                        b[at] = rng.next_u64() as u8;
                     }
                     2 => {
                         // A digit somewhere becomes another digit (counts, offsets, sizes).

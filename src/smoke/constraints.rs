@@ -121,7 +121,7 @@ impl Affine {
     }
     pub fn weights_c(&self, z: [C64; 3]) -> [C64; 9] {
         std::array::from_fn(|i| {
-            (0..3).fold(C64::real(self.w0[i]), |s, j| s + z[j].scale(self.n[i][j]))
+            (0..3).fold(C64::from(self.w0[i]), |s, j| s + z[j].scale(self.n[i][j]))
         })
     }
 }
@@ -343,7 +343,7 @@ pub fn solve(k: [u32; 2]) -> Result<Vec<Solution>, ConstraintError> {
         .iter()
         .map(|z| {
             let free = [z[0], z[1], z[2]];
-            let zmax = z.iter().map(|v| v.abs()).fold(0.0, Real::max);
+            let zmax = z.iter().map(|v| v.norm()).fold(0.0, Real::max);
             let imag = z.iter().map(|v| v.im.abs()).fold(0.0, Real::max);
             let real = (imag <= 1e-8 * (1.0 + zmax))
                 .then(|| homotopy::newton_real(&sys, &[z[0].re, z[1].re, z[2].re], 8))
@@ -354,14 +354,14 @@ pub fn solve(k: [u32; 2]) -> Result<Vec<Solution>, ConstraintError> {
                 });
             let (free, weights_c) = match &real {
                 Some((w, _)) => {
-                    let f = FREE.map(|i| C64::real(w[i]));
-                    (f, w.map(C64::real))
+                    let f = FREE.map(|i| C64::from(w[i]));
+                    (f, w.map(C64::from))
                 }
                 None => (free, lin.weights_c(free)),
             };
             let residual = sys
                 .iter()
-                .map(|p| p.eval_c(&free).abs())
+                .map(|p| p.eval_c(&free).norm())
                 .fold(0.0, Real::max);
             Solution {
                 free,

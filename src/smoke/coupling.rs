@@ -212,8 +212,9 @@ pub fn band_mask(centres: &[V3], halves: &[V3], sdf: &dyn Sdf, sigma: Real) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geom::shape::tests::Rng;
+    use crate::geom::shape::tests::RandomV3;
     use crate::geom::shape::{PlacedShape, Shape, Transform};
+    use crate::math::SplitMix64;
     use crate::smoke::template::Template2;
     use std::f64::consts::PI;
 
@@ -227,7 +228,7 @@ mod tests {
     #[test]
     fn eq_3_29_translating_sphere_on_boundary_is_v_dot_n_n() {
         let (c, r, v) = (V3::new(0.1, 0.2, -0.1), 0.4, V3::new(0.7, -1.2, 0.4));
-        let mut rng = Rng(21);
+        let mut rng = SplitMix64::new(21);
         let mut errs = Vec::new();
         for dt in [1e-2, 1e-3] {
             let cur = sphere_at(c, r);
@@ -252,7 +253,7 @@ mod tests {
     fn eq_3_29_static_is_zero_and_falloff_is_linear() {
         let s = sphere_at(V3::ZERO, 0.5);
         let flow = NormalFlow::new(&s, &s, 0.01, 0.1).unwrap();
-        let mut rng = Rng(22);
+        let mut rng = SplitMix64::new(22);
         for _ in 0..500 {
             assert_eq!(flow.eval(rng.v3(-1.0, 1.0)), V3::ZERO);
         }
@@ -335,7 +336,7 @@ mod tests {
     fn band_mask_matches_exact_sphere_oracle() {
         let (c, r, sigma) = (V3::new(0.5, 0.5, 0.5), 0.2, 0.05);
         let s = sphere_at(c, r);
-        let mut rng = Rng(23);
+        let mut rng = SplitMix64::new(23);
         for dims in [2usize, 3] {
             let mut centres = Vec::new();
             let mut halves = Vec::new();

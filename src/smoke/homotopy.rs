@@ -11,87 +11,12 @@
 //! `smoke-basis.md` §0, erratum 6) the 2ⁿ endpoints are exactly its roots; the solver checks
 //! that they are 2ⁿ distinct roots and retries with another γ otherwise.
 
+use nalgebra::{Complex, DMatrix, DVector};
+
 use crate::math::Real;
-use std::ops::{Add, Div, Mul, Neg, Sub};
 
-/// A complex number (only what the tracker needs).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
-pub struct C64 {
-    pub re: Real,
-    pub im: Real,
-}
-
-impl C64 {
-    pub const ZERO: C64 = C64 { re: 0.0, im: 0.0 };
-    pub const ONE: C64 = C64 { re: 1.0, im: 0.0 };
-
-    pub fn new(re: Real, im: Real) -> Self {
-        C64 { re, im }
-    }
-    pub fn real(re: Real) -> Self {
-        C64 { re, im: 0.0 }
-    }
-    /// e^{iθ}.
-    pub fn cis(theta: Real) -> Self {
-        C64 {
-            re: theta.cos(),
-            im: theta.sin(),
-        }
-    }
-    pub fn abs(self) -> Real {
-        self.re.hypot(self.im)
-    }
-    pub fn norm_sqr(self) -> Real {
-        self.re * self.re + self.im * self.im
-    }
-    pub fn scale(self, s: Real) -> Self {
-        C64 {
-            re: self.re * s,
-            im: self.im * s,
-        }
-    }
-    pub fn is_finite(self) -> bool {
-        self.re.is_finite() && self.im.is_finite()
-    }
-}
-
-impl Add for C64 {
-    type Output = C64;
-    fn add(self, o: C64) -> C64 {
-        C64::new(self.re + o.re, self.im + o.im)
-    }
-}
-impl Sub for C64 {
-    type Output = C64;
-    fn sub(self, o: C64) -> C64 {
-        C64::new(self.re - o.re, self.im - o.im)
-    }
-}
-impl Mul for C64 {
-    type Output = C64;
-    fn mul(self, o: C64) -> C64 {
-        C64::new(
-            self.re * o.re - self.im * o.im,
-            self.re * o.im + self.im * o.re,
-        )
-    }
-}
-impl Div for C64 {
-    type Output = C64;
-    fn div(self, o: C64) -> C64 {
-        let d = o.norm_sqr();
-        C64::new(
-            (self.re * o.re + self.im * o.im) / d,
-            (self.im * o.re - self.re * o.im) / d,
-        )
-    }
-}
-impl Neg for C64 {
-    type Output = C64;
-    fn neg(self) -> C64 {
-        C64::new(-self.re, -self.im)
-    }
-}
+/// A complex number (num-complex's, as nalgebra re-exports it).
+pub type C64 = Complex<Real>;
 
 /// f(z) = Σ_ij q_ij z_i z_j + Σ_i l_i z_i + c, over n unknowns.
 #[derive(Clone, Debug, PartialEq)]
@@ -109,9 +34,9 @@ impl QuadPoly {
 
     pub fn eval_c(&self, z: &[C64]) -> C64 {
         let n = self.n();
-        let mut s = C64::real(self.c);
+        let mut s = C64::from(self.c);
         for i in 0..n {
-            let mut row = C64::real(self.l[i]);
+            let mut row = C64::from(self.l[i]);
             for j in 0..n {
                 row = row + z[j].scale(self.q[i][j]);
             }
@@ -137,7 +62,7 @@ impl QuadPoly {
         let n = self.n();
         (0..n)
             .map(|k| {
-                let mut g = C64::real(self.l[k]);
+                let mut g = C64::from(self.l[k]);
                 for j in 0..n {
                     g = g + z[j].scale(self.q[k][j] + self.q[j][k]);
                 }
@@ -177,55 +102,43 @@ pub enum HomotopyError {
     },
 }
 
-/// Solve the complex n × n system A x = b by Gaussian elimination with partial pivoting;
-/// `None` if A is numerically singular.
+/// Solve the complex n × n system A x = b by LU with partial pivoting (nalgebra: the pivot
+/// is the entry of largest |re| + |im|); `None` if A is numerically singular, i.e. a pivot
+/// has modulus ≤ 1e-14 · max |a_ij|.
 pub fn solve_c(a: &[Vec<C64>], b: &[C64]) -> Option<Vec<C64>> {
     let n = b.len();
-    let mut m: Vec<Vec<C64>> = a.to_vec();
-    let mut r = b.to_vec();
-    let scale = m
-        .iter()
-        .flat_map(|row| row.iter().map(|v| v.abs()))
-        .fold(0.0, Real::max);
+    let m = DMatrix::from_fn(n, n, |r, c| a[r][c]);
+    let scale = m.iter().map(|v| v.norm()).fold(0.0, Real::max);
     if scale.is_nan() || scale <= 0.0 || !scale.is_finite() {
         return None;
     }
-    for col in 0..n {
-        let piv = (col..n).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
-        if m[piv][col].abs() <= 1e-14 * scale {
-            return None;
-        }
-        m.swap(col, piv);
-        r.swap(col, piv);
-        for i in col + 1..n {
-            let f = m[i][col] / m[col][col];
-            for j in col..n {
-                let v = m[col][j];
-                m[i][j] = m[i][j] - f * v;
-            }
-            let v = r[col];
-            r[i] = r[i] - f * v;
-        }
+    let lu = m.lu();
+    if (0..n).any(|k| lu.lu_internal()[(k, k)].norm() <= 1e-14 * scale) {
+        return None;
     }
-    let mut x = vec![C64::ZERO; n];
-    for i in (0..n).rev() {
-        let mut s = r[i];
-        for j in i + 1..n {
-            s = s - m[i][j] * x[j];
-        }
-        x[i] = s / m[i][i];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
+    let x = lu.solve(&DVector::from_column_slice(b))?;
+    x.iter()
+        .all(|v| v.is_finite())
+        .then(|| x.as_slice().to_vec())
 }
 
-/// Real n × n solve (partial pivoting); `None` if singular.
+/// Real n × n solve (LU with partial pivoting); `None` if singular, with the test of
+/// [`solve_c`].
 pub fn solve_r(a: &[Vec<Real>], b: &[Real]) -> Option<Vec<Real>> {
-    let ac: Vec<Vec<C64>> = a
-        .iter()
-        .map(|row| row.iter().map(|&v| C64::real(v)).collect())
-        .collect();
-    let bc: Vec<C64> = b.iter().map(|&v| C64::real(v)).collect();
-    solve_c(&ac, &bc).map(|x| x.iter().map(|v| v.re).collect())
+    let n = b.len();
+    let m = DMatrix::from_fn(n, n, |r, c| a[r][c]);
+    let scale = m.amax();
+    if scale.is_nan() || scale <= 0.0 || !scale.is_finite() {
+        return None;
+    }
+    let lu = m.lu();
+    if (0..n).any(|k| lu.lu_internal()[(k, k)].abs() <= 1e-14 * scale) {
+        return None;
+    }
+    let x = lu.solve(&DVector::from_column_slice(b))?;
+    x.iter()
+        .all(|v| v.is_finite())
+        .then(|| x.as_slice().to_vec())
 }
 
 fn norm_c(z: &[C64]) -> Real {
@@ -381,10 +294,10 @@ pub fn solve_all(f: &[QuadPoly]) -> Result<Vec<Vec<C64>>, HomotopyError> {
         let mut roots: Vec<Vec<C64>> = Vec::with_capacity(expected);
         for s in 0..expected {
             let start: Vec<C64> = (0..n)
-                .map(|i| C64::real(if s >> i & 1 == 0 { 1.0 } else { -1.0 }))
+                .map(|i| C64::from(if s >> i & 1 == 0 { 1.0 } else { -1.0 }))
                 .collect();
             if let Some(z) = hom.track(start, max_step) {
-                let res = f.iter().map(|p| p.eval_c(&z).abs()).fold(0.0, Real::max);
+                let res = f.iter().map(|p| p.eval_c(&z).norm()).fold(0.0, Real::max);
                 let scale = f
                     .iter()
                     .map(|p| {
@@ -448,7 +361,7 @@ mod tests {
     fn eval_matches_real_and_complex() {
         let p = poly([[1.0, 0.5], [0.5, -2.0]], [3.0, -1.0], 0.25);
         let z = [0.3, -0.7];
-        let zc = [C64::real(0.3), C64::real(-0.7)];
+        let zc = [C64::from(0.3), C64::from(-0.7)];
         let want = 0.09 + 2.0 * 0.5 * 0.3 * -0.7 - 2.0 * 0.49 + 0.9 + 0.7 + 0.25;
         assert!((p.eval(&z) - want).abs() < 1e-15);
         assert!((p.eval_c(&zc).re - want).abs() < 1e-15);
@@ -489,9 +402,9 @@ mod tests {
         assert_eq!(roots.len(), 4);
         for r in &roots {
             for p in &f {
-                assert!(p.eval_c(r).abs() < 1e-12);
+                assert!(p.eval_c(r).norm() < 1e-12);
             }
-            assert!((r[0].abs() - 1.0).abs() < 1e-12);
+            assert!((r[0].norm() - 1.0).abs() < 1e-12);
         }
     }
 }

@@ -41,6 +41,7 @@ use super::scene::{v3, Scene, SceneObstacle, Strategy};
 use crate::geom::{PlacedShape, V3};
 use crate::io::checkpoint::Checkpoint;
 use crate::math::Real;
+use crate::spatial::Grid;
 
 /// Seconds per Table 3.3 stage (summed over the substeps of a frame), plus the rest.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -716,126 +717,55 @@ pub fn coverage(
             if particles.is_empty() {
                 return vec![false; n];
             }
-            let grid = CellGrid::new(particles, model, cov.particle_margin, dim);
+            let grid = particle_grid(particles, model, cov.particle_margin, dim);
             (0..n)
                 .into_par_iter()
                 .map(|i| {
                     let h = model.support_half(i) + V3::new(1.0, 1.0, 1.0) * cov.particle_margin;
-                    grid.any_in_box(model.centre(i), h, dim)
+                    any_in_box(&grid, model.centre(i), h, dim)
                 })
                 .collect()
         }
     }
 }
 
-/// Particles binned into cubic cells (CSR), for box queries.
-struct CellGrid<'a> {
-    pts: &'a [V3],
-    lo: V3,
-    h: Real,
-    dims: [usize; 3],
-    start: Vec<usize>,
-    idx: Vec<usize>,
+/// The particles (in 2D projected on z = 0) in a [`Grid`] of cell the smallest dilated
+/// support half-extent, for [`any_in_box`].
+fn particle_grid(pts: &[V3], model: &dyn Model, margin: Real, dim: usize) -> Grid {
+    let mut h = Real::INFINITY;
+    for i in 0..model.len() {
+        let s = model.support_half(i);
+        for a in 0..dim {
+            h = h.min(s[a] + margin);
+        }
+    }
+    if !(h.is_finite() && h > 0.0) {
+        h = 1.0;
+    }
+    if dim == 2 {
+        let flat: Vec<V3> = pts.iter().map(|p| V3::new(p[0], p[1], 0.0)).collect();
+        Grid::build(&flat, h)
+    } else {
+        Grid::build(pts, h)
+    }
 }
 
-impl<'a> CellGrid<'a> {
-    fn new(pts: &'a [V3], model: &dyn Model, margin: Real, dim: usize) -> CellGrid<'a> {
-        let mut lo = pts[0];
-        let mut hi = pts[0];
-        for &p in pts {
-            lo = lo.min(p);
-            hi = hi.max(p);
-        }
-        // Cell = the smallest dilated support half-extent, enlarged to cap the cell count.
-        let mut h = Real::INFINITY;
-        for i in 0..model.len() {
-            let s = model.support_half(i);
-            for a in 0..dim {
-                h = h.min(s[a] + margin);
-            }
-        }
-        if !(h.is_finite() && h > 0.0) {
-            h = 1.0;
-        }
-        let ext = hi - lo;
-        let cells = |h: Real| -> Vec<usize> {
-            (0..3)
-                .map(|a| {
-                    if a < dim {
-                        (ext[a] / h) as usize + 1
-                    } else {
-                        1
-                    }
-                })
-                .collect()
-        };
-        while cells(h).iter().product::<usize>() > 1 << 22 {
-            h *= 2.0;
-        }
-        let c = cells(h);
-        let dims = [c[0], c[1], c[2]];
-        let cell_of = |p: V3| -> usize {
-            let mut k = [0usize; 3];
-            for a in 0..dim {
-                k[a] = (((p[a] - lo[a]) / h) as usize).min(dims[a] - 1);
-            }
-            (k[2] * dims[1] + k[1]) * dims[0] + k[0]
-        };
-        let ncell = dims[0] * dims[1] * dims[2];
-        let mut count = vec![0usize; ncell + 1];
-        let cell: Vec<usize> = pts.iter().map(|&p| cell_of(p)).collect();
-        for &c in &cell {
-            count[c + 1] += 1;
-        }
-        for k in 0..ncell {
-            count[k + 1] += count[k];
-        }
-        let mut fill = count.clone();
-        let mut idx = vec![0; pts.len()];
-        for (i, &c) in cell.iter().enumerate() {
-            idx[fill[c]] = i;
-            fill[c] += 1;
-        }
-        CellGrid {
-            pts,
-            lo,
-            h,
-            dims,
-            start: count,
-            idx,
+/// Whether any point of `grid` lies in the closed box centre ± half (first `dim` axes): the
+/// points within the box's half-diagonal (a hair more, against rounding), tested exactly.
+fn any_in_box(grid: &Grid, c: V3, half: V3, dim: usize) -> bool {
+    let mut q = c;
+    let mut r2 = 0.0;
+    for a in 0..3 {
+        if a < dim {
+            r2 += half[a] * half[a];
+        } else {
+            q.0[a] = 0.0;
         }
     }
-
-    /// Whether any point lies in the closed box centre ± half (first `dim` axes).
-    fn any_in_box(&self, c: V3, half: V3, dim: usize) -> bool {
-        let mut r = [(0usize, 0usize); 3];
-        for a in 0..3 {
-            if a >= dim {
-                r[a] = (0, 0);
-                continue;
-            }
-            let lo = ((c[a] - half[a] - self.lo[a]) / self.h).floor();
-            let hi = ((c[a] + half[a] - self.lo[a]) / self.h).floor();
-            if hi < 0.0 || lo > (self.dims[a] - 1) as Real {
-                return false;
-            }
-            r[a] = (lo.max(0.0) as usize, (hi as usize).min(self.dims[a] - 1));
-        }
-        for k in r[2].0..=r[2].1 {
-            for j in r[1].0..=r[1].1 {
-                for i in r[0].0..=r[0].1 {
-                    let cell = (k * self.dims[1] + j) * self.dims[0] + i;
-                    for &p in &self.idx[self.start[cell]..self.start[cell + 1]] {
-                        let x = self.pts[p];
-                        if (0..dim).all(|a| (x[a] - c[a]).abs() <= half[a]) {
-                            return true;
-                        }
-                    }
-                }
-            }
-        }
-        false
-    }
+    let pts = grid.points();
+    grid.any_within(q, r2.sqrt() * (1.0 + 1e-9), |j, _| {
+        (0..dim).all(|a| (pts[j][a] - c[a]).abs() <= half[a])
+    })
 }
 
 /// Sample points of a regular grid: `n` per axis on the first `dim` axes over [lo, hi]
@@ -1627,6 +1557,48 @@ mod tests {
             assert_eq!(a[i], m.layer[i] == 0 || c.norm() <= 0.8, "basis {i}");
         }
         assert_eq!(a.iter().filter(|&&x| x).count(), 9 + 6);
+    }
+
+    /// The box query over `spatial::Grid` is the brute-force test over every particle, in 2D
+    /// (z ignored) and 3D, for boxes around, between and far from the particles.
+    #[test]
+    fn any_in_box_equals_brute_force() {
+        let mut rng = crate::math::SplitMix64::new(29);
+        for dim in [2, 3] {
+            let pts: Vec<V3> = (0..400)
+                .map(|_| V3::new(rng.uniform(), rng.uniform(), rng.range(-1.0, 1.0)))
+                .collect();
+            // As `particle_grid` builds it: 2D particles projected on z = 0.
+            let flat: Vec<V3> = pts.iter().map(|p| V3::new(p[0], p[1], 0.0)).collect();
+            let grid = Grid::build(if dim == 2 { &flat } else { &pts }, 0.05);
+            let (mut hits, mut misses) = (0, 0);
+            for _ in 0..3000 {
+                let c = V3::new(
+                    rng.range(-0.2, 1.2),
+                    rng.range(-0.2, 1.2),
+                    rng.range(-1.0, 1.0),
+                );
+                let half = V3::new(
+                    rng.range(0.0, 0.06),
+                    rng.range(0.0, 0.03),
+                    rng.range(0.0, 0.1),
+                );
+                let want = pts
+                    .iter()
+                    .any(|p| (0..dim).all(|a| (p[a] - c[a]).abs() <= half[a]));
+                assert_eq!(
+                    any_in_box(&grid, c, half, dim),
+                    want,
+                    "dim {dim} c {c:?} half {half:?}"
+                );
+                if want {
+                    hits += 1
+                } else {
+                    misses += 1
+                }
+            }
+            assert!(hits > 300 && misses > 300, "{hits} hits, {misses} misses");
+        }
     }
 
     #[test]

@@ -137,7 +137,8 @@ fn det3(m: &M3) -> Real {
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
-/// Solves m·x = b by Cramer's rule; `None` when singular or not finite.
+/// Solves m·x = b by Cramer's rule; `None` when singular or not finite. Hand-written on
+/// purpose, as `upres::normals::solve3`: nalgebra's 3×3 LU costs ~5× as much per call.
 fn solve3(m: &M3, b: V3) -> Option<V3> {
     let d = det3(m);
     if d == 0.0 || !d.is_finite() {
@@ -716,8 +717,9 @@ pub fn deform_with(
 mod tests {
     use super::*;
     use crate::geom::sdf::FluidDomain;
-    use crate::geom::shape::tests::Rng;
+    use crate::geom::shape::tests::RandomV3;
     use crate::geom::shape::{PlacedShape, Shape, Transform, Walls};
+    use crate::math::SplitMix64;
     use crate::smoke::template::Template2;
     use std::sync::Arc;
 
@@ -727,7 +729,7 @@ mod tests {
 
     const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
-    fn random_warp(rng: &mut Rng, dim: usize, amount: Real) -> BilinearWarp {
+    fn random_warp(rng: &mut SplitMix64, dim: usize, amount: Real) -> BilinearWarp {
         let centre = rng.v3(-1.0, 1.0);
         let hw = rng.range(0.1, 0.5);
         let mut half = V3::new(hw, hw * rng.range(0.5, 1.0), hw);
@@ -748,7 +750,7 @@ mod tests {
 
     #[test]
     fn warp_identity_pulls_to_itself() {
-        let mut rng = Rng(31);
+        let mut rng = SplitMix64::new(31);
         for dim in [2, 3] {
             let c = V3::new(0.3, -0.2, if dim == 2 { 0.0 } else { 0.1 });
             let h = V3::new(0.25, 0.125, if dim == 2 { 0.0 } else { 0.5 });
@@ -777,7 +779,7 @@ mod tests {
 
     #[test]
     fn warp_newton_inverts_mild_deformations_within_5_iterations() {
-        let mut rng = Rng(32);
+        let mut rng = SplitMix64::new(32);
         let mut max_iter = [0usize; 2];
         let mut worst: Real = 0.0;
         for (di, dim) in [2usize, 3].into_iter().enumerate() {
@@ -831,7 +833,7 @@ mod tests {
             fallback_iterations: 0,
             ..NewtonParams::default()
         });
-        let mut rng = Rng(33);
+        let mut rng = SplitMix64::new(33);
         for _ in 0..200 {
             let u = V3::new(rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), 0.0);
             let x = w.forward(u);
@@ -861,7 +863,7 @@ mod tests {
 
     #[test]
     fn warp_jacobian_matches_finite_differences() {
-        let mut rng = Rng(34);
+        let mut rng = SplitMix64::new(34);
         for dim in [2, 3] {
             for _ in 0..100 {
                 let w = random_warp(&mut rng, dim, 0.3);
@@ -1051,7 +1053,7 @@ mod tests {
 
     #[test]
     fn deform_against_sphere() {
-        let mut rng = Rng(35);
+        let mut rng = SplitMix64::new(35);
         let mut counts = [0usize; 5]; // undeformed, warped one-pass, warped two-pass, dropped close, dropped other
         for dims in [2usize, 3] {
             let sc = V3::ZERO;

@@ -450,17 +450,18 @@ fn outward(c0: usize, n: usize, mut f: impl FnMut(usize) -> bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::SplitMix64;
 
-    fn lcg_points(n: usize, seed: u64, scale: Real) -> Vec<V3> {
-        let mut s = seed;
-        let mut next = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as Real) / ((1u64 << 53) as Real)
-        };
+    fn random_points(n: usize, seed: u64, scale: Real) -> Vec<V3> {
+        let mut rng = SplitMix64::new(seed);
         (0..n)
-            .map(|_| V3::new(next() * scale, next() * scale, next() * scale * 0.3))
+            .map(|_| {
+                V3::new(
+                    rng.uniform() * scale,
+                    rng.uniform() * scale,
+                    rng.uniform() * scale * 0.3,
+                )
+            })
             .collect()
     }
 
@@ -474,24 +475,24 @@ mod tests {
                 .fold(Real::INFINITY, Real::min)
                 .sqrt()
         };
-        let mut flat = lcg_points(1500, 11, 1.0);
+        let mut flat = random_points(1500, 11, 1.0);
         for p in &mut flat {
             p.0[2] = 0.25;
         }
-        let mut dup = lcg_points(500, 13, 0.2);
+        let mut dup = random_points(500, 13, 0.2);
         dup.extend_from_within(..100);
         for (pts, cell) in [
-            (lcg_points(3000, 7, 1.0), 0.05),
-            (lcg_points(3000, 7, 1.0), 0.4),
+            (random_points(3000, 7, 1.0), 0.05),
+            (random_points(3000, 7, 1.0), 0.4),
             (flat, 0.03),
             (dup, 0.01),
             (vec![V3::new(0.3, -2.0, 5.0)], 1.0),
         ] {
             let g = Grid::build(&pts, cell);
-            let far = lcg_points(30, 17, 1.0)
+            let far = random_points(30, 17, 1.0)
                 .into_iter()
                 .map(|q| q * 40.0 - V3::new(20.0, 20.0, 6.0));
-            let queries = lcg_points(300, 19, 1.2).into_iter().chain(far);
+            let queries = random_points(300, 19, 1.2).into_iter().chain(far);
             for q in queries.chain(pts.iter().copied().step_by(37)) {
                 assert_eq!(
                     g.nearest_distance(q),
@@ -508,7 +509,7 @@ mod tests {
 
     #[test]
     fn radius_query_equals_brute_force() {
-        let pts = lcg_points(3000, 7, 1.0);
+        let pts = random_points(3000, 7, 1.0);
         for cell in [0.03, 0.05, 0.2] {
             let g = Grid::build(&pts, cell);
             for (qi, &q) in pts.iter().enumerate().step_by(37) {
@@ -526,7 +527,7 @@ mod tests {
 
     #[test]
     fn listed_queries_equal_grid_queries_near_the_anchor() {
-        let pts = lcg_points(3000, 5, 1.0);
+        let pts = random_points(3000, 5, 1.0);
         let g = Grid::build(&pts, 0.04);
         let mut list = Vec::new();
         for &a in pts.iter().step_by(41) {
@@ -547,7 +548,7 @@ mod tests {
 
     #[test]
     fn collected_neighbours_equal_the_visited_ones_in_order() {
-        let pts = lcg_points(3000, 9, 1.0);
+        let pts = random_points(3000, 9, 1.0);
         for cell in [0.03, 0.2] {
             let g = Grid::build(&pts, cell);
             let mut got = Vec::new();
@@ -568,9 +569,9 @@ mod tests {
     #[test]
     fn sparse_points_bound_the_cell_count() {
         // Two clusters a million cells apart: the grid must coarsen rather than allocate 10^18 cells.
-        let mut pts = lcg_points(100, 3, 0.01);
+        let mut pts = random_points(100, 3, 0.01);
         pts.extend(
-            lcg_points(100, 4, 0.01)
+            random_points(100, 4, 0.01)
                 .into_iter()
                 .map(|p| p + V3::new(1e4, 1e4, 1e4)),
         );
@@ -586,7 +587,7 @@ mod tests {
 
     #[test]
     fn nearest_matches_brute_force_and_skips_excluded() {
-        let pts = lcg_points(500, 11, 1.0);
+        let pts = random_points(500, 11, 1.0);
         let g = Grid::build(&pts, 0.05);
         for i in (0..pts.len()).step_by(13) {
             let (j, d) = g.nearest(pts[i], Some(i), 10.0).unwrap();

@@ -137,24 +137,19 @@ impl KdTree {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::SplitMix64;
     use crate::spatial::Grid;
 
-    fn lcg_points(n: usize, seed: u64) -> Vec<V3> {
-        let mut s = seed;
-        let mut next = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as Real) / ((1u64 << 53) as Real)
-        };
+    fn random_points(n: usize, seed: u64) -> Vec<V3> {
+        let mut rng = SplitMix64::new(seed);
         (0..n)
-            .map(|_| V3::new(next(), next(), 0.3 * next()))
+            .map(|_| V3::new(rng.uniform(), rng.uniform(), 0.3 * rng.uniform()))
             .collect()
     }
 
     #[test]
     fn radius_query_equals_the_grids() {
-        let mut pts = lcg_points(4000, 5);
+        let mut pts = random_points(4000, 5);
         // Exact duplicates and a point exactly r away exercise ties and the strict boundary.
         pts.push(pts[10]);
         pts.push(pts[20] + V3::new(0.05, 0.0, 0.0));
@@ -171,7 +166,7 @@ mod tests {
                 assert_eq!(kd.within(q, r), g.within(q, r));
             }
             // Off-set query points too.
-            for &q in lcg_points(50, 9).iter() {
+            for &q in random_points(50, 9).iter() {
                 assert_eq!(kd.within(q, r), g.within(q, r));
             }
         }
@@ -179,7 +174,7 @@ mod tests {
 
     #[test]
     fn nearest_equals_the_grids() {
-        let mut pts = lcg_points(800, 13);
+        let mut pts = random_points(800, 13);
         pts.push(pts[3]);
         let kd = KdTree::build(&pts);
         let g = Grid::build(&pts, 0.05);

@@ -202,7 +202,9 @@ fn accumulate<const N: usize>(
 
 /// Solves `a·x = b` in place (`b ← x`) for a symmetric positive semi-definite `a` given by
 /// its lower triangle, by Cholesky; `false` when a pivot falls below `rel` times the
-/// largest diagonal entry (the fit is singular or nearly so).
+/// largest diagonal entry (the fit is singular or nearly so). Hand-written on purpose: this
+/// runs per point per wave substep, and nalgebra's `Cholesky` on `SMatrix` costs 1.7–2.6× as
+/// much per call for N = 6…3 (`examples/small_solvers.rs`).
 fn solve<const N: usize>(a: &mut [[Real; N]; N], b: &mut [Real; N], rel: Real) -> bool {
     let dmax = (0..N).fold(0.0, |m: Real, k| m.max(a[k][k]));
     if !(dmax > 0.0 && dmax.is_finite()) {
@@ -247,9 +249,10 @@ fn solve<const N: usize>(a: &mut [[Real; N]; N], b: &mut [Real; N], rel: Real) -
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::SplitMix64;
     use crate::spatial::Grid;
     use crate::upres::kernel::surface_weights;
-    use crate::upres::testpts::{fibonacci_sphere, hex_patch, Rng};
+    use crate::upres::testpts::{fibonacci_sphere, hex_patch, Jitter};
 
     const KINDS: [LaplacianKind; 3] = [
         LaplacianKind::Affine,
@@ -504,7 +507,7 @@ mod tests {
     fn results_do_not_depend_on_thread_count() {
         let pts = fibonacci_sphere(1500, 1.0);
         let nrm: Vec<V3> = pts.iter().map(|p| p.normalized()).collect();
-        let mut rng = Rng::new(4);
+        let mut rng = SplitMix64::new(4);
         let h: Vec<Real> = pts.iter().map(|_| rng.sym(1.0)).collect();
         let nb = surface_weights(&Grid::build(&pts, 0.2), 0.2);
         for kind in KINDS {

@@ -12,7 +12,8 @@ use crate::math::Real;
 use crate::spatial::Neighbours;
 
 /// Solves the 3×3 system `m x = b` by Cramer's rule; `None` when it is (near) singular
-/// relative to the scale of `m`.
+/// relative to the scale of `m`. Hand-written on purpose: this runs per point per iteration,
+/// and nalgebra's `Matrix3` LU costs ~5× as much per call (`examples/small_solvers.rs`).
 pub fn solve3(m: [[Real; 3]; 3], b: [Real; 3]) -> Option<[Real; 3]> {
     let det = |m: &[[Real; 3]; 3]| {
         m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])

@@ -445,6 +445,7 @@ mod tests {
     use crate::upres::band::Band;
     use crate::upres::ghost::Walls;
     use crate::upres::params::Params;
+    use crate::upres::testpts::Jitter;
 
     /// Particles on a jittered lattice of spacing λc/2 inside a ball.
     fn blob(center: V3, radius: Real, lc: Real) -> Vec<[Real; 3]> {
@@ -633,7 +634,7 @@ mod tests {
     /// with FLIP-like jitter (0.1 of the spacing, fresh every frame).
     fn run_up(f: usize, v: Real, lc: Real) -> Vec<[Real; 3]> {
         let (h, xw, floor, corner) = (0.5 * lc, 0.9375, 0.0625, 0.75);
-        let mut rng = crate::upres::testpts::Rng::new(7 + f as u64);
+        let mut rng = crate::math::SplitMix64::new(7 + f as u64);
         let mut out = Vec::new();
         for i in 0..38 {
             for k in 0..26 {

@@ -4,31 +4,19 @@
 //! copies of the patch (ghost points as in §2.3.5, so wave tests have no boundary).
 
 use crate::geom::V3;
-use crate::math::Real;
+use crate::math::{Real, SplitMix64};
 use crate::spatial::{Grid, Neighbours};
 use crate::upres::kernel;
 
-/// A small deterministic generator (splitmix64) for jitter.
-pub(crate) struct Rng(u64);
-
-impl Rng {
-    pub(crate) fn new(seed: u64) -> Self {
-        Rng(seed)
-    }
-
-    /// Uniform in [0, 1).
-    pub(crate) fn unit(&mut self) -> Real {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as Real / (1u64 << 53) as Real
-    }
-
+/// Jitter from the crate's seeded generator.
+pub(crate) trait Jitter {
     /// Uniform in [−a, a).
-    pub(crate) fn sym(&mut self, a: Real) -> Real {
-        a * (2.0 * self.unit() - 1.0)
+    fn sym(&mut self, a: Real) -> Real;
+}
+
+impl Jitter for SplitMix64 {
+    fn sym(&mut self, a: Real) -> Real {
+        a * (2.0 * self.uniform() - 1.0)
     }
 }
 
@@ -36,7 +24,7 @@ impl Rng {
 /// a uniform jitter in [−jitter, jitter)² (absolute units). Rows are `a·√3/2` apart, so with
 /// `ny` even the pattern repeats with periods `nx·a` and `ny·a·√3/2`.
 pub(crate) fn hex_patch(nx: usize, ny: usize, a: Real, jitter: Real, seed: u64) -> Vec<V3> {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let dy = a * (3.0 as Real).sqrt() / 2.0;
     let mut pts = Vec::with_capacity(nx * ny);
     for j in 0..ny {
@@ -57,7 +45,7 @@ pub(crate) fn hex_row(a: Real) -> Real {
 /// `nx × ny` points of a square lattice of spacing `a` in z = 0, jittered like [`hex_patch`];
 /// point `(i, j)` is at index `j·nx + i`.
 pub(crate) fn square_patch(nx: usize, ny: usize, a: Real, jitter: Real, seed: u64) -> Vec<V3> {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let mut pts = Vec::with_capacity(nx * ny);
     for j in 0..ny {
         for i in 0..nx {
@@ -100,7 +88,7 @@ pub(crate) fn thin_sheet(
     seed: u64,
 ) -> (Vec<V3>, Vec<V3>) {
     use std::f64::consts::PI;
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let arc = PI * lc;
     let total = 2.0 * plane_depth + arc;
     let ns = (total / h).round() as usize;

@@ -338,11 +338,12 @@ pub fn substeps(frame_dt: Real, speed: Real, lambda_f: Real) -> usize {
 mod tests {
     use super::*;
     use crate::geom::V3;
+    use crate::math::SplitMix64;
     use crate::spatial::Grid;
     use crate::upres::kernel::surface_weights;
     use crate::upres::laplacian::{laplacian, LaplacianKind};
     use crate::upres::testpts::{
-        fibonacci_sphere, hex_patch, hex_row, max_abs, rms, square_patch, Periodic, Rng,
+        fibonacci_sphere, hex_patch, hex_row, max_abs, rms, square_patch, Jitter, Periodic,
     };
 
     /// Free waves: no seeding, no clamps, no damping.
@@ -407,7 +408,7 @@ mod tests {
     }
 
     fn random_state(n: usize, seed: u64) -> WaveState {
-        let mut rng = Rng::new(seed);
+        let mut rng = SplitMix64::new(seed);
         let mut st = WaveState::new(n);
         for x in &mut st.h {
             *x = rng.sym(1.0);
@@ -748,7 +749,7 @@ mod tests {
         let nb = surface_weights(&Grid::build(&pts, 2.0 * lf), 2.0 * lf);
         let exact: Vec<V3> = pts.iter().map(|q| q.normalized()).collect();
         let tilted = |deg: Real| -> Vec<V3> {
-            let mut rng = Rng::new(17);
+            let mut rng = SplitMix64::new(17);
             let tau = deg.to_radians();
             exact
                 .iter()

@@ -5,13 +5,14 @@
 //! Every test runs the real binary in its own temporary directory; inputs are written there
 //! with `iterfx::io::image` and `iterfx focal-stack`.
 
-use crate::util::{assert_one_line_error, bin, run, Lcg, Run};
+use crate::util::{assert_one_line_error, bin, run, RandomPlane, Run};
 use iterfx::decompose::geometry::Geometry;
 use iterfx::decompose::solve::reconstruct;
 use iterfx::io::image::{
     read_image, read_image_with_format, srgb_to_linear, write_exr, write_png16,
 };
 use iterfx::math::Real;
+use iterfx::math::SplitMix64;
 use iterfx::raster::{Image, Plane};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -63,7 +64,7 @@ pub(crate) fn write_rgbd(
     h: usize,
     seed: u64,
 ) -> (String, String) {
-    let mut rng = Lcg(seed);
+    let mut rng = SplitMix64::new(seed);
     let mut rgb: Vec<Plane> = (0..3).map(|_| Plane::zeros(w, h)).collect();
     let mut depth = Plane::zeros(w, h);
     for y in 0..h {
@@ -78,7 +79,7 @@ pub(crate) fn write_rgbd(
                 (0.6, [0.3, 0.35, 0.85])
             };
             for (c, b) in rgb.iter_mut().zip(base) {
-                *c.at_mut(x, y) = b * (0.4 + 0.6 * rng.next());
+                *c.at_mut(x, y) = b * (0.4 + 0.6 * rng.uniform());
             }
             *depth.at_mut(x, y) = 1.0 / z;
         }
@@ -1075,7 +1076,7 @@ fn colour_channels_are_solved_independently() {
     let rgbd = write_rgbd(dir, "c", W, H, 5);
     focal_stack(dir, &rgbd, "0.6:1.8:5", "a", &["--format", "exr"]);
     std::fs::create_dir_all(dir.join("b")).unwrap();
-    let mut rng = Lcg(99);
+    let mut rng = SplitMix64::new(99);
     for entry in std::fs::read_dir(dir.join("a")).unwrap() {
         let p = entry.unwrap().path();
         let name = p.file_name().unwrap().to_owned();

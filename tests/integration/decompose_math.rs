@@ -1,6 +1,6 @@
 //! The mathematics of chapter 4 checked against independent computations.
 
-use crate::util::Lcg;
+use crate::util::RandomPlane;
 use iterfx::decompose::geometry::{uniform_slices, Geometry};
 use iterfx::decompose::jacobi;
 use iterfx::decompose::kernels::disk_kernel;
@@ -10,6 +10,7 @@ use iterfx::decompose::solve::{
 };
 use iterfx::decompose::system::{Backend, Domain, NormalSystem, Row, Workspace};
 use iterfx::math::Real;
+use iterfx::math::SplitMix64;
 use iterfx::raster::Plane;
 
 fn geom(w: usize, h: usize, displays: &[Real], f: usize) -> Geometry {
@@ -25,7 +26,7 @@ fn geom(w: usize, h: usize, displays: &[Real], f: usize) -> Geometry {
 
 /// A random display image that is zero within `band` of the border, so its blurred
 /// focal stack fits inside the image (exactly representable with black padding).
-fn inner_random(rng: &mut Lcg, w: usize, h: usize, band: usize) -> Plane {
+fn inner_random(rng: &mut SplitMix64, w: usize, h: usize, band: usize) -> Plane {
     let mut p = rng.plane(w, h);
     for y in 0..h {
         for x in 0..w {
@@ -123,7 +124,7 @@ fn dc_eigenvector_attains_the_bound() {
 
 #[test]
 fn fft_and_direct_backends_agree() {
-    let mut rng = Lcg(3);
+    let mut rng = SplitMix64::new(3);
     let g = geom(37, 29, &[0.5, 1.3, 2.1], 6);
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(37, 29)).collect();
     let mut outs = Vec::new();
@@ -150,7 +151,7 @@ fn fft_and_direct_backends_agree() {
 #[test]
 fn objective_matches_explicit_residual() {
     // ½‖Kx − b‖² from the normal-equation form equals the explicit sum over slices.
-    let mut rng = Lcg(5);
+    let mut rng = SplitMix64::new(5);
     let g = geom(24, 20, &[0.6, 1.2], 4);
     let pad = g.pad();
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(24, 20)).collect();
@@ -201,7 +202,7 @@ fn objective_matches_explicit_residual() {
 
 #[test]
 fn objective_non_increasing_below_bound_and_divergence_detected_above() {
-    let mut rng = Lcg(9);
+    let mut rng = SplitMix64::new(9);
     let g = geom(40, 40, &[0.6, 1.2, 1.8], 8);
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(40, 40)).collect();
     for rel in [0.25, 0.75, 1.0] {
@@ -246,7 +247,7 @@ fn objective_non_increasing_below_bound_and_divergence_detected_above() {
 fn exactly_representable_stack_is_reconstructed() {
     let (w, h) = (40, 36);
     let g = geom(w, h, &[0.6, 1.2, 1.8], 9);
-    let mut rng = Lcg(21);
+    let mut rng = SplitMix64::new(21);
     let band = 2 * g.pad() + 1;
     let xs: Vec<Plane> = (0..3).map(|_| inner_random(&mut rng, w, h, band)).collect();
     let stack: Vec<Plane> = g.focal.iter().map(|&f| reconstruct(&g, &xs, f)).collect();
@@ -282,7 +283,7 @@ fn exactly_representable_stack_is_reconstructed() {
 #[test]
 fn linear_blending_passes_a_plane_on_a_display_plane_unchanged() {
     use iterfx::decompose::linear;
-    let mut rng = Lcg(4);
+    let mut rng = SplitMix64::new(4);
     let g = geom(20, 14, &[0.6, 1.2, 1.8], 5);
     let color = rng.plane(20, 14);
     let depth = Plane::from_fn(20, 14, |_, _| 1.2);
@@ -340,7 +341,7 @@ fn blur_gradient_step_changes_the_first_iterate_as_eq_4_15_predicts() {
     };
     let pad = g.pad();
     assert!(pad >= 1, "kernels must blur for the test to mean something");
-    let mut rng = Lcg(17);
+    let mut rng = SplitMix64::new(17);
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(w, h)).collect();
     let beta = 250.0;
     let kernels: Vec<_> = g.focal.iter().map(|&f| g.kernels_at(f)).collect();
@@ -430,7 +431,7 @@ fn synthesis_of_one_plane_is_exactly_the_disk_blur() {
     use iterfx::decompose::synth::focal_stack;
     let (w, h) = (33, 21);
     let g = geom(w, h, &[0.6, 1.8], 7);
-    let mut rng = Lcg(8);
+    let mut rng = SplitMix64::new(8);
     let c = rng.plane(w, h);
     for z in [0.3, 1.0, 1.8] {
         let depth = Plane::from_fn(w, h, |_, _| z);
@@ -487,7 +488,7 @@ fn synthesis_respects_occlusion() {
 
 #[test]
 fn admm_and_jacobi_reach_the_same_constrained_optimum() {
-    let mut rng = Lcg(31);
+    let mut rng = SplitMix64::new(31);
     let g = geom(24, 20, &[0.6, 1.2, 1.8], 6);
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(24, 20)).collect();
     let run = |solver, iterations| {
@@ -524,7 +525,7 @@ fn admm_and_jacobi_reach_the_same_constrained_optimum() {
 
 #[test]
 fn narain_baseline_descends_and_stays_feasible() {
-    let mut rng = Lcg(12);
+    let mut rng = SplitMix64::new(12);
     let g = geom(30, 26, &[0.6, 1.2, 1.8], 6);
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(30, 26)).collect();
     let dec = Decomposer::new(g, params(SolverKind::Narain, 40)).unwrap();
@@ -542,7 +543,7 @@ fn narain_baseline_descends_and_stays_feasible() {
 
 #[test]
 fn extremes_of_slices_spacing_and_size() {
-    let mut rng = Lcg(2);
+    let mut rng = SplitMix64::new(2);
     for (w, h, displays, f) in [
         (1usize, 1usize, vec![0.6, 1.2, 1.8], 12usize),
         (17, 5, vec![0.6, 1.2, 1.8], 1),
@@ -579,7 +580,7 @@ fn extremes_of_slices_spacing_and_size() {
 fn channels_are_solved_independently() {
     // The operator is shared between channels; solving one channel must not depend on
     // which channels were solved before with the same decomposer.
-    let mut rng = Lcg(40);
+    let mut rng = SplitMix64::new(40);
     let g = geom(20, 20, &[0.6, 1.2, 1.8], 5);
     let a: Vec<Plane> = g.focal.iter().map(|_| rng.plane(20, 20)).collect();
     let b: Vec<Plane> = g.focal.iter().map(|_| rng.plane(20, 20)).collect();
@@ -602,7 +603,7 @@ fn channels_are_solved_independently() {
 fn warm_start_continues_from_the_previous_solution() {
     // Starting from a previous result of the same stack, the first objective is the
     // previous final one and it keeps decreasing (the --warm-start path for sequences).
-    let mut rng = Lcg(77);
+    let mut rng = SplitMix64::new(77);
     let g = geom(24, 24, &[0.6, 1.2, 1.8], 6);
     let stack: Vec<Plane> = g.focal.iter().map(|_| rng.plane(24, 24)).collect();
     let p = SolveParams {

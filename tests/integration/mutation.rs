@@ -20,6 +20,7 @@
 
 use crate::parsers::{target, Outcome, Scratch, Target, Violation, TARGETS};
 use crate::util::fixture;
+use iterfx::math::SplitMix64;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::Path;
@@ -139,24 +140,17 @@ fn counting_allocator_sees_the_calling_threads_allocations() {
 // ---------------------------------------------------------------------------------------
 // Deterministic mutations
 
-/// SplitMix64.
-struct Rng(u64);
+/// Picks for the mutations, from the crate's seeded generator.
+trait Pick {
+    fn pick<'a, T>(&mut self, v: &'a [T]) -> &'a T;
+    /// A position in `0..len`: half of them in the first 256 bytes, where the headers are.
+    fn pos(&mut self, len: usize) -> usize;
+}
 
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
+impl Pick for SplitMix64 {
     fn pick<'a, T>(&mut self, v: &'a [T]) -> &'a T {
         &v[self.below(v.len())]
     }
-    /// A position in `0..len`: half of them in the first 256 bytes, where the headers are.
     fn pos(&mut self, len: usize) -> usize {
         if self.below(2) == 0 {
             self.below(len.min(256))
@@ -230,7 +224,7 @@ const TOKENS: &[&str] = &[
 
 /// One mutant of `seed` (1–4 stacked edits); `others` are the target's other seeds (for
 /// splicing).
-fn mutate(rng: &mut Rng, seed: &[u8], others: &[Vec<u8>], text: bool) -> Vec<u8> {
+fn mutate(rng: &mut SplitMix64, seed: &[u8], others: &[Vec<u8>], text: bool) -> Vec<u8> {
     let mut d = seed.to_vec();
     for _ in 0..1 + rng.below(4) {
         let len = d.len();
@@ -246,7 +240,7 @@ fn mutate(rng: &mut Rng, seed: &[u8], others: &[Vec<u8>], text: bool) -> Vec<u8>
             }
             2 if len > 0 => {
                 let i = rng.pos(len);
-                d[i] = rng.next() as u8;
+                d[i] = rng.next_u64() as u8;
             }
             3 => {
                 let cut = rng.below(len + 1);
@@ -309,7 +303,7 @@ fn mutate(rng: &mut Rng, seed: &[u8], others: &[Vec<u8>], text: bool) -> Vec<u8>
 
 /// Replaces the number (run of digits, with sign, point and exponent) nearest after a
 /// random position by a boundary number; a header count, a dimension, a length.
-fn edit_number(rng: &mut Rng, d: &mut Vec<u8>) {
+fn edit_number(rng: &mut SplitMix64, d: &mut Vec<u8>) {
     let is_num = |b: u8| b.is_ascii_digit() || matches!(b, b'-' | b'+' | b'.' | b'e' | b'E');
     let start = rng.pos(d.len().max(1));
     let Some(a) = (start..d.len()).find(|&i| d[i].is_ascii_digit()) else {
@@ -403,7 +397,7 @@ fn mutation_test(name: &str) {
         }
     }
     let others: Vec<Vec<u8>> = seeds.iter().map(|(_, d)| d.clone()).collect();
-    let mut rng = Rng(iterfx::io::hash::fnv1a(name.as_bytes()));
+    let mut rng = SplitMix64::new(iterfx::io::hash::fnv1a(name.as_bytes()));
     for n in 0..MUTATIONS {
         let seed = &seeds[n % seeds.len()].1;
         let data = mutate(&mut rng, seed, &others, t.text);
@@ -707,10 +701,7 @@ fn ply_particle_seeds() -> Seeds {
     // Our own writer (binary little-endian and ASCII), with velocities.
     let scratch = Scratch::new();
     let xs = [0.1, 0.2, 0.3];
-    let cols = |n: &'static str| iterfx::io::ply_out::Column {
-        name: n,
-        values: &xs,
-    };
+    let cols = |n: &'static str| iterfx::io::ply_out::Column::float(n, &xs);
     for ascii in [false, true] {
         let p = scratch.dir.join("out.ply");
         let columns = [

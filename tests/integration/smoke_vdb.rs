@@ -10,8 +10,9 @@
 //! unless ITERFX_REQUIRE_OPENVDB=1 (CI, where .ci/run installs python3-openvdb), where it
 //! fails with the reason. The bad-flag test needs no OpenVDB.
 
-use crate::util::{assert_one_line_error, bin, run, write, Lcg};
+use crate::util::{assert_one_line_error, bin, run, write};
 use iterfx::io::vdb::{write_vdb, Grid, GridClass, Transform, Values};
+use iterfx::math::SplitMix64;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fs;
@@ -152,11 +153,11 @@ fn openvdb_reads_a_hand_built_grid_pair_value_by_value() {
     ] {
         map.insert(c, (v, [v, -v, 2.0 * v]));
     }
-    let mut rng = Lcg(11);
+    let mut rng = SplitMix64::new(11);
     while map.len() < 1500 {
-        let c = [0, 1, 2].map(|_| (rng.next() * 40.0) as i32 - 20);
-        let v = rng.next() as f32;
-        map.insert(c, (v, [v, (rng.next() - 0.5) as f32, -v]));
+        let c = [0, 1, 2].map(|_| (rng.uniform() * 40.0) as i32 - 20);
+        let v = rng.uniform() as f32;
+        map.insert(c, (v, [v, (rng.uniform() - 0.5) as f32, -v]));
     }
     let coords: Vec<[i32; 3]> = map.keys().copied().collect();
     let density: Vec<f32> = map.values().map(|v| v.0).collect();

@@ -1,23 +1,20 @@
 //! Shared helpers: deterministic random numbers, fixture paths, running the binary.
 #![allow(dead_code)]
 
-use iterfx::math::Real;
+use iterfx::math::SplitMix64;
 use iterfx::raster::Plane;
 use std::path::PathBuf;
 use std::process::Command;
 
-pub struct Lcg(pub u64);
+/// Random planes from the crate's seeded generator.
+pub trait RandomPlane {
+    /// A `w × h` plane of values uniform in [0, 1).
+    fn plane(&mut self, w: usize, h: usize) -> Plane;
+}
 
-impl Lcg {
-    pub fn next(&mut self) -> Real {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as Real) / ((1u64 << 53) as Real)
-    }
-    pub fn plane(&mut self, w: usize, h: usize) -> Plane {
-        let data = (0..w * h).map(|_| self.next()).collect();
+impl RandomPlane for SplitMix64 {
+    fn plane(&mut self, w: usize, h: usize) -> Plane {
+        let data = (0..w * h).map(|_| self.uniform()).collect();
         Plane {
             width: w,
             height: h,
