@@ -11,7 +11,7 @@
 //! `smoke-basis.md` §0, erratum 6) the 2ⁿ endpoints are exactly its roots; the solver checks
 //! that they are 2ⁿ distinct roots and retries with another γ otherwise.
 
-use nalgebra::{Complex, DMatrix, DVector};
+use nalgebra::{Complex, ComplexField, DMatrix, DVector};
 
 use crate::math::Real;
 
@@ -38,9 +38,9 @@ impl QuadPoly {
         for i in 0..n {
             let mut row = C64::from(self.l[i]);
             for j in 0..n {
-                row = row + z[j].scale(self.q[i][j]);
+                row += z[j].scale(self.q[i][j]);
             }
-            s = s + z[i] * row;
+            s += z[i] * row;
         }
         s
     }
@@ -64,7 +64,7 @@ impl QuadPoly {
             .map(|k| {
                 let mut g = C64::from(self.l[k]);
                 for j in 0..n {
-                    g = g + z[j].scale(self.q[k][j] + self.q[j][k]);
+                    g += z[j].scale(self.q[k][j] + self.q[j][k]);
                 }
                 g
             })
@@ -106,33 +106,22 @@ pub enum HomotopyError {
 /// is the entry of largest |re| + |im|); `None` if A is numerically singular, i.e. a pivot
 /// has modulus ≤ 1e-14 · max |a_ij|.
 pub fn solve_c(a: &[Vec<C64>], b: &[C64]) -> Option<Vec<C64>> {
-    let n = b.len();
-    let m = DMatrix::from_fn(n, n, |r, c| a[r][c]);
-    let scale = m.iter().map(|v| v.norm()).fold(0.0, Real::max);
-    if scale.is_nan() || scale <= 0.0 || !scale.is_finite() {
-        return None;
-    }
-    let lu = m.lu();
-    if (0..n).any(|k| lu.lu_internal()[(k, k)].norm() <= 1e-14 * scale) {
-        return None;
-    }
-    let x = lu.solve(&DVector::from_column_slice(b))?;
-    x.iter()
-        .all(|v| v.is_finite())
-        .then(|| x.as_slice().to_vec())
+    solve_lu(DMatrix::from_fn(b.len(), b.len(), |r, c| a[r][c]), b)
 }
 
-/// Real n × n solve (LU with partial pivoting); `None` if singular, with the test of
-/// [`solve_c`].
+/// Real n × n solve (LU with partial pivoting); `None` if singular, as [`solve_c`].
 pub fn solve_r(a: &[Vec<Real>], b: &[Real]) -> Option<Vec<Real>> {
-    let n = b.len();
-    let m = DMatrix::from_fn(n, n, |r, c| a[r][c]);
-    let scale = m.amax();
+    solve_lu(DMatrix::from_fn(b.len(), b.len(), |r, c| a[r][c]), b)
+}
+
+/// The LU solve behind [`solve_c`] and [`solve_r`].
+fn solve_lu<T: ComplexField<RealField = Real> + Copy>(m: DMatrix<T>, b: &[T]) -> Option<Vec<T>> {
+    let scale = m.iter().map(|v| v.modulus()).fold(0.0, Real::max);
     if scale.is_nan() || scale <= 0.0 || !scale.is_finite() {
         return None;
     }
     let lu = m.lu();
-    if (0..n).any(|k| lu.lu_internal()[(k, k)].abs() <= 1e-14 * scale) {
+    if (0..b.len()).any(|k| lu.lu_internal()[(k, k)].modulus() <= 1e-14 * scale) {
         return None;
     }
     let x = lu.solve(&DVector::from_column_slice(b))?;
@@ -177,7 +166,7 @@ impl Homotopy<'_> {
         (0..n)
             .map(|i| {
                 let mut row: Vec<C64> = self.f[i].grad_c(z).iter().map(|g| g.scale(t)).collect();
-                row[i] = row[i] + (self.gamma * z[i].scale(2.0)).scale(1.0 - t);
+                row[i] += (self.gamma * z[i].scale(2.0)).scale(1.0 - t);
                 row
             })
             .collect()
@@ -198,7 +187,7 @@ impl Homotopy<'_> {
             let neg: Vec<C64> = h.iter().map(|v| -*v).collect();
             let dz = solve_c(&self.hz(&z, t), &neg)?;
             for (zi, d) in z.iter_mut().zip(&dz) {
-                *zi = *zi + *d;
+                *zi += *d;
             }
             let step = norm_c(&dz);
             if step <= 1e-11 * (1.0 + norm_c(&z)) {

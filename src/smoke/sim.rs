@@ -1579,9 +1579,9 @@ mod tests {
                     rng.range(-1.0, 1.0),
                 );
                 let half = V3::new(
-                    rng.range(0.0, 0.06),
-                    rng.range(0.0, 0.03),
                     rng.range(0.0, 0.1),
+                    rng.range(0.0, 0.05),
+                    rng.range(0.0, 0.5),
                 );
                 let want = pts
                     .iter()
