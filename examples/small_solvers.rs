@@ -8,6 +8,9 @@
 //! the solvers. Prints the median of 5 interleaved rounds:
 //! `cargo run --release --example small_solvers [calls per round]`.
 
+// The baselines are the crate's code as it stands (index loops; `!(a > b)` rejects NaN).
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 use iterfx::math::{Real, SplitMix64};
 use iterfx::upres::normals::solve3;
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
