@@ -818,7 +818,12 @@ impl Stencils {
 
     /// Calls `f(j, G_ij)` for every stored Gram entry of row i (node `idx` of layer li,
     /// alignment ai), restricted to column layers `cols`.
-    #[inline]
+    ///
+    /// Always inlined: it is the inner loop of the projection (BᵀB c, most of a 3D frame),
+    /// and when the compiler left it out of line, with `f` called through a closure per
+    /// entry, the 3D plume's projection took 2× as long (the slowdown that came and went
+    /// between builds of unrelated changes).
+    #[inline(always)]
     pub fn gram_row(
         &self,
         lat: &Lattice3,

@@ -249,7 +249,7 @@ impl Model3 {
     }
 
     /// (BᵀB c)_i over the stored entries.
-    #[inline]
+    #[inline(always)]
     pub fn gram_dot(&self, i: usize, c: &[Real]) -> Real {
         let (li, idx, ai) = self.lat.locate(i);
         let mut s = 0.0;
