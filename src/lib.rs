@@ -1,8 +1,8 @@
 //! iterfx: iterative solvers for physics-based simulations and displays
 //! (O. Mercier, 2018) as batch frame processors.
 //!
-//! The binary `iterfx` forwards its arguments to [`cli::main`]. Solver cores
-//! (`decompose`, later `upres` and `smoke`) are in-memory and never touch files;
+//! The binary `iterfx` forwards its arguments to [`cli::main`]. The solver cores
+//! (`upres`, `smoke`, `decompose`) are in-memory and never touch files;
 //! `pipeline` and `io` wrap them with frame sequences, reports and atomic outputs.
 
 // Index loops over small fixed dimensions (displays, channels) read like the equations.

@@ -1,10 +1,10 @@
-//! `iterfx smoke` end to end: `smoke basis --json` derives the Table 3.1 template (thesis
-//! §3.4) and reports its measured properties; `smoke` alone is a usage error for now.
+//! `iterfx smoke basis` end to end: `--json` derives the Table 3.1 template (thesis §3.4)
+//! and reports its measured properties (the simulation itself: `smoke_sim_cli.rs`).
 
 use crate::util::{assert_one_line_error, bin, run};
 use serde_json::Value;
 
-/// Table 3.1, column (2:1) (k = (1, 2), notes/smoke-basis.md erratum 1), as printed.
+/// Table 3.1, column (2:1) (k = (1, 2)), as printed.
 const TABLE_3_1_2_1: [(&str, f64); 9] = [
     ("1,1", 1.0),
     ("1,3", 0.0277351959),
