@@ -2,7 +2,7 @@
 //! against nalgebra: the 3×3 solve of the normals' plane fit (Algorithm 2.1, Cramer's rule in
 //! `upres::normals::solve3`; also the shape of `smoke::warp`'s Newton step) against
 //! nalgebra's LU and closed-form inverse, and the N×N Cholesky solves of the Laplacian fits
-//! (N = 3, 5, 6; `upres::laplacian::solve` is private, so its code is repeated here) against
+//! (N = 3, 5, 6; `upres::laplacian::solve`, public for this comparison) against
 //! nalgebra's `Cholesky`. These measurements are why those solvers stay hand-written
 //! (docs/BENCHMARKS.md). Systems are weighted normal equations of random neighbourhoods, as in
 //! the solvers. Prints the median of 5 interleaved rounds:
@@ -37,48 +37,6 @@ fn inv3(m: [[Real; 3]; 3], b: [Real; 3]) -> Option<[Real; 3]> {
         return None;
     }
     m.try_inverse().map(|i| (i * Vector3::from(b)).into())
-}
-
-/// The in-place Cholesky solve that `laplacian::solve` used before nalgebra.
-fn cholesky_hand<const N: usize>(a: &mut [[Real; N]; N], b: &mut [Real; N], rel: Real) -> bool {
-    let dmax = (0..N).fold(0.0, |m: Real, k| m.max(a[k][k]));
-    if !(dmax > 0.0 && dmax.is_finite()) {
-        return false;
-    }
-    let tol = rel * dmax;
-    for k in 0..N {
-        let mut d = a[k][k];
-        for m in 0..k {
-            d -= a[k][m] * a[k][m];
-        }
-        if d.is_nan() || d <= tol {
-            return false;
-        }
-        let l = d.sqrt();
-        a[k][k] = l;
-        for r in k + 1..N {
-            let mut x = a[r][k];
-            for m in 0..k {
-                x -= a[r][m] * a[k][m];
-            }
-            a[r][k] = x / l;
-        }
-    }
-    for k in 0..N {
-        let mut x = b[k];
-        for m in 0..k {
-            x -= a[k][m] * b[m];
-        }
-        b[k] = x / a[k][k];
-    }
-    for k in (0..N).rev() {
-        let mut x = b[k];
-        for m in k + 1..N {
-            x -= a[m][k] * b[m];
-        }
-        b[k] = x / a[k][k];
-    }
-    true
 }
 
 /// The nalgebra version, as in `laplacian::solve`.
@@ -185,7 +143,7 @@ fn main() {
         "Cholesky 3 (affine fit)",
         time(
             &s3,
-            |(a, b)| cholesky_hand(a, b, 1e-12),
+            |(a, b)| iterfx::upres::laplacian::solve(a, b, 1e-12),
             |(a, b)| cholesky_nalgebra(a, b, 1e-12),
         ),
     );
@@ -194,7 +152,7 @@ fn main() {
         "Cholesky 5 (LB fit)",
         time(
             &s5,
-            |(a, b)| cholesky_hand(a, b, 1e-9),
+            |(a, b)| iterfx::upres::laplacian::solve(a, b, 1e-9),
             |(a, b)| cholesky_nalgebra(a, b, 1e-9),
         ),
     );
@@ -203,7 +161,7 @@ fn main() {
         "Cholesky 6 (quadric fit)",
         time(
             &s6,
-            |(a, b)| cholesky_hand(a, b, 1e-9),
+            |(a, b)| iterfx::upres::laplacian::solve(a, b, 1e-9),
             |(a, b)| cholesky_nalgebra(a, b, 1e-9),
         ),
     );
@@ -212,15 +170,16 @@ fn main() {
         .iter()
         .filter_map(|(a, b)| {
             let (mut a1, mut b1, mut a2, mut b2) = (*a, *b, *a, *b);
-            (cholesky_hand(&mut a1, &mut b1, 1e-9) && cholesky_nalgebra(&mut a2, &mut b2, 1e-9))
-                .then(|| {
-                    let n = b1.iter().map(|v| v.abs()).fold(0.0, Real::max);
-                    b1.iter()
-                        .zip(&b2)
-                        .map(|(x, y)| (x - y).abs())
-                        .fold(0.0, Real::max)
-                        / n
-                })
+            (iterfx::upres::laplacian::solve(&mut a1, &mut b1, 1e-9)
+                && cholesky_nalgebra(&mut a2, &mut b2, 1e-9))
+            .then(|| {
+                let n = b1.iter().map(|v| v.abs()).fold(0.0, Real::max);
+                b1.iter()
+                    .zip(&b2)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, Real::max)
+                    / n
+            })
         })
         .fold(0.0, Real::max);
     println!("Cholesky 6: largest relative difference of the solutions {worst:.1e}");

@@ -205,7 +205,7 @@ fn accumulate<const N: usize>(
 /// largest diagonal entry (the fit is singular or nearly so). Hand-written on purpose: this
 /// runs per point per wave substep, and nalgebra's `Cholesky` on `SMatrix` costs 1.7–2.6× as
 /// much per call for N = 6…3 (`examples/small_solvers.rs`).
-fn solve<const N: usize>(a: &mut [[Real; N]; N], b: &mut [Real; N], rel: Real) -> bool {
+pub fn solve<const N: usize>(a: &mut [[Real; N]; N], b: &mut [Real; N], rel: Real) -> bool {
     let dmax = (0..N).fold(0.0, |m: Real, k| m.max(a[k][k]));
     if !(dmax > 0.0 && dmax.is_finite()) {
         return false;
