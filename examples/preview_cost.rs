@@ -15,11 +15,13 @@ use iterfx::geom::V3;
 use iterfx::io::image::write_png8;
 use iterfx::io::particles::read_particles;
 use iterfx::upres::params::Params;
-use iterfx::upres::preview::{render, View};
+use iterfx::upres::preview::{render, render_spheres, View};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 fn main() -> anyhow::Result<()> {
+    // The allocator policy of `iterfx` itself (freed scratch planes stay mapped).
+    iterfx::cli::keep_freed_memory();
     let a: Vec<String> = std::env::args().skip(1).collect();
     anyhow::ensure!(
         a.len() == 4,
@@ -58,7 +60,7 @@ fn main() -> anyhow::Result<()> {
         let t1 = t0.elapsed().as_secs_f64();
         write_png8(
             &png("preview_coarse.png"),
-            &render(&pts, &[], 1.0, 0.35 * lambda_c, &view),
+            &render_spheres(&pts, 0.35 * lambda_c, &view),
         )?;
         let t2 = t0.elapsed().as_secs_f64();
         surf.push(t1);

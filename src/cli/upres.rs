@@ -18,7 +18,7 @@ use crate::pipeline::{
 use crate::spatial::Grid;
 use crate::upres::ghost::{Mirror, Walls};
 use crate::upres::params::{ObstacleSpec, Params};
-use crate::upres::preview::{render, View};
+use crate::upres::preview::{render, render_spheres, View};
 use crate::upres::sim::Upres;
 use anyhow::{anyhow, Context, Result};
 use serde::Serialize;
@@ -305,7 +305,7 @@ pub struct Args {
     #[arg(long, help_heading = "Output")]
     #[serde(skip_serializing_if = "is_false")]
     pub extras: bool,
-    /// Write preview_NNNN.png (displaced points shaded by wave height) and preview_coarse_NNNN.png (input particles).
+    /// Write preview_NNNN.png (displaced points shaded by wave height) and preview_coarse_NNNN.png (input particles as lit spheres).
     #[arg(long, help_heading = "Output")]
     #[serde(skip_serializing_if = "is_false")]
     pub preview: bool,
@@ -964,7 +964,7 @@ fn write_preview(
         &view,
     );
     let coarse_pts: Vec<V3> = coarse.positions.iter().map(|&q| V3(q)).collect();
-    let coarse_img = render(&coarse_pts, &[], 1.0, 0.35 * sim.lengths.lambda_c, &view);
+    let coarse_img = render_spheres(&coarse_pts, 0.35 * sim.lengths.lambda_c, &view);
     crate::io::image::write_png8(
         &out.join(format!("preview_coarse_{frame:04}.png")),
         &coarse_img,

@@ -599,17 +599,16 @@ fn check_writable(path: &Path, img: &Image, format: &str) -> Result<(u32, u32), 
 /// `round` is a library call per sample on the baseline x86-64 target.
 #[inline]
 fn quantize(v: Real, levels: Real) -> Real {
-    if v.is_nan() {
+    // Branch-free: NaN maps to 0, the rest clamps to [0, levels] and rounds half up
+    // (the fraction compared with 0.5, not `x + 0.5` truncated, which rounds up the
+    // largest double below one half).
+    let x = if v.is_nan() {
         0.0
     } else {
-        let x = v.clamp(0.0, 1.0) * levels;
-        let t = x as u32 as Real;
-        if x - t >= 0.5 {
-            t + 1.0
-        } else {
-            t
-        }
-    }
+        v.clamp(0.0, 1.0) * levels
+    };
+    let t = x as u32 as Real;
+    t + ((x - t >= 0.5) as u8 as Real)
 }
 
 fn encode_png(
@@ -654,9 +653,10 @@ pub fn write_png8(path: &Path, img: &Image) -> Result<(), IoError> {
     let (w, h) = check_writable(path, img, "PNG")?;
     let c = img.channels.len();
     let mut bytes = vec![0u8; img.width * img.height * c];
-    for (ch, p) in img.channels.iter().enumerate() {
-        for (b, &v) in bytes[ch..].iter_mut().step_by(c).zip(&p.data) {
-            *b = quantize(v, 255.0) as u8;
+    // Pixel by pixel (contiguous writes, one pass over the output).
+    for (i, px) in bytes.chunks_exact_mut(c).enumerate() {
+        for (b, p) in px.iter_mut().zip(&img.channels) {
+            *b = quantize(p.data[i], 255.0) as u8;
         }
     }
     let color = if c == 1 {

@@ -3,7 +3,9 @@
 //! height: blue troughs, white crests) and lit by the normals of the surface the points show:
 //! screen-space normals from the depth buffer smoothed over a disc radius (the depth
 //! smoothing of screen-space fluid rendering), so the displaced surface's waves catch the
-//! light, not only the undisplaced normals. Pure raster output; the CLI writes it as PNG.
+//! light, not only the undisplaced normals. The coarse particles render as lit spheres
+//! ([`render_spheres`]): each disc carries its sphere's analytic normal and depth, so the
+//! picture needs no depth smoothing pass. Pure raster output; the CLI writes it as PNG.
 
 use crate::geom::V3;
 use crate::math::Real;
@@ -144,6 +146,123 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
     Image::from_planes(vec![r, g, b])
 }
 
+/// Renders `points` as spheres of `radius` in world units, one colour, each pixel lit by its
+/// sphere's normal (Lambert, the light of [`render`]) and depth-tested against the sphere's
+/// front: the look of a particle viewer, at the cost of the flat splat (one square root per
+/// covered pixel, no second pass).
+///
+/// The splat is memory-bound (tens of thousands of discs at random places in a 512² image),
+/// so it keeps one interleaved `(depth, light)` pair of `f32` per pixel (2 MB at 512², a
+/// quarter of four `f64` planes) and visits the discs band by band down the image (a stable
+/// counting sort of their top rows into bands of 16 rows, whose pixels stay in cache); the
+/// colour planes are filled in one pass at the end. Ties in depth keep the earlier point, so
+/// the image does not depend on anything but the input order, as before.
+pub fn render_spheres(points: &[V3], radius: Real, view: &View) -> Image {
+    let (right, up, back) = View::basis();
+    let c = (view.lo + view.hi) * 0.5;
+    let half = (view.hi - view.lo).norm() * 0.5;
+    let n = view.size;
+    let px = n as Real / (2.0 * half.max(1e-300));
+    let rpx = (radius * px).max(0.75);
+    let light = V3::new(0.0, 0.6, 0.8);
+    let inv = 1.0 / rpx;
+    // Screen centre and depth per point, and the band of its top row.
+    const BAND: usize = 16;
+    let bands = n.div_ceil(BAND);
+    let screen: Vec<(Real, Real, Real)> = points
+        .iter()
+        .map(|&x| {
+            let d = x - c;
+            (
+                (d.dot(right) + half) * px,
+                (half - d.dot(up)) * px,
+                d.dot(back),
+            )
+        })
+        .collect();
+    let band_of = |cy: Real| ((cy - rpx).floor().max(0.0) as usize / BAND).min(bands - 1);
+    let mut start = vec![0usize; bands + 1];
+    for &(_, cy, _) in &screen {
+        start[band_of(cy) + 1] += 1;
+    }
+    for b in 0..bands {
+        start[b + 1] += start[b];
+    }
+    let mut order = vec![0u32; screen.len()];
+    for (i, &(_, cy, _)) in screen.iter().enumerate() {
+        let b = band_of(cy);
+        order[start[b]] = i as u32;
+        start[b] += 1;
+    }
+    // `start[b]` is now the end of band b.
+    // Nearest first within a band, so that most hidden pixels fail the cheap bound (the
+    // sphere's nearest point) before the square root. Sorted by index on ties: deterministic.
+    for b in 0..bands {
+        let lo = if b == 0 { 0 } else { start[b - 1] };
+        order[lo..start[b]].sort_unstable_by(|&i, &j| {
+            screen[j as usize]
+                .2
+                .total_cmp(&screen[i as usize].2)
+                .then(i.cmp(&j))
+        });
+    }
+    let mut buf = vec![(f32::NEG_INFINITY, 0f32); n * n];
+    let (ly, lz) = (light.0[1] as f32, light.0[2] as f32);
+    for &i in &order {
+        let (cx, cy, w) = screen[i as usize];
+        let nearest = (w + radius) as f32;
+        let (y0, y1) = (
+            (cy - rpx).floor().max(0.0) as usize,
+            (cy + rpx).ceil().min(n as Real - 1.0).max(0.0) as usize,
+        );
+        for y in y0..=y1 {
+            // Image rows run down, v runs up. The row's span of the disc, exactly.
+            let ny = (cy - (y as Real + 0.5)) * inv;
+            let span = 1.0 - ny * ny;
+            if span < 0.0 {
+                continue;
+            }
+            let hw = span.sqrt() * rpx;
+            let x0 = (cx - hw - 0.5).ceil().max(0.0);
+            let x1 = (cx + hw - 0.5).floor().min(n as Real - 1.0);
+            if x1 < x0 {
+                continue;
+            }
+            let (x0, x1) = (x0 as usize, x1 as usize);
+            let row = &mut buf[y * n + x0..=y * n + x1];
+            let (nyf, spanf, invf) = (ny as f32, span as f32, inv as f32);
+            let mut nx = ((x0 as Real + 0.5 - cx) * inv) as f32;
+            for cell in row {
+                if nearest > cell.0 {
+                    let nz = (spanf - nx * nx).max(0.0).sqrt();
+                    let front = w as f32 + radius as f32 * nz;
+                    if front > cell.0 {
+                        let lambert = 0.25 + 0.75 * (nyf * ly + nz * lz).max(0.0);
+                        *cell = (front, lambert);
+                    }
+                }
+                nx += invf;
+            }
+        }
+    }
+    let base = [0.25, 0.45, 0.75];
+    let planes = base.map(|b| Plane {
+        width: n,
+        height: n,
+        data: buf
+            .iter()
+            .map(|&(d, l)| {
+                if d == f32::NEG_INFINITY {
+                    0.08
+                } else {
+                    b * l as Real
+                }
+            })
+            .collect(),
+    });
+    Image::from_planes(planes.into())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,6 +285,48 @@ mod tests {
         assert!(crest > lum(&img2));
         // Background away from the points is untouched.
         assert_eq!(img.channels[0].data[0], 0.08);
+    }
+
+    /// A sphere is lit by its own normal: brightest (the base colour, Lambert 1) where the
+    /// normal meets the light, above the centre; the lower rim at the ambient floor; its
+    /// silhouette the projected radius; and a sphere in front hides one behind it, also where
+    /// the one behind is nearer at the other's rim than a flat splat would be.
+    #[test]
+    fn spheres_are_lit_by_their_normals_and_depth_tested_by_their_fronts() {
+        let view = View {
+            lo: V3::new(-1.0, -1.0, -1.0),
+            hi: V3::new(1.0, 1.0, 1.0),
+            size: 256,
+        };
+        let (_, up, back) = View::basis();
+        let r = 0.2;
+        let img = render_spheres(&[V3::ZERO], r, &view);
+        let px = 256.0 / (2.0 * 3f64.sqrt());
+        let lum = |img: &Image, y: usize, x: usize| -> Real {
+            img.channels.iter().map(|p| p.data[y * 256 + x]).sum()
+        };
+        let base: Real = 0.25 + 0.45 + 0.75;
+        // The light (0, 0.6, 0.8) is the normal at 0.6 r above the centre.
+        let y_lit = (128.0 - 0.6 * r * px) as usize;
+        assert!((lum(&img, y_lit, 128) - base).abs() < 0.01 * base);
+        // Low on the disc the normal faces away: ambient only.
+        let y_low = (128.0 + 0.9 * r * px) as usize;
+        assert!((lum(&img, y_low, 128) - 0.25 * base).abs() < 0.01 * base);
+        // The silhouette: covered inside r, background outside.
+        let rim = (r * px) as usize;
+        assert!(lum(&img, 128, 128 + rim - 2) > 0.25 * base - 1e-12);
+        assert_eq!(img.channels[0].data[128 * 256 + 128 + rim + 2], 0.08);
+        // Occlusion: a sphere half a radius towards the camera hides the centre of one
+        // behind it (both in the same place on screen): the front one's light wins.
+        let far = V3::ZERO - back * 0.1;
+        let near = V3::ZERO + back * 0.1 + up * 0.05;
+        let both = render_spheres(&[far, near], r, &view);
+        let alone = render_spheres(&[near], r, &view);
+        let k = y_lit * 256 + 128;
+        assert_eq!(both.channels[1].data[k], alone.channels[1].data[k]);
+        // Order does not matter.
+        let swapped = render_spheres(&[near, far], r, &view);
+        assert_eq!(both.channels, swapped.channels);
     }
 
     /// The light follows the displaced surface: a flat sheet of points renders one shade
