@@ -6,11 +6,11 @@
 
 use iterfx::geom::vec3::V3;
 use iterfx::math::Real;
-use iterfx::smoke::cascade::CascadeParams;
-use iterfx::smoke::lattice3::Lattice3Spec;
+use iterfx::smoke::model::cascade::CascadeParams;
+use iterfx::smoke::model::lattice_3d::Lattice3Spec;
+use iterfx::smoke::model::projection::{GsParams, Solver};
+use iterfx::smoke::model::reduced_3d::Model3;
 use iterfx::smoke::model::{ForceSample, Model};
-use iterfx::smoke::model3::Model3;
-use iterfx::smoke::project::{GsParams, Solver};
 use std::time::Instant;
 
 fn main() {

@@ -5,9 +5,9 @@
 //! `cargo run --release --example smoke_transport`.
 
 use iterfx::math::SplitMix64;
-use iterfx::smoke::basis::{Basis2, Tiling};
-use iterfx::smoke::lattice::{Lattice, LatticeSpec};
-use iterfx::smoke::transport::{shift_quality, Method, Transporter};
+use iterfx::smoke::basis::analytic::{Basis2, Tiling};
+use iterfx::smoke::model::lattice_2d::{Lattice, LatticeSpec};
+use iterfx::smoke::model::transport::{shift_quality, Method, Transporter};
 use std::time::Instant;
 
 fn main() -> anyhow::Result<()> {

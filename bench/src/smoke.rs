@@ -36,17 +36,17 @@ use crate::plot::{LinePlot, Marker, Series, PALETTE};
 use anyhow::{anyhow, Context};
 use iterfx::geom::V3;
 use iterfx::math::Real;
-use iterfx::smoke::basis::Tiling;
-use iterfx::smoke::build::SIM_CELLS;
-use iterfx::smoke::cascade::CascadeParams;
-use iterfx::smoke::dictionary::Dictionary;
-use iterfx::smoke::lattice::LatticeSpec;
+use iterfx::smoke::basis::analytic::Tiling;
+use iterfx::smoke::model::cascade::CascadeParams;
+use iterfx::smoke::model::factory::SIM_CELLS;
+use iterfx::smoke::model::interactions_2d::Dictionary;
+use iterfx::smoke::model::lattice_2d::LatticeSpec;
+use iterfx::smoke::model::projection::{GsParams, Solver};
+use iterfx::smoke::model::reduced_2d::Model2;
+use iterfx::smoke::model::transport::Method;
 use iterfx::smoke::model::{ForceSample, Model};
-use iterfx::smoke::model2::Model2;
-use iterfx::smoke::project::{GsParams, Solver};
-use iterfx::smoke::scene::Scene;
+use iterfx::smoke::sim::scene::Scene;
 use iterfx::smoke::sim::{divergence, FrameStats, Sim, StageTimes};
-use iterfx::smoke::transport::Method;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -292,7 +292,7 @@ fn converged(tol: Real, max: usize) -> GsParams {
     }
 }
 
-/// Builds the 2D model of `scene` as [`iterfx::smoke::build::build_model`] does (templates
+/// Builds the 2D model of `scene` as [`iterfx::smoke::model::factory::build_model`] does (templates
 /// tabulated at `dict.cells()` cells, [`SIM_CELLS`] in the benchmark), but with one interaction
 /// dictionary shared by every model of the benchmark (the same keys recur across φ and
 /// levels, and the reference is built first), so later builds are mostly look-ups.
@@ -1000,7 +1000,7 @@ pub fn markdown(r: &BenchReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use iterfx::smoke::project::gram_apply;
+    use iterfx::smoke::model::projection::gram_apply;
 
     /// A 2D model on [0, 2]² without layer offsets, so that the lattice of (φ, L) is a
     /// subset of the lattice of (1/4, L' ≥ L): same templates, centres on (φ/k)ℤ².

@@ -839,7 +839,7 @@ impl pipeline::Job for Job {
             let (x, log) = dec
                 .solve_channel(&stack, lin, init)
                 .with_context(|| format!("frame {frame}"))?;
-            if log.stop_reason == crate::decompose::log::StopReason::Diverged {
+            if log.stop_reason == crate::decompose::solve_log::StopReason::Diverged {
                 warnings.push(format!(
                     "frame {frame}: channel {c}: {} diverged at iteration {}{}",
                     log.solver,

@@ -1,15 +1,17 @@
 //! `iterfx smoke`: model-reduced smoke with local bases (thesis ch. 3). `smoke basis`
 //! derives a basis template from its constraints (§3.4), tabulates it and prints the
-//! weights and the measured properties (see `crate::smoke::measure`); `smoke` itself runs a
+//! weights and the measured properties (see `crate::smoke::basis::measure`); `smoke` itself runs a
 //! scene: the frame loop, outputs, report and checkpoints around [`crate::smoke::sim::Sim`].
 
 use super::run_flags::{RunFields, RunFlags};
 use crate::math::Real;
 use crate::pipeline::{self, usage, FrameContext, FrameRange, RunConfig, Stepped, Stepping};
-use crate::smoke::basis::{Axis, Basis2, Ratio};
-use crate::smoke::constraints::{Solution, FREE, HARMONICS};
-use crate::smoke::measure::{measure_2d, measure_3d, LatticeOverlaps, Properties2, Properties3};
-use crate::smoke::template::{Template2, Template3, DEFAULT_CELLS, MAX_CELLS};
+use crate::smoke::basis::analytic::{Axis, Basis2, Ratio};
+use crate::smoke::basis::constraints::{Solution, FREE, HARMONICS};
+use crate::smoke::basis::measure::{
+    measure_2d, measure_3d, LatticeOverlaps, Properties2, Properties3,
+};
+use crate::smoke::basis::tabulated::{Template2, Template3, DEFAULT_CELLS, MAX_CELLS};
 use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
 use std::fmt::Write as _;
@@ -325,8 +327,8 @@ pub struct Outputs {
 
 /// The scene of the flags: the file (or the embedded plume), `--set` overrides, then
 /// validation of every value. Returns the scene and the folder its mesh paths are relative to.
-pub fn load_scene(a: &SimArgs) -> Result<(crate::smoke::scene::Scene, PathBuf)> {
-    use crate::smoke::scene::Scene;
+pub fn load_scene(a: &SimArgs) -> Result<(crate::smoke::sim::scene::Scene, PathBuf)> {
+    use crate::smoke::sim::scene::Scene;
     let (text, name, base) = match &a.scene {
         Some(p) => {
             let text = std::fs::read_to_string(p).map_err(|e| match e.kind() {
@@ -377,7 +379,10 @@ pub fn load_scene(a: &SimArgs) -> Result<(crate::smoke::scene::Scene, PathBuf)> 
 }
 
 /// The outputs and run settings of the flags for `scene`, validated (usage errors).
-pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<(Outputs, RunConfig)> {
+pub fn outputs(
+    a: &SimArgs,
+    scene: &crate::smoke::sim::scene::Scene,
+) -> Result<(Outputs, RunConfig)> {
     let dir = a
         .output
         .clone()
@@ -457,8 +462,8 @@ pub fn outputs(a: &SimArgs, scene: &crate::smoke::scene::Scene) -> Result<(Outpu
 /// The voxel size of `--vdb [VOXEL]` (default: half the finest basis spacing), refused
 /// when not positive and finite or when the domain holds more than [`MAX_GRID_POINTS`]
 /// voxels of that size.
-fn vdb_voxel(scene: &crate::smoke::scene::Scene, v: Option<Real>) -> Result<Real> {
-    use crate::smoke::volume::Voxels;
+fn vdb_voxel(scene: &crate::smoke::sim::scene::Scene, v: Option<Real>) -> Result<Real> {
+    use crate::smoke::sim::volume::Voxels;
     let h = v.unwrap_or_else(|| scene.finest_basis_spacing() / 2.0);
     if !(h.is_finite() && h > 0.0) {
         return Err(usage(format!(
@@ -491,10 +496,10 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
             .scene
             .as_ref()
             .map_or("embedded scene".to_string(), |p| p.display().to_string());
-        let obstacles = crate::smoke::scene::load_obstacles(&scene, &base, &mut warnings)
+        let obstacles = crate::smoke::sim::scene::load_obstacles(&scene, &base, &mut warnings)
             .map_err(|e| usage(format!("{name}: {e}")))?;
         let model = match &a.dictionary {
-            None => crate::smoke::build::build_model(&scene).map_err(usage)?,
+            None => crate::smoke::model::factory::build_model(&scene).map_err(usage)?,
             Some(p) => cached_model(&scene, p)?,
         };
         let report = run_sim(&scene, model, obstacles, &out, &cfg, warnings)?;
@@ -525,10 +530,10 @@ pub fn simulate(a: &SimArgs) -> Result<()> {
 
 /// The model with its interaction dictionary kept in `path`; logs what happened.
 fn cached_model(
-    scene: &crate::smoke::scene::Scene,
+    scene: &crate::smoke::sim::scene::Scene,
     path: &std::path::Path,
 ) -> Result<Box<dyn crate::smoke::model::Model>> {
-    use crate::smoke::build::{build_model_cached, CachedBuildError, DictionaryAction};
+    use crate::smoke::model::factory::{build_model_cached, CachedBuildError, DictionaryAction};
     let (model, r) = build_model_cached(scene, path).map_err(|e| match e {
         CachedBuildError::Model(m) | CachedBuildError::File(m) => usage(m),
         CachedBuildError::Write(m) => anyhow::anyhow!("{m}"),
@@ -589,7 +594,7 @@ struct Job {
 /// One written frame, computed on the simulation thread (the velocity samples in
 /// parallel) and written on the output thread.
 struct FrameOut {
-    particles: crate::smoke::particles::Particles,
+    particles: crate::smoke::sim::particles::Particles,
     time: Real,
     velocity: Option<(usize, Vec<crate::geom::V3>)>,
     volume: Option<Volume>,
@@ -599,7 +604,7 @@ struct FrameOut {
 /// One frame's volume_NNNN.vdb: the voxel lattice, the active voxels, their density and
 /// velocity.
 struct Volume {
-    voxels: crate::smoke::volume::Voxels,
+    voxels: crate::smoke::sim::volume::Voxels,
     coords: Vec<[i32; 3]>,
     density: Vec<f32>,
     velocity: Vec<[f32; 3]>,
@@ -695,7 +700,7 @@ impl pipeline::Job for Job {
 /// Writes particles_NNNN.ply, velocity_NNNN.vtk, volume_NNNN.vdb and preview_NNNN.png.
 struct Writer {
     out: Outputs,
-    scene: crate::smoke::scene::Scene,
+    scene: crate::smoke::sim::scene::Scene,
 }
 
 impl pipeline::Write for Writer {
@@ -750,9 +755,9 @@ impl pipeline::Write for Writer {
 
 /// Runs a scene with a built model and writes the outputs; returns the report (also saved).
 pub fn run_sim(
-    scene: &crate::smoke::scene::Scene,
+    scene: &crate::smoke::sim::scene::Scene,
     model: Box<dyn crate::smoke::model::Model>,
-    obstacles: Vec<crate::smoke::scene::SceneObstacle>,
+    obstacles: Vec<crate::smoke::sim::scene::SceneObstacle>,
     out: &Outputs,
     cfg: &RunConfig,
     warnings: Vec<String>,
@@ -814,7 +819,7 @@ fn measures(sim: &crate::smoke::sim::Sim) -> Value {
 }
 
 /// Points per axis of the velocity grid at `n` per unit (1 along z in 2D).
-pub fn grid_dims(scene: &crate::smoke::scene::Scene, n: usize) -> [usize; 3] {
+pub fn grid_dims(scene: &crate::smoke::sim::scene::Scene, n: usize) -> [usize; 3] {
     let (lo, hi) = scene.bounds();
     std::array::from_fn(|a| {
         if a >= scene.dimension {
@@ -829,7 +834,7 @@ pub fn grid_dims(scene: &crate::smoke::scene::Scene, n: usize) -> [usize; 3] {
 /// `comment` on one line.
 pub fn write_particles(
     path: &std::path::Path,
-    p: &crate::smoke::particles::Particles,
+    p: &crate::smoke::sim::particles::Particles,
     ascii: bool,
     comment: &str,
 ) -> Result<(), crate::io::IoError> {
@@ -872,11 +877,11 @@ fn velocity_samples(sim: &crate::smoke::sim::Sim, n: usize) -> Vec<crate::geom::
 }
 
 /// The frame's volume at voxel size `h`: the density splat of the particles
-/// ([`crate::smoke::volume`]) and the velocity (fluid + obstacle coupling, as
+/// ([`crate::smoke::sim::volume`]) and the velocity (fluid + obstacle coupling, as
 /// [`velocity_samples`]) at the centres of its active voxels, in parallel.
 fn volume(sim: &crate::smoke::sim::Sim, h: Real) -> Result<Volume, String> {
     use rayon::prelude::*;
-    let voxels = crate::smoke::volume::Voxels::new(&sim.scene, h);
+    let voxels = crate::smoke::sim::volume::Voxels::new(&sim.scene, h);
     let d = voxels.splat(&sim.particles.pos)?;
     let c = sim.coupled();
     let velocity = d
@@ -933,7 +938,7 @@ fn write_volume(path: &std::path::Path, vol: &Volume, frame: i64, time: Real) ->
 /// (binary: big-endian float32 vectors "velocity", x fastest), atomically.
 fn write_velocity_vtk(
     path: &std::path::Path,
-    scene: &crate::smoke::scene::Scene,
+    scene: &crate::smoke::sim::scene::Scene,
     n: usize,
     vel: &[crate::geom::V3],
     frame: i64,
@@ -1020,8 +1025,8 @@ pub fn preview(sim: &crate::smoke::sim::Sim, size: usize) -> crate::raster::Imag
 #[cfg(test)]
 mod sim_tests {
     use super::*;
-    use crate::smoke::scene::Scene;
     use crate::smoke::sim::mock::Mock;
+    use crate::smoke::sim::scene::Scene;
 
     fn scene() -> Scene {
         let s = Scene::parse(

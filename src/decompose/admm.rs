@@ -12,7 +12,7 @@
 //! unconstrained part exactly, so it needs far fewer iterations.
 
 use super::geometry::Geometry;
-use super::log::{SolveLog, StopReason};
+use super::solve_log::{SolveLog, StopReason};
 use super::system::{
     periodic_focal_system, retarget_periodic, torus_size, NormalSystem, Workspace,
 };

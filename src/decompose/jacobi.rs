@@ -6,7 +6,7 @@
 //! converges for `α < 2/Σ_d(F/λ_d)`; Eq. 4.9's `α̂ = 1/Σ_d(F/λ_d)` is conservative.
 
 use super::kernels::Kernel;
-use super::log::{SolveLog, StopReason};
+use super::solve_log::{SolveLog, StopReason};
 use super::system::{NormalSystem, Workspace};
 use crate::math::Real;
 use crate::raster::Plane;

@@ -8,7 +8,7 @@
 //! equal-time comparison.
 
 use super::geometry::Geometry;
-use super::log::{SolveLog, StopReason};
+use super::solve_log::{SolveLog, StopReason};
 use super::system::{periodic_focal_system, retarget_periodic, NormalSystem, Workspace};
 use crate::fft2::good_size;
 use crate::math::Real;

@@ -4,10 +4,10 @@ use crate::util::RandomPlane;
 use iterfx::decompose::geometry::{uniform_slices, Geometry};
 use iterfx::decompose::jacobi;
 use iterfx::decompose::kernels::disk_kernel;
-use iterfx::decompose::log::StopReason;
 use iterfx::decompose::solve::{
     reconstruct, ConvChoice, Decomposer, SolveError, SolveParams, SolverKind,
 };
+use iterfx::decompose::solve_log::StopReason;
 use iterfx::decompose::system::{Backend, Domain, NormalSystem, Row, Workspace};
 use iterfx::math::Real;
 use iterfx::math::SplitMix64;

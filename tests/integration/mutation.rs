@@ -913,10 +913,10 @@ fn exr_seeds() -> Seeds {
 }
 
 fn dictionary_seeds() -> Seeds {
-    use iterfx::smoke::build::SIM_CELLS;
-    use iterfx::smoke::dictionary::{Dictionary, Interactions};
-    use iterfx::smoke::interact3::Dictionary3;
-    use iterfx::smoke::lattice::{Lattice, LatticeSpec};
+    use iterfx::smoke::model::factory::SIM_CELLS;
+    use iterfx::smoke::model::interactions_2d::{Dictionary, Interactions};
+    use iterfx::smoke::model::interactions_3d::Dictionary3;
+    use iterfx::smoke::model::lattice_2d::{Lattice, LatticeSpec};
     let mut s = Vec::new();
     let mut b = Vec::new();
     Dictionary::new(SIM_CELLS).save(&mut b).unwrap();

@@ -430,7 +430,7 @@ v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nv 0 0 1\nv 1 0 1\nv 0 1 1\nv 1 1 1\n\
 f 1 3 4\nf 1 4 2\nf 5 6 8\nf 5 8 7\nf 1 2 6\nf 1 6 5\nf 3 7 8\nf 3 8 4\nf 1 5 7\nf 1 7 3\nf 2 4 8\nf 2 8 6\n";
 
 fn smoke_scene(scratch: &Scratch, data: &[u8]) -> Checked {
-    use iterfx::smoke::scene::{load_obstacles, Scene};
+    use iterfx::smoke::sim::scene::{load_obstacles, Scene};
     let Ok(text) = std::str::from_utf8(data) else {
         return Ok(Outcome::Refused("not UTF-8".into()));
     };
@@ -532,9 +532,9 @@ fn gaze_track(scratch: &Scratch, data: &[u8]) -> Checked {
 /// A 2D dictionary (template cells of the simulation) and a 3D one (the lattice of
 /// `lattice3_for_dictionaries`). `smoke::build` prefixes the file to the message.
 fn dictionary(_: &Scratch, data: &[u8]) -> Checked {
-    use iterfx::smoke::build::SIM_CELLS;
-    use iterfx::smoke::dictionary::Dictionary;
-    use iterfx::smoke::interact3::Dictionary3;
+    use iterfx::smoke::model::factory::SIM_CELLS;
+    use iterfx::smoke::model::interactions_2d::Dictionary;
+    use iterfx::smoke::model::interactions_3d::Dictionary3;
     let two = match Dictionary::load(&mut &data[..], SIM_CELLS) {
         Ok(_) => Outcome::Accepted,
         Err(e) => refused_unprefixed(e.to_string())?,
@@ -548,9 +548,9 @@ fn dictionary(_: &Scratch, data: &[u8]) -> Checked {
 
 /// The 3D lattice the dictionary target loads against: 2 levels from k = 1, φ = 1/4,
 /// offsets (the smallest lattice with layer differences −1, 0, 1).
-pub fn lattice3_for_dictionaries() -> &'static iterfx::smoke::lattice3::Lattice3 {
-    use iterfx::smoke::basis::Tiling;
-    use iterfx::smoke::lattice3::{Lattice3, Lattice3Spec};
+pub fn lattice3_for_dictionaries() -> &'static iterfx::smoke::model::lattice_3d::Lattice3 {
+    use iterfx::smoke::basis::analytic::Tiling;
+    use iterfx::smoke::model::lattice_3d::{Lattice3, Lattice3Spec};
     static LAT: std::sync::OnceLock<Lattice3> = std::sync::OnceLock::new();
     LAT.get_or_init(|| {
         Lattice3::new(Lattice3Spec {

@@ -7,16 +7,16 @@
 use crate::util::{bin, run, write};
 use iterfx::geom::vec3::V3;
 use iterfx::math::Real;
-use iterfx::smoke::basis::Tiling;
-use iterfx::smoke::cascade::CascadeParams;
-use iterfx::smoke::dictfile::{self, Value};
-use iterfx::smoke::dictionary::{Dictionary, Interactions};
-use iterfx::smoke::interact3::Dictionary3;
-use iterfx::smoke::lattice::{Lattice, LatticeSpec};
-use iterfx::smoke::lattice3::{Lattice3, Lattice3Spec};
+use iterfx::smoke::basis::analytic::Tiling;
+use iterfx::smoke::model::cascade::CascadeParams;
+use iterfx::smoke::model::dictionary_file::{self, Value};
+use iterfx::smoke::model::interactions_2d::{Dictionary, Interactions};
+use iterfx::smoke::model::interactions_3d::Dictionary3;
+use iterfx::smoke::model::lattice_2d::{Lattice, LatticeSpec};
+use iterfx::smoke::model::lattice_3d::{Lattice3, Lattice3Spec};
+use iterfx::smoke::model::projection::GsParams;
+use iterfx::smoke::model::reduced_3d::Model3;
 use iterfx::smoke::model::{ForceSample, Model};
-use iterfx::smoke::model3::Model3;
-use iterfx::smoke::project::GsParams;
 use std::fs;
 use std::path::Path;
 
@@ -196,12 +196,12 @@ fn smoke3_dictionary_refuses_other_parameters_and_broken_files() {
     payload.extend_from_slice(&(1u64 << 60).to_le_bytes());
     let params = params_of(&bytes);
     let mut forged = Vec::new();
-    dictfile::write(&mut forged, 3, &params, &payload).unwrap();
+    dictionary_file::write(&mut forged, 3, &params, &payload).unwrap();
     assert!(err3(&forged, &lat).contains("positions"));
 }
 
 /// The parameters of a saved file (to forge a well-formed file with another payload).
-fn params_of(bytes: &[u8]) -> dictfile::Params {
+fn params_of(bytes: &[u8]) -> dictionary_file::Params {
     let np = u32::from_le_bytes([bytes[16], bytes[17], bytes[18], bytes[19]]) as usize;
     (0..np)
         .map(|p| {
@@ -212,7 +212,7 @@ fn params_of(bytes: &[u8]) -> dictfile::Params {
                     .unwrap()
                     .into_boxed_str(),
             );
-            (name, Value::Int(dictfile::u64_at(bytes, o + 16)))
+            (name, Value::Int(dictionary_file::u64_at(bytes, o + 16)))
         })
         .collect()
 }
@@ -254,7 +254,7 @@ fn smoke2_dictionary_file_round_trips_and_refuses_other_cells_and_broken_files()
         .contains("checksum"));
     // A well-formed file claiming 2^60 entries.
     let mut forged = Vec::new();
-    dictfile::write(
+    dictionary_file::write(
         &mut forged,
         2,
         &Dictionary::file_params(8),

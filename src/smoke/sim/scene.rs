@@ -159,10 +159,10 @@ pub struct Forces {
     pub buoyancy: Real,
     /// A constant force per particle added to buoyancy (default 0).
     pub wind: Vec<Real>,
-    /// User force fields (noise, vortex, attractor; [`crate::smoke::fields`]), forces per
+    /// User force fields (noise, vortex, attractor; [`crate::smoke::sim::fields`]), forces per
     /// particle added to buoyancy and wind (default none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub fields: Vec<crate::smoke::fields::Field>,
+    pub fields: Vec<crate::smoke::sim::fields::Field>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -237,7 +237,7 @@ pub struct Energy {
 pub struct GaussSeidel {
     /// The projection's solver: `gauss-seidel` (default, the thesis), `cg` (conjugate
     /// gradients preconditioned by a symmetric Gauss–Seidel sweep) or `cg-jacobi`.
-    pub solver: crate::smoke::project::Solver,
+    pub solver: crate::smoke::model::projection::Solver,
     /// Most sweeps (CG: iterations) per projection (default 10).
     pub sweeps: usize,
     /// Relative residual to stop at (default 0: always run `sweeps` sweeps, as the thesis
@@ -263,8 +263,8 @@ pub enum Transport {
 
 impl Transport {
     /// The transporter's method.
-    pub fn method(self) -> crate::smoke::transport::Method {
-        use crate::smoke::transport::Method;
+    pub fn method(self) -> crate::smoke::model::transport::Method {
+        use crate::smoke::model::transport::Method;
         match self {
             Transport::Linear => Method::Linear,
             Transport::Trig => Method::Trig,
@@ -367,7 +367,7 @@ impl Default for Energy {
 impl Default for GaussSeidel {
     fn default() -> Self {
         GaussSeidel {
-            solver: crate::smoke::project::Solver::GaussSeidel,
+            solver: crate::smoke::model::projection::Solver::GaussSeidel,
             sweeps: 10,
             tol: 0.0,
             residual_every: 0,
@@ -1070,10 +1070,10 @@ mod tests {
         assert!(s.problems().is_empty(), "{:?}", s.problems());
         let text = serde_json::to_string(&s).unwrap();
         assert_eq!(Scene::parse(&text, "x").unwrap(), s);
-        let shipped = include_str!("../../configs/smoke-plume.json");
+        let shipped = include_str!("../../../configs/smoke-plume.json");
         let plume = Scene::parse(shipped, "smoke-plume.json").unwrap();
         assert!(plume.problems().is_empty(), "{:?}", plume.problems());
-        let obst = include_str!("../../configs/smoke-2d-obstacle.json");
+        let obst = include_str!("../../../configs/smoke-2d-obstacle.json");
         let o = Scene::parse(obst, "smoke-2d-obstacle.json").unwrap();
         assert!(o.problems().is_empty(), "{:?}", o.problems());
     }

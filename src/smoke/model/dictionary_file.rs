@@ -19,8 +19,8 @@
 //! differing one. Reading never allocates more than the bytes actually present, checks the
 //! length fields and the checksum before interpreting the payload, and never panics.
 //!
-//! [`Dictionary`]: super::dictionary::Dictionary
-//! [`Dictionary3`]: super::interact3::Dictionary3
+//! [`Dictionary`]: crate::smoke::model::interactions_2d::Dictionary
+//! [`Dictionary3`]: crate::smoke::model::interactions_3d::Dictionary3
 
 use crate::math::Real;
 use std::io::{Read, Write};

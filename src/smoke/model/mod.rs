@@ -14,14 +14,41 @@
 //!   velocity at x is then J_M(u) · b(u) with u = M⁻¹(x). Interaction coefficients stay
 //!   those of the undeformed basis, as in the thesis.
 //! * Every operation gives the same bits at any thread count.
+//!
+//! Phase 2 of `iterfx smoke`, the reduced model of §3.4.1 and §3.5, lives in this folder:
+//! * the lattices of bases: [`lattice_2d`] (anisotropic layers k = (2^a, 2^b)) and
+//!   [`lattice_3d`] (isotropic layers of collocated x-, y-, z-aligned triplets);
+//! * the interaction coefficients of §3.5.4 (Gram entries, transport and rotation
+//!   coefficients): [`interactions_2d`] stores them per basis pair (the dictionary),
+//!   [`interactions_3d`] as per-offset stencils of the regular lattice; both save to the
+//!   one file format of [`dictionary_file`];
+//! * the two implementations of [`Model`]: [`reduced_2d::Model2`] and
+//!   [`reduced_3d::Model3`], built for a scene by [`factory`];
+//! * the model's dynamics: force projection by Gauss–Seidel or conjugate gradients
+//!   ([`projection`], §3.5.1), coefficient transport ([`transport`], §3.5.2), the energy
+//!   cascade ([`cascade`], §3.5.3) and bases deformed near curved boundaries ([`warp`],
+//!   §3.6.1).
+
+pub mod cascade;
+pub mod dictionary_file;
+pub mod factory;
+pub mod interactions_2d;
+pub mod interactions_3d;
+pub mod lattice_2d;
+pub mod lattice_3d;
+pub mod projection;
+pub mod reduced_2d;
+pub mod reduced_3d;
+pub mod transport;
+pub mod warp;
 
 use std::fmt::Debug;
 use std::sync::Arc;
 
 use crate::geom::vec3::V3;
 use crate::math::Real;
-use crate::smoke::project::{GsParams, GsReport};
-use crate::smoke::transport::MoveReport;
+use crate::smoke::model::projection::{GsParams, GsReport};
+use crate::smoke::model::transport::MoveReport;
 
 /// A sample of a force field at a point (e.g. buoyancy at one smoke particle): position,
 /// force density and quadrature weight (particle volume).

@@ -8,12 +8,12 @@ use std::sync::Arc;
 
 use crate::geom::vec3::V3;
 use crate::math::Real;
-use crate::smoke::cascade::{Cascade, CascadeParams};
-use crate::smoke::dictionary::{Dictionary, Interactions};
-use crate::smoke::lattice::{Lattice, LatticeSpec};
+use crate::smoke::model::cascade::{Cascade, CascadeParams};
+use crate::smoke::model::interactions_2d::{Dictionary, Interactions};
+use crate::smoke::model::lattice_2d::{Lattice, LatticeSpec};
+use crate::smoke::model::projection::{self, GsParams, GsReport, Sample};
+use crate::smoke::model::transport::{Method, Transporter};
 use crate::smoke::model::{ForceSample, Model, ModelError, TransportReport, Warp};
-use crate::smoke::project::{self, GsParams, GsReport, Sample};
-use crate::smoke::transport::{Method, Transporter};
 
 /// The 2D model.
 #[derive(Debug)]
@@ -186,7 +186,7 @@ impl Model for Model2 {
                 w: s.w,
             })
             .collect();
-        let mut r = project::rhs_from_samples(&self.lattice, &s);
+        let mut r = projection::rhs_from_samples(&self.lattice, &s);
         for (v, &a) in r.iter_mut().zip(&self.active) {
             if !a {
                 *v = 0.0;
@@ -195,7 +195,7 @@ impl Model for Model2 {
         r
     }
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
-        project::gauss_seidel_active(&self.lattice, &self.inter, rhs, c, gs, Some(&self.active))
+        projection::gauss_seidel_active(&self.lattice, &self.inter, rhs, c, gs, Some(&self.active))
     }
     fn transport_by(
         &self,
@@ -227,8 +227,8 @@ impl Model for Model2 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::cascade::layer_totals;
-    use crate::smoke::project::gram_apply;
+    use crate::smoke::model::cascade::layer_totals;
+    use crate::smoke::model::projection::gram_apply;
 
     fn model(levels: u32) -> Model2 {
         Model2::build(
@@ -330,7 +330,7 @@ mod tests {
             &rhs,
             &mut c,
             GsParams {
-                solver: crate::smoke::project::Solver::GaussSeidel,
+                solver: crate::smoke::model::projection::Solver::GaussSeidel,
                 max_sweeps: 400,
                 tol: 1e-12,
                 parallel: true,

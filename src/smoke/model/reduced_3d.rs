@@ -21,15 +21,15 @@
 //! Every parallel loop writes per-index results that are reduced in index order, so all
 //! results are identical at any thread count.
 
-use super::basis::Axis;
-use super::cascade::CascadeParams;
-use super::interact3::{Dictionary3, Stencils};
-use super::lattice3::{Lattice3, Lattice3Spec};
-use super::model::{ForceSample, Model, ModelError, TransportReport, Warp};
-use super::project::{GsParams, GsReport};
-use super::transport::MoveReport;
 use crate::geom::vec3::V3;
 use crate::math::Real;
+use crate::smoke::basis::analytic::Axis;
+use crate::smoke::model::cascade::CascadeParams;
+use crate::smoke::model::interactions_3d::{Dictionary3, Stencils};
+use crate::smoke::model::lattice_3d::{Lattice3, Lattice3Spec};
+use crate::smoke::model::projection::{GsParams, GsReport};
+use crate::smoke::model::transport::MoveReport;
+use crate::smoke::model::{ForceSample, Model, ModelError, TransportReport, Warp};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -443,7 +443,7 @@ impl Model3 {
     }
 }
 
-impl super::project::ActiveGram for Model3 {
+impl crate::smoke::model::projection::ActiveGram for Model3 {
     fn bases(&self) -> usize {
         self.lat.len()
     }
@@ -561,7 +561,7 @@ impl Model for Model3 {
     }
 
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
-        super::project::solve(self, rhs, c, gs)
+        crate::smoke::model::projection::solve(self, rhs, c, gs)
     }
 
     fn transport_by(
@@ -658,10 +658,10 @@ pub fn axis_of(m: &Model3, i: usize) -> Axis {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::basis::Tiling;
-    use crate::smoke::interact3::{pair_values, same_colour, ALPHA_R, ALPHA_T};
-    use crate::smoke::project::Stop;
-    use crate::smoke::template::gauss_legendre;
+    use crate::smoke::basis::analytic::Tiling;
+    use crate::smoke::basis::tabulated::gauss_legendre;
+    use crate::smoke::model::interactions_3d::{pair_values, same_colour, ALPHA_R, ALPHA_T};
+    use crate::smoke::model::projection::Stop;
 
     /// Two layers k = 1, 2 on [0, 1.5]³, φ = 1/4 (81 + 1536 bases), built once.
     fn fixture() -> &'static Model3 {
@@ -987,7 +987,7 @@ mod tests {
         let want = coeffs(m.len());
         let rhs = m.gram_apply(&want);
         let params = GsParams {
-            solver: crate::smoke::project::Solver::GaussSeidel,
+            solver: crate::smoke::model::projection::Solver::GaussSeidel,
             max_sweeps: 400,
             tol: 1e-12,
             parallel: true,

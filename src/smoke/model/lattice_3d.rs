@@ -17,10 +17,10 @@
 //! cost 12 sin/cos and ~2k flops. The tabulated [`Template3`] triplet (§3.4.5) is kept
 //! for cross-checks ([`Lattice3::basis_velocity_tabulated`]); it agrees to ~1e-7.
 
-use super::basis::{Axis, Basis2, Basis3, Tiling};
-use super::constraints::HARMONICS;
-use super::template::{Template3, TemplateError};
 use crate::math::Real;
+use crate::smoke::basis::analytic::{Axis, Basis2, Basis3, Tiling};
+use crate::smoke::basis::constraints::HARMONICS;
+use crate::smoke::basis::tabulated::{Template3, TemplateError};
 use std::f64::consts::PI;
 
 /// Largest number of frequency octaves (the cross-layer stencils grow as 8^Δlevel).

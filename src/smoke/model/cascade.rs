@@ -8,9 +8,9 @@
 //! layers, so ζ(k) ∝ ‖k‖^−ε (Eq. 3.26; ε = 5/6 for the signed energy); λ cancels there
 //! and sets only the rate. τ(k) ≥ 1 is refused, naming the layer.
 
-use super::dictionary::Interactions;
-use super::lattice::Lattice;
 use crate::math::Real;
+use crate::smoke::model::interactions_2d::Interactions;
+use crate::smoke::model::lattice_2d::Lattice;
 use rayon::prelude::*;
 
 /// Cascade parameters.
@@ -242,9 +242,9 @@ pub fn layer_totals(lattice: &Lattice, coeffs: &[Real]) -> Vec<Real> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::basis::Tiling;
-    use crate::smoke::dictionary::{Dictionary, Interactions};
-    use crate::smoke::lattice::LatticeSpec;
+    use crate::smoke::basis::analytic::Tiling;
+    use crate::smoke::model::interactions_2d::{Dictionary, Interactions};
+    use crate::smoke::model::lattice_2d::LatticeSpec;
 
     /// Steps until the normalised distribution changes by < 1e-13 per step.
     fn run_layers(c: &Cascade, steps: usize) -> (Vec<Real>, usize) {

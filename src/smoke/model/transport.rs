@@ -16,11 +16,11 @@
 //!   solved by Cholesky. The notes measure 0.63 relative L² error for the 4-corner move
 //!   at half a spacing; [`shift_quality`] measures both.
 
-use super::basis::{Basis2, Tiling};
-use super::constraints::{i_cos, i_sin, HARMONICS};
-use super::dictionary::Interactions;
-use super::lattice::Lattice;
 use crate::math::Real;
+use crate::smoke::basis::analytic::{Basis2, Tiling};
+use crate::smoke::basis::constraints::{i_cos, i_sin, HARMONICS};
+use crate::smoke::model::interactions_2d::Interactions;
+use crate::smoke::model::lattice_2d::Lattice;
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -482,7 +482,7 @@ pub fn shift_quality(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::dictionary::fixture;
+    use crate::smoke::model::interactions_2d::fixture;
 
     #[test]
     fn smoke_transport_round_trip_restores_coefficient_exactly() {

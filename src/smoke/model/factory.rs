@@ -3,16 +3,16 @@
 //! collocated triplets of §3.4.6 ([`Model3`]) — optionally with the interaction dictionary
 //! of §3.5.4 kept in a file ([`build_model_cached`], `iterfx smoke --dictionary`).
 
-use super::basis::Tiling;
-use super::cascade::CascadeParams;
-use super::dictionary::Dictionary;
-use super::interact3::Dictionary3;
-use super::lattice::LatticeSpec;
-use super::lattice3::{Lattice3, Lattice3Spec};
-use super::model::Model;
-use super::model2::Model2;
-use super::model3::Model3;
-use super::scene::Scene;
+use crate::smoke::basis::analytic::Tiling;
+use crate::smoke::model::cascade::CascadeParams;
+use crate::smoke::model::interactions_2d::Dictionary;
+use crate::smoke::model::interactions_3d::Dictionary3;
+use crate::smoke::model::lattice_2d::LatticeSpec;
+use crate::smoke::model::lattice_3d::{Lattice3, Lattice3Spec};
+use crate::smoke::model::reduced_2d::Model2;
+use crate::smoke::model::reduced_3d::Model3;
+use crate::smoke::model::Model;
+use crate::smoke::sim::scene::Scene;
 use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;

@@ -16,10 +16,10 @@
 //! diagonal. Dot products are summed in fixed chunks, so results do not depend on the
 //! thread count. Every solver works through [`ActiveGram`], which both models implement.
 
-use super::dictionary::Interactions;
-use super::lattice::Lattice;
-use super::template::gauss_legendre;
 use crate::math::Real;
+use crate::smoke::basis::tabulated::gauss_legendre;
+use crate::smoke::model::interactions_2d::Interactions;
+use crate::smoke::model::lattice_2d::Lattice;
 use rayon::prelude::*;
 
 /// The linear solver of the projection.
@@ -486,7 +486,7 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::dictionary::fixture;
+    use crate::smoke::model::interactions_2d::fixture;
 
     fn fmt_res(r: &[Real]) -> String {
         r.iter()
@@ -503,8 +503,8 @@ mod tests {
 
     #[test]
     fn smoke_project_single_layer_converges_fast() {
-        use crate::smoke::dictionary::Dictionary;
-        use crate::smoke::lattice::LatticeSpec;
+        use crate::smoke::model::interactions_2d::Dictionary;
+        use crate::smoke::model::lattice_2d::LatticeSpec;
         let lat = Lattice::new(LatticeSpec {
             lo: [0.0, 0.0],
             hi: [3.0, 3.0],

@@ -11,12 +11,12 @@
 //! and 2 for the 2D r (derived the same way from Eq. 3.15; Table 3.2 gives only the 3D
 //! value 5/2). [`Interactions`] is the per-basis cache: every overlapping pair of a
 //! lattice, looked up once. The dictionary saves to and loads from the versioned, checksummed
-//! format of [`super::dictfile`] (`iterfx smoke --dictionary FILE`).
+//! format of [`crate::smoke::model::dictionary_file`] (`iterfx smoke --dictionary FILE`).
 
-use super::dictfile::{self, FileError, Params, Value};
-use super::lattice::Lattice;
-use super::template::{gauss_legendre, Placed2, Template2, TemplateError};
 use crate::math::Real;
+use crate::smoke::basis::tabulated::{gauss_legendre, Placed2, Template2, TemplateError};
+use crate::smoke::model::dictionary_file::{self, FileError, Params, Value};
+use crate::smoke::model::lattice_2d::Lattice;
 use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{Read, Write};
@@ -85,7 +85,7 @@ pub enum DictionaryError {
 }
 
 fn gcd(a: u32, b: u32) -> u32 {
-    super::basis::gcd(a, b)
+    crate::smoke::basis::analytic::gcd(a, b)
 }
 
 /// Normalise a pair: (key, m) for frequencies k_i, k_j and offset c_j − c_i.
@@ -233,7 +233,8 @@ impl Dictionary {
     }
 
     fn ensure_template(&mut self, k: [u32; 2]) -> Result<(), DictionaryError> {
-        let (kh, _) = super::basis::split_frequency(k).ok_or(DictionaryError::BadFrequency(k))?;
+        let (kh, _) = crate::smoke::basis::analytic::split_frequency(k)
+            .ok_or(DictionaryError::BadFrequency(k))?;
         if !self.templates.contains_key(&kh) {
             self.templates
                 .insert(kh, Template2::derive(kh, self.cells)?);
@@ -242,7 +243,7 @@ impl Dictionary {
     }
 
     fn placed(&self, k: [u32; 2], centre: [Real; 2]) -> Placed2<'_> {
-        let (kh, m) = super::basis::split_frequency(k).expect("checked frequency");
+        let (kh, m) = crate::smoke::basis::analytic::split_frequency(k).expect("checked frequency");
         Placed2::new(&self.templates[&kh], m as Real, centre)
     }
 
@@ -291,7 +292,7 @@ impl Dictionary {
         Ok(self.entries[&key].rescaled(m as Real))
     }
 
-    /// What the stored values depend on besides their keys (see [`super::dictfile`]).
+    /// What the stored values depend on besides their keys (see [`crate::smoke::model::dictionary_file`]).
     pub fn file_params(cells: usize) -> Params {
         vec![
             ("revision", Value::Int(REVISION)),
@@ -301,7 +302,7 @@ impl Dictionary {
         ]
     }
 
-    /// Write the dictionary in the format of [`super::dictfile`] (dimension 2); the payload
+    /// Write the dictionary in the format of [`crate::smoke::model::dictionary_file`] (dimension 2); the payload
     /// is the entry count (u64) and per entry, in key order, k_i, k_j (4 × u32), the offset
     /// (2 × i64) and (BᵀB, t_x, t_y, r) (4 × f64): 64 bytes.
     pub fn save(&self, w: &mut impl Write) -> Result<(), DictionaryError> {
@@ -318,19 +319,19 @@ impl Dictionary {
                 buf.extend_from_slice(&v.to_le_bytes());
             }
         }
-        dictfile::write(w, 2, &Self::file_params(self.cells), &buf)?;
+        dictionary_file::write(w, 2, &Self::file_params(self.cells), &buf)?;
         Ok(())
     }
 
     /// Read a dictionary written by [`Dictionary::save`] for templates of `cells` cells; a
     /// file of other parameters, a truncated or corrupt one is an error, never a panic.
     pub fn load(r: &mut impl Read, cells: usize) -> Result<Dictionary, DictionaryError> {
-        let p = dictfile::read(r, 2, &Self::file_params(cells))?;
+        let p = dictionary_file::read(r, 2, &Self::file_params(cells))?;
         let bad = |m: String| DictionaryError::File(FileError::Corrupt(m));
         if p.len() < 8 {
             return Err(bad("no entry count".into()));
         }
-        let n = dictfile::u64_at(&p, 0);
+        let n = dictionary_file::u64_at(&p, 0);
         if n > MAX_ENTRIES || (p.len() as u64 - 8) != n * 64 {
             return Err(bad(format!("{n} entries in {} payload bytes", p.len())));
         }
@@ -341,14 +342,14 @@ impl Dictionary {
                 ki: [u(0), u(4)],
                 kj: [u(8), u(12)],
                 offset: [
-                    dictfile::u64_at(rec, 16) as i64,
-                    dictfile::u64_at(rec, 24) as i64,
+                    dictionary_file::u64_at(rec, 16) as i64,
+                    dictionary_file::u64_at(rec, 24) as i64,
                 ],
             };
             if key.ki.contains(&0) || key.kj.contains(&0) {
                 return Err(bad(format!("entry {e}: zero frequency")));
             }
-            let f = |o: usize| f64::from_bits(dictfile::u64_at(rec, o));
+            let f = |o: usize| f64::from_bits(dictionary_file::u64_at(rec, o));
             let c = Coeffs {
                 gram: f(32),
                 t: [f(40), f(48)],
@@ -458,7 +459,7 @@ impl Interactions {
 /// with 16-cell templates, its dictionary and its interactions, built once per process.
 #[cfg(test)]
 pub(crate) fn fixture() -> &'static (Lattice, Dictionary, Interactions) {
-    use super::lattice::LatticeSpec;
+    use crate::smoke::model::lattice_2d::LatticeSpec;
     static F: std::sync::OnceLock<(Lattice, Dictionary, Interactions)> = std::sync::OnceLock::new();
     F.get_or_init(|| {
         let lat = Lattice::new(LatticeSpec {

@@ -10,9 +10,9 @@
 
 use rayon::prelude::*;
 
-use super::scene::{v3, Method, Scene, SceneObstacle, SourceShape};
 use crate::geom::V3;
 use crate::math::{Real, SplitMix64};
+use crate::smoke::sim::scene::{v3, Method, Scene, SceneObstacle, SourceShape};
 
 /// The particle set (structure of arrays, emission order).
 #[derive(Clone, Debug, Default, PartialEq)]

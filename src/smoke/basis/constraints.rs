@@ -13,13 +13,13 @@
 //!   periodic reading makes the constraints vacuous.
 //! * The solver finds all 8 roots (Bezout bound; 8, 6 and 6 of them real for
 //!   k = (1,1), (1,2), (1,4); notes §2, erratum 6) by total-degree homotopy
-//!   ([`super::homotopy`]) instead of Mathematica's `NSolve`.
+//!   ([`crate::smoke::basis::homotopy`]) instead of Mathematica's `NSolve`.
 //! * Frequencies are k = (k_x, k_y) with the *first harmonic index multiplying k_x*; the
 //!   Table 3.1 label "(n:1)" is the support aspect x:y, i.e. k = (1, n) (erratum 1; see
-//!   [`super::basis::Ratio`]).
+//!   [`crate::smoke::basis::analytic::Ratio`]).
 
-use super::homotopy::{self, HomotopyError, QuadPoly, C64};
 use crate::math::Real;
+use crate::smoke::basis::homotopy::{self, HomotopyError, QuadPoly, C64};
 use std::f64::consts::PI;
 
 /// The harmonic multipliers A* (§3.4.4): A = A* × A*, 9 weights.
@@ -397,7 +397,7 @@ pub fn min_norm_real(k: [u32; 2], sols: &[Solution]) -> Result<([Real; 9], Real)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::template::gauss_legendre;
+    use crate::smoke::basis::tabulated::gauss_legendre;
 
     fn quad1(f: impl Fn(Real) -> Real, lo: Real, hi: Real) -> Real {
         let g = gauss_legendre(40);

@@ -15,9 +15,9 @@
 
 use std::collections::HashMap;
 
-use super::scene::Scene;
 use crate::geom::V3;
 use crate::math::Real;
+use crate::smoke::sim::scene::Scene;
 
 /// Largest |index| of a voxel: beyond this a position is refused (VDB coordinates are
 /// int32; a particle that far out of the domain is a broken simulation anyway).

@@ -3,18 +3,18 @@
 //!
 //! 1. coverage (§3.6): recompute the active set ([`coverage`]); bases switched off lose
 //!    their coefficients;
-//! 2. emission of new particles ([`super::particles::emit`]);
+//! 2. emission of new particles ([`crate::smoke::sim::particles::emit`]);
 //! 3. buoyancy ("buoy."): a [`ForceSample`] f = buoyancy·ŷ + wind + the user fields
-//!    ([`super::fields`]; w = 1) at every particle
+//!    ([`crate::smoke::sim::fields`]; w = 1) at every particle
 //!    plus the source impulses, ⟨b_i, f⟩ by [`Model::rhs`], projected by [`Model::project`]
 //!    warm-started from the previous force coefficients, then c += Δt·f̃;
 //! 4. "stretch" (basis deformation, §3.6.1): done once, when the simulation is set up, for
 //!    the static obstacles ([`deform_bases`]): bases whose support reaches into one are
-//!    squashed and stretched out of it ([`super::warp::deform`]) or, with the centre closer
+//!    squashed and stretched out of it ([`crate::smoke::model::warp::deform`]) or, with the centre closer
 //!    than a quarter support, switched off for the whole run; the column holds that set-up
 //!    time in the first frame. "boundary" (moving-obstacle coupling, Eq. 3.29, §3.6.2):
 //!    every substep the normal flow of each moving obstacle between t and t + Δt is sampled
-//!    in its σ band ([`super::coupling::band_samples`]) and projected onto the active bases
+//!    in its σ band ([`crate::smoke::sim::coupling::band_samples`]) and projected onto the active bases
 //!    into [`Sim::c_boundary`], which is added to c when particles are advected. Departures:
 //!    the projection uses the active set (the thesis: only bases within σ, including those
 //!    inside the obstacle — here the right-hand side is non-zero only there, but
@@ -24,8 +24,10 @@
 //! 7. particle advection ("particle adv.") in u = Σ (c + c_boundary)_i b_i, removal of
 //!    particles outside the domain, push-out of particles inside obstacles.
 //!
-//! Also here: the measurements reported against the physics, the sampled divergence of the
-//! reconstructed velocity ([`divergence`]) and its kinetic energy spectrum ([`spectrum`]).
+//! Phase 3 of `iterfx smoke`, this folder: the [`scene`] description, the time loop (here),
+//! the [`coverage`] strategies, [`particles`], the user force [`fields`], moving-obstacle
+//! [`coupling`], the [`diagnostics`] reported against the physics (divergence and energy
+//! spectrum of the reconstructed velocity) and the voxel [`volume`] of `--vdb`.
 //! Everything is deterministic at any thread count (element-wise parallel loops, sums in
 //! index order).
 
@@ -34,14 +36,24 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::model::{ForceSample, Model, ModelError};
-use super::particles::{advect, emit, obstacles_at, push_out, Emitter, Particles};
-use super::project::GsParams;
-use super::scene::{v3, Scene, SceneObstacle, Strategy};
+pub mod coupling;
+pub mod coverage;
+pub mod diagnostics;
+pub mod fields;
+pub mod particles;
+pub mod scene;
+pub mod volume;
+
+pub use coverage::coverage;
+pub use diagnostics::{divergence, spectrum, Divergence, Spectrum};
+
 use crate::geom::{PlacedShape, V3};
 use crate::io::checkpoint::Checkpoint;
 use crate::math::Real;
-use crate::spatial::Grid;
+use crate::smoke::model::projection::GsParams;
+use crate::smoke::model::{ForceSample, Model, ModelError};
+use crate::smoke::sim::particles::{advect, emit, obstacles_at, push_out, Emitter, Particles};
+use crate::smoke::sim::scene::{v3, Scene, SceneObstacle};
 
 /// Seconds per Table 3.3 stage (summed over the substeps of a frame), plus the rest.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -142,16 +154,16 @@ fn coupled<'a>(c: &'a [Real], boundary: &[Real]) -> std::borrow::Cow<'a, [Real]>
 
 /// §3.6.1 for the static obstacles: every basis whose support box reaches into one is
 /// deformed against the fluid domain (the box minus the static obstacles); warped bases get
-/// their [`super::model::Warp`], dropped ones are returned as blocked. Returns (blocked,
+/// their [`crate::smoke::model::Warp`], dropped ones are returned as blocked. Returns (blocked,
 /// number warped).
 pub fn deform_bases(
     model: &mut dyn Model,
     scene: &Scene,
     obstacles: &[SceneObstacle],
 ) -> Result<(Vec<bool>, usize), SimError> {
-    use super::warp::{deform, Deformation};
     use crate::geom::sdf::{FluidDomain, Sdf};
     use crate::geom::shape::Walls;
+    use crate::smoke::model::warp::{deform, Deformation};
     use std::sync::Arc;
     let n = model.len();
     let statics: Vec<Arc<dyn Sdf>> = obstacles
@@ -306,7 +318,7 @@ impl Sim {
         dt: Real,
         st: &mut FrameStats,
     ) -> Result<(), SimError> {
-        use super::coupling::{band_mask, band_samples, NormalFlow};
+        use crate::smoke::sim::coupling::{band_mask, band_samples, NormalFlow};
         let moving: Vec<&SceneObstacle> =
             self.obstacles.iter().filter(|o| !o.is_static()).collect();
         if moving.is_empty() {
@@ -496,7 +508,7 @@ impl Sim {
             let rep = self.model.project(&rhs, &mut self.c_force, gs);
             st.gs_sweeps += rep.sweeps;
             st.gs_final_residual = rep.residuals.last().copied().unwrap_or(0.0);
-            if rep.stop == super::project::Stop::MaxSweeps && gs.tol > 0.0 {
+            if rep.stop == crate::smoke::model::projection::Stop::MaxSweeps && gs.tol > 0.0 {
                 st.gs_not_converged += 1;
             }
             for (c, f) in self.c.iter_mut().zip(&self.c_force) {
@@ -648,303 +660,6 @@ impl Sim {
     }
 }
 
-/// Distance from x to the nearest domain wall (first `dim` axes; positive inside).
-fn wall_distance(scene: &Scene, x: V3) -> Real {
-    let (lo, hi) = scene.bounds();
-    (0..scene.dimension)
-        .map(|a| (x[a] - lo[a]).min(hi[a] - x[a]))
-        .fold(Real::INFINITY, Real::min)
-}
-
-/// Whether layer l is finer than the coarsest layer.
-fn is_finer(model: &dyn Model, l: usize) -> bool {
-    let max = |k: [u32; 3]| *k.iter().max().unwrap_or(&1);
-    max(model.layer_k(l)) > max(model.layer_k(0))
-}
-
-/// The active set of a coverage strategy (§3.6, Fig. 3.11):
-/// * `regular`: every basis;
-/// * `boundaries`: the coarsest layer everywhere, finer layers only where the basis centre
-///   is within `boundary_distance` of a domain wall or an obstacle surface (|SDF|);
-/// * `particles`: bases whose support, dilated by `particle_margin` on every side, contains
-///   a particle (none when there are no particles);
-/// * `view`: the coarsest layer everywhere, finer layer l only where the centre is within
-///   `view_distance[l − 1]` (last entry repeated) of the camera.
-pub fn coverage(
-    model: &dyn Model,
-    scene: &Scene,
-    particles: &[V3],
-    obstacles: &[PlacedShape],
-) -> Vec<bool> {
-    let n = model.len();
-    let cov = &scene.coverage;
-    let dim = scene.dimension;
-    match cov.strategy {
-        Strategy::Regular => vec![true; n],
-        Strategy::Boundaries => (0..n)
-            .into_par_iter()
-            .map(|i| {
-                if !is_finer(model, model.layer_of(i)) {
-                    return true;
-                }
-                let x = model.centre(i);
-                let mut d = wall_distance(scene, x);
-                for o in obstacles {
-                    d = d.min(o.sdf(x).abs());
-                }
-                d <= cov.boundary_distance
-            })
-            .collect(),
-        Strategy::View => {
-            let cam = v3(&cov.camera, "camera").unwrap_or(V3::ZERO);
-            (0..n)
-                .into_par_iter()
-                .map(|i| {
-                    let l = model.layer_of(i);
-                    if !is_finer(model, l) || cov.view_distance.is_empty() {
-                        return true;
-                    }
-                    let k = (l.max(1) - 1).min(cov.view_distance.len() - 1);
-                    let mut d = model.centre(i) - cam;
-                    if dim == 2 {
-                        d.0[2] = 0.0;
-                    }
-                    d.norm() <= cov.view_distance[k]
-                })
-                .collect()
-        }
-        Strategy::Particles => {
-            if particles.is_empty() {
-                return vec![false; n];
-            }
-            let grid = particle_grid(particles, model, cov.particle_margin, dim);
-            (0..n)
-                .into_par_iter()
-                .map(|i| {
-                    let h = model.support_half(i) + V3::new(1.0, 1.0, 1.0) * cov.particle_margin;
-                    any_in_box(&grid, model.centre(i), h, dim)
-                })
-                .collect()
-        }
-    }
-}
-
-/// The particles (in 2D projected on z = 0) in a [`Grid`] of cell the smallest dilated
-/// support half-extent, for [`any_in_box`].
-fn particle_grid(pts: &[V3], model: &dyn Model, margin: Real, dim: usize) -> Grid {
-    let mut h = Real::INFINITY;
-    for i in 0..model.len() {
-        let s = model.support_half(i);
-        for a in 0..dim {
-            h = h.min(s[a] + margin);
-        }
-    }
-    if !(h.is_finite() && h > 0.0) {
-        h = 1.0;
-    }
-    if dim == 2 {
-        let flat: Vec<V3> = pts.iter().map(|p| V3::new(p[0], p[1], 0.0)).collect();
-        Grid::build(&flat, h)
-    } else {
-        Grid::build(pts, h)
-    }
-}
-
-/// Whether any point of `grid` lies in the closed box centre ± half (first `dim` axes): the
-/// points within the box's half-diagonal (a hair more, against rounding), tested exactly.
-fn any_in_box(grid: &Grid, c: V3, half: V3, dim: usize) -> bool {
-    let mut q = c;
-    let mut r2 = 0.0;
-    for a in 0..3 {
-        if a < dim {
-            r2 += half[a] * half[a];
-        } else {
-            q.0[a] = 0.0;
-        }
-    }
-    let pts = grid.points();
-    grid.any_within(q, r2.sqrt() * (1.0 + 1e-9), |j, _| {
-        (0..dim).all(|a| (pts[j][a] - c[a]).abs() <= half[a])
-    })
-}
-
-/// Sample points of a regular grid: `n` per axis on the first `dim` axes over [lo, hi]
-/// (cell centres), z = lo.z... in 2D.
-fn grid_points(lo: V3, hi: V3, n: usize, dim: usize) -> (Vec<V3>, V3) {
-    let h = V3(std::array::from_fn(|a| (hi[a] - lo[a]) / n as Real));
-    let nz = if dim == 3 { n } else { 1 };
-    let mut pts = Vec::with_capacity(n * n * nz);
-    for k in 0..nz {
-        for j in 0..n {
-            for i in 0..n {
-                let z = if dim == 3 {
-                    lo[2] + (k as Real + 0.5) * h[2]
-                } else {
-                    0.0
-                };
-                pts.push(V3::new(
-                    lo[0] + (i as Real + 0.5) * h[0],
-                    lo[1] + (j as Real + 0.5) * h[1],
-                    z,
-                ));
-            }
-        }
-    }
-    (pts, h)
-}
-
-/// The sampled divergence of a velocity field.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct Divergence {
-    pub max_abs: Real,
-    pub rms: Real,
-    /// RMS |u| over the same samples.
-    pub u_rms: Real,
-    /// max_abs · L / u_rms with L the smallest box side: ≈ 0 for a divergence-free field.
-    pub relative_max: Real,
-    pub relative_rms: Real,
-}
-
-/// Divergence of `u` by central differences (step `fd`) at the `n`^dim cell centres of the
-/// box [lo, hi].
-pub fn divergence(
-    u: &(dyn Fn(V3) -> V3 + Sync),
-    lo: V3,
-    hi: V3,
-    n: usize,
-    dim: usize,
-    fd: Real,
-) -> Divergence {
-    let (pts, _) = grid_points(lo, hi, n.max(1), dim);
-    let vals: Vec<(Real, Real)> = pts
-        .par_iter()
-        .map(|&x| {
-            let mut d = 0.0;
-            for a in 0..dim {
-                let mut e = V3::ZERO;
-                e.0[a] = fd;
-                d += (u(x + e)[a] - u(x - e)[a]) / (2.0 * fd);
-            }
-            (d, u(x).norm2())
-        })
-        .collect();
-    let m = vals.len().max(1) as Real;
-    let max_abs = vals.iter().map(|v| v.0.abs()).fold(0.0, Real::max);
-    let rms = (vals.iter().map(|v| v.0 * v.0).sum::<Real>() / m).sqrt();
-    let u_rms = (vals.iter().map(|v| v.1).sum::<Real>() / m).sqrt();
-    let l = (0..dim)
-        .map(|a| hi[a] - lo[a])
-        .fold(Real::INFINITY, Real::min);
-    let scale = if u_rms > 0.0 { l / u_rms } else { 0.0 };
-    Divergence {
-        max_abs,
-        rms,
-        u_rms,
-        relative_max: max_abs * scale,
-        relative_rms: rms * scale,
-    }
-}
-
-/// A shell-averaged kinetic energy spectrum.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct Spectrum {
-    /// Wavenumber of each shell, radians per scene unit (shell s: |k| ≈ s·2π/L_max).
-    pub k: Vec<Real>,
-    /// Energy per shell: Σ ½|û(k)|² / N² over the modes of the shell.
-    pub e: Vec<Real>,
-    /// Least-squares slope of log E against log k over the shells with E > 1e-12·max E (compare
-    /// with −5/3); 0 with fewer than two shells.
-    pub slope: Real,
-}
-
-/// The kinetic energy spectrum of `u` sampled on `n`^dim cell centres of [lo, hi] (FFT per
-/// axis, the box taken as periodic), shells 1..=n/2.
-pub fn spectrum(u: &(dyn Fn(V3) -> V3 + Sync), lo: V3, hi: V3, n: usize, dim: usize) -> Spectrum {
-    use rustfft::num_complex::Complex;
-    let n = n.max(2);
-    let (pts, _) = grid_points(lo, hi, n, dim);
-    let vel: Vec<V3> = pts.par_iter().map(|&x| u(x)).collect();
-    let nz = if dim == 3 { n } else { 1 };
-    let total = n * n * nz;
-    let mut planner = rustfft::FftPlanner::<Real>::new();
-    let fft = planner.plan_fft_forward(n);
-    let lmax = (0..dim).map(|a| hi[a] - lo[a]).fold(0.0, Real::max);
-    let nshell = n / 2;
-    let mut e = vec![0.0; nshell + 1];
-    for comp in 0..dim {
-        let mut data: Vec<Complex<Real>> = vel.iter().map(|v| Complex::new(v[comp], 0.0)).collect();
-        // Along x (contiguous rows).
-        for row in data.chunks_exact_mut(n) {
-            fft.process(row);
-        }
-        // Along y and z by gathering lines.
-        let strides: Vec<(usize, usize)> = if dim == 3 {
-            vec![(n, 1), (n * n, 2)]
-        } else {
-            vec![(n, 1)]
-        };
-        for &(stride, _) in &strides {
-            let mut line = vec![Complex::new(0.0, 0.0); n];
-            for base in 0..total {
-                // Line starts: indices whose coordinate along this axis is 0.
-                if (base / stride) % n != 0 {
-                    continue;
-                }
-                for (t, l) in line.iter_mut().enumerate() {
-                    *l = data[base + t * stride];
-                }
-                fft.process(&mut line);
-                for (t, l) in line.iter().enumerate() {
-                    data[base + t * stride] = *l;
-                }
-            }
-        }
-        let freq = |m: usize| {
-            if m <= n / 2 {
-                m as Real
-            } else {
-                m as Real - n as Real
-            }
-        };
-        for (idx, v) in data.iter().enumerate() {
-            let (i, j, k) = (idx % n, (idx / n) % n, idx / (n * n));
-            let mut kk = 0.0;
-            let ms = [freq(i), freq(j), freq(k)];
-            for a in 0..dim {
-                let f = ms[a] / (hi[a] - lo[a]) * lmax;
-                kk += f * f;
-            }
-            let s = kk.sqrt().round() as usize;
-            if (1..=nshell).contains(&s) {
-                e[s] += 0.5 * v.norm_sqr() / (total as Real * total as Real);
-            }
-        }
-    }
-    let dk = 2.0 * std::f64::consts::PI / lmax;
-    let k: Vec<Real> = (1..=nshell).map(|s| s as Real * dk).collect();
-    let e: Vec<Real> = e[1..].to_vec();
-    let (mut sx, mut sy, mut sxx, mut sxy, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    // Shells below 1e-12 of the peak are round-off, not signal.
-    let floor = e.iter().copied().fold(0.0, Real::max) * 1e-12;
-    for (kv, ev) in k.iter().zip(&e) {
-        if *ev > floor {
-            let (x, y) = (kv.ln(), ev.ln());
-            sx += x;
-            sy += y;
-            sxx += x * x;
-            sxy += x * y;
-            m += 1.0;
-        }
-    }
-    let den = m * sxx - sx * sx;
-    let slope = if m >= 2.0 && den.abs() > 0.0 {
-        (m * sxy - sx * sy) / den
-    } else {
-        0.0
-    };
-    Spectrum { k, e, slope }
-}
-
 /// A test-only model: compactly supported divergence-free "bases" u_i = curl(ψ_i ẑ) with
 /// ψ_i(x) = Π_a (1 − s_a²)² (s = (x − centre)/half), on power-of-two layers tiled at φ/k,
 /// plus an optional solid rotation. Projection is the identity (c = rhs), transport and
@@ -952,8 +667,8 @@ pub fn spectrum(u: &(dyn Fn(V3) -> V3 + Sync), lo: V3, hi: V3, n: usize, dim: us
 #[cfg(test)]
 pub mod mock {
     use super::*;
+    use crate::smoke::model::projection::{GsReport, Stop};
     use crate::smoke::model::{TransportReport, Warp};
-    use crate::smoke::project::{GsReport, Stop};
     use std::sync::Arc;
 
     pub struct Mock {
@@ -1143,7 +858,7 @@ mod tests {
     fn the_transport_key_chooses_the_method_and_linear_is_the_default() {
         let run_real = |extra: &str| {
             let s = scene_2d(extra);
-            let model = crate::smoke::build::build_model(&s).unwrap();
+            let model = crate::smoke::model::factory::build_model(&s).unwrap();
             let mut sim = Sim::new(&s, model, Vec::new()).unwrap();
             for _ in 0..3 {
                 sim.step().unwrap();
@@ -1361,7 +1076,8 @@ mod tests {
             "s.json",
         )
         .unwrap();
-        if let crate::smoke::fields::Field::Vortex { strength, .. } = &mut bad.forces.fields[0] {
+        if let crate::smoke::sim::fields::Field::Vortex { strength, .. } = &mut bad.forces.fields[0]
+        {
             *strength = Real::NAN;
         }
         let p = bad.problems().join("; ");
@@ -1469,9 +1185,12 @@ mod tests {
         m.rotation = Some((V3::new(-20.0, 0.4, 0.0), 0.05));
         let mut scene = s.clone();
         scene.sources[0].rate = 0.0;
-        let obst =
-            super::super::scene::load_obstacles(&scene, std::path::Path::new("."), &mut Vec::new())
-                .unwrap();
+        let obst = crate::smoke::sim::scene::load_obstacles(
+            &scene,
+            std::path::Path::new("."),
+            &mut Vec::new(),
+        )
+        .unwrap();
         let mut sim = Sim::new(&scene, Box::new(m), obst).unwrap();
         sim.particles = Particles {
             pos: vec![V3::new(1.0, 0.6, 0.0), V3::new(1.05, 0.65, 0.0)],
@@ -1559,48 +1278,6 @@ mod tests {
         assert_eq!(a.iter().filter(|&&x| x).count(), 9 + 6);
     }
 
-    /// The box query over `spatial::Grid` is the brute-force test over every particle, in 2D
-    /// (z ignored) and 3D, for boxes around, between and far from the particles.
-    #[test]
-    fn any_in_box_equals_brute_force() {
-        let mut rng = crate::math::SplitMix64::new(29);
-        for dim in [2, 3] {
-            let pts: Vec<V3> = (0..400)
-                .map(|_| V3::new(rng.uniform(), rng.uniform(), rng.range(-1.0, 1.0)))
-                .collect();
-            // As `particle_grid` builds it: 2D particles projected on z = 0.
-            let flat: Vec<V3> = pts.iter().map(|p| V3::new(p[0], p[1], 0.0)).collect();
-            let grid = Grid::build(if dim == 2 { &flat } else { &pts }, 0.05);
-            let (mut hits, mut misses) = (0, 0);
-            for _ in 0..3000 {
-                let c = V3::new(
-                    rng.range(-0.2, 1.2),
-                    rng.range(-0.2, 1.2),
-                    rng.range(-1.0, 1.0),
-                );
-                let half = V3::new(
-                    rng.range(0.0, 0.1),
-                    rng.range(0.0, 0.05),
-                    rng.range(0.0, 0.5),
-                );
-                let want = pts
-                    .iter()
-                    .any(|p| (0..dim).all(|a| (p[a] - c[a]).abs() <= half[a]));
-                assert_eq!(
-                    any_in_box(&grid, c, half, dim),
-                    want,
-                    "dim {dim} c {c:?} half {half:?}"
-                );
-                if want {
-                    hits += 1
-                } else {
-                    misses += 1
-                }
-            }
-            assert!(hits > 300 && misses > 300, "{hits} hits, {misses} misses");
-        }
-    }
-
     #[test]
     fn coverage_switch_off_zeroes_coefficients() {
         let s = scene_2d(r#"{"coverage": {"strategy": "particles"}, "forces": {"buoyancy": 2}}"#);
@@ -1673,9 +1350,9 @@ mod tests {
 
     fn real_sim(s: &Scene) -> Sim {
         let obst =
-            super::super::scene::load_obstacles(s, std::path::Path::new("."), &mut Vec::new())
+            crate::smoke::sim::scene::load_obstacles(s, std::path::Path::new("."), &mut Vec::new())
                 .unwrap();
-        let model = super::super::build::build_model(s).unwrap();
+        let model = crate::smoke::model::factory::build_model(s).unwrap();
         Sim::new(s, model, obst).unwrap()
     }
 
@@ -1803,8 +1480,13 @@ mod tests {
                 r#"{{"forces": {{"buoyancy": 0}}, "sources": [], "sigma": 0.1, "obstacles": [{o}]}}"#
             ));
             let obst =
-                super::super::scene::load_obstacles(&s, dir.path(), &mut Vec::new()).unwrap();
-            Sim::new(&s, super::super::build::build_model(&s).unwrap(), obst).unwrap()
+                crate::smoke::sim::scene::load_obstacles(&s, dir.path(), &mut Vec::new()).unwrap();
+            Sim::new(
+                &s,
+                crate::smoke::model::factory::build_model(&s).unwrap(),
+                obst,
+            )
+            .unwrap()
         };
         let mut seq = obstacle(r#"{"type": "mesh", "file": "rock_{:04}.obj"}"#);
         let mut path = obstacle(&format!(

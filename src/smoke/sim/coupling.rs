@@ -215,7 +215,7 @@ mod tests {
     use crate::geom::shape::tests::RandomV3;
     use crate::geom::shape::{PlacedShape, Shape, Transform};
     use crate::math::SplitMix64;
-    use crate::smoke::template::Template2;
+    use crate::smoke::basis::tabulated::Template2;
     use std::f64::consts::PI;
 
     fn sphere_at(c: V3, r: Real) -> PlacedShape {

@@ -1,5 +1,5 @@
 //! Analytic basis templates, thesis §3.4.1–3.4.6: the eigenflows (Eq. 3.6), the template
-//! h^k = Σ_a w_a e^{ak} on D^k (Eq. 3.7) with weights derived by [`super::constraints`],
+//! h^k = Σ_a w_a e^{ak} on D^k (Eq. 3.7) with weights derived by [`crate::smoke::basis::constraints`],
 //! the centred unit-norm template b^k (Eq. 3.14), the scaling relations (Eqs. 3.15, 3.20),
 //! the 3D extrusion (Eq. 3.16) for x-, y- and z-aligned triplets, and the lattice tiling
 //! C^k = (φ/k_x)ℤ × (φ/k_y)ℤ with its colour groups (§3.4.1, §3.6).
@@ -16,8 +16,8 @@
 //! * φ = 1/4 tiling needs 4 colour groups per frequency layer (parity of the lattice index),
 //!   φ = 1/2 one (notes §3).
 
-use super::constraints::{self, ConstraintError, Solution, HARMONICS};
 use crate::math::Real;
+use crate::smoke::basis::constraints::{self, ConstraintError, Solution, HARMONICS};
 use std::f64::consts::PI;
 use std::fmt;
 use std::str::FromStr;
@@ -538,7 +538,7 @@ impl Tiling {
 #[allow(clippy::excessive_precision)]
 pub(crate) mod tests {
     use super::*;
-    use crate::smoke::template::gauss_legendre;
+    use crate::smoke::basis::tabulated::gauss_legendre;
 
     /// Table 3.1 as printed (columns (1:1), (2:1), (4:1); rows (1,1), (1,3), …, (5,5)).
     pub(crate) const TABLE_3_1: [[Real; 9]; 3] = [

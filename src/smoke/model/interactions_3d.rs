@@ -11,14 +11,14 @@
 //! pure index arithmetic.
 //!
 //! Quadrature exploits the extruded structure: every component of a basis is a sum of 9
-//! products of 1D atoms (see [`super::lattice3`]), so BᵀB and t are sums of products of
+//! products of 1D atoms (see [`crate::smoke::model::lattice_3d`]), so BᵀB and t are sums of products of
 //! 1D integrals (12-point Gauss–Legendre on pieces of ≤ 1/(4 max m), ~1e-15). r has the
 //! non-separable weight 1/‖x − c_i‖²: it is a 3D product Gauss rule on the support
 //! intersection, split at c_i, with the basis evaluated separably on the product grid.
 //!
 //! The normalised values are the [`Dictionary3`], keyed by (e, ρ, D) and computed lazily
 //! per layer difference e; it depends only on φ, the layer offsets, the basis expansion
-//! and the quadrature rules, so one saved dictionary ([`super::dictfile`]) serves any
+//! and the quadrature rules, so one saved dictionary ([`crate::smoke::model::dictionary_file`]) serves any
 //! domain, coarsest frequency and level count, and [`Stencils::from_dictionary`] rescales
 //! it for a lattice.
 //!
@@ -27,11 +27,11 @@
 //! checked to be below 1e-10 and stored as structural zeros; other entries below 1e-13
 //! (zeros by the odd/even symmetry of the templates) are dropped.
 
-use super::basis::{Axis, Tiling};
-use super::dictfile::{self, FileError, Params, Value};
-use super::lattice3::{Atoms, Expansion, Lattice3, Layer3};
-use super::template::gauss_legendre;
 use crate::math::Real;
+use crate::smoke::basis::analytic::{Axis, Tiling};
+use crate::smoke::basis::tabulated::gauss_legendre;
+use crate::smoke::model::dictionary_file::{self, FileError, Params, Value};
+use crate::smoke::model::lattice_3d::{Atoms, Expansion, Lattice3, Layer3};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
@@ -503,7 +503,7 @@ fn tiling_name(t: Tiling, offset: bool) -> String {
 }
 
 fn expansion_hash(e: &Expansion) -> u64 {
-    dictfile::hash_reals(e.alpha0.iter().chain(&e.alpha1).flatten().copied())
+    dictionary_file::hash_reals(e.alpha0.iter().chain(&e.alpha1).flatten().copied())
 }
 
 impl Dictionary3 {
@@ -588,7 +588,7 @@ impl Dictionary3 {
         ]
     }
 
-    /// Write in the format of [`super::dictfile`] (dimension 3). Payload: the number of
+    /// Write in the format of [`crate::smoke::model::dictionary_file`] (dimension 3). Payload: the number of
     /// layer differences (u32), then per difference e (ascending) e (i32), the position
     /// count (u64) and per position ρ, D (6 × i64) and the normalised values BᵀB[a_i][a_j],
     /// t[a_j][·], r[a_j][·] (27 × f64, row-major): 264 bytes.
@@ -607,7 +607,7 @@ impl Dictionary3 {
                 }
             }
         }
-        dictfile::write(w, 3, &self.params(), &buf)?;
+        dictionary_file::write(w, 3, &self.params(), &buf)?;
         Ok(())
     }
 
@@ -616,14 +616,14 @@ impl Dictionary3 {
     /// this build enumerates; other parameters, truncation and corruption are errors.
     pub fn load(r: &mut impl Read, lat: &Lattice3) -> Result<Dictionary3, Dictionary3Error> {
         let mut d = Dictionary3::for_lattice(lat);
-        let p = dictfile::read(r, 3, &d.params())?;
+        let p = dictionary_file::read(r, 3, &d.params())?;
         let bad = |m: String| Dictionary3Error::File(FileError::Corrupt(m));
         let short = || bad("payload shorter than its counts".into());
         if p.len() < 4 {
             return Err(short());
         }
         let ne = u32::from_le_bytes([p[0], p[1], p[2], p[3]]);
-        let max_e = super::lattice3::MAX_LEVELS3 as i32 - 1;
+        let max_e = crate::smoke::model::lattice_3d::MAX_LEVELS3 as i32 - 1;
         if ne > 2 * max_e as u32 + 1 {
             return Err(bad(format!("{ne} layer differences")));
         }
@@ -633,7 +633,7 @@ impl Dictionary3 {
                 return Err(short());
             }
             let e = i32::from_le_bytes([p[at], p[at + 1], p[at + 2], p[at + 3]]);
-            let n = dictfile::u64_at(&p, at + 4);
+            let n = dictionary_file::u64_at(&p, at + 4);
             at += 12;
             if e.abs() > max_e || d.by_e.contains_key(&e) {
                 return Err(bad(format!("layer difference {e}")));
@@ -653,14 +653,14 @@ impl Dictionary3 {
             for (k, &(wr, wd, _)) in want.iter().enumerate() {
                 let rec = &p[at..at + RECORD];
                 at += RECORD;
-                let i = |o: usize| dictfile::u64_at(rec, 8 * o) as i64;
+                let i = |o: usize| dictionary_file::u64_at(rec, 8 * o) as i64;
                 let (rho, dd) = ([i(0), i(1), i(2)], [i(3), i(4), i(5)]);
                 if rho != wr || dd != wd {
                     return Err(bad(format!(
                         "layer difference {e}, position {k}: offset {rho:?}/{dd:?}, expected {wr:?}/{wd:?}"
                     )));
                 }
-                let f = |o: usize| f64::from_bits(dictfile::u64_at(rec, 48 + 8 * o));
+                let f = |o: usize| f64::from_bits(dictionary_file::u64_at(rec, 48 + 8 * o));
                 let m = |o: usize| -> [[Real; 3]; 3] {
                     std::array::from_fn(|a| std::array::from_fn(|b| f(o + 3 * a + b)))
                 };

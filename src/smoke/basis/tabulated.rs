@@ -12,12 +12,12 @@
 //! second derivatives there; notes §1.2, §3), so the table is C¹ across the support
 //! boundary too, like the analytic template. Interpolation error is O(h⁵) in the velocity.
 
-use super::basis::{
+use crate::math::Real;
+use crate::smoke::basis::analytic::{
     extrude_jacobian, extrude_velocity, extrusion_profile, scale_factor_2d, scale_factor_3d,
     split_frequency, Axis, Basis2,
 };
-use super::constraints::ConstraintError;
-use crate::math::Real;
+use crate::smoke::basis::constraints::ConstraintError;
 use std::f64::consts::PI;
 use std::sync::OnceLock;
 
@@ -507,8 +507,8 @@ impl Template3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::basis::tests::{basis, fd4, RATIOS};
-    use crate::smoke::basis::{Basis3, Tiling};
+    use crate::smoke::basis::analytic::tests::{basis, fd4, RATIOS};
+    use crate::smoke::basis::analytic::{Basis3, Tiling};
 
     const CELLS: usize = 64;
 
@@ -738,7 +738,7 @@ mod tests {
             [cf[0] - fw[0], cf[1] - fw[1]],
             [cf[0] + fw[0], cf[1] + fw[1]],
         );
-        let exact = crate::smoke::basis::tests::quad2(lo, hi, 24, 2, |p| {
+        let exact = crate::smoke::basis::analytic::tests::quad2(lo, hi, 24, 2, |p| {
             let (u, v) = (b.velocity(p), fine.velocity([p[0] - cf[0], p[1] - cf[1]]));
             u[0] * v[0] + u[1] * v[1]
         });
@@ -749,7 +749,10 @@ mod tests {
     #[test]
     fn tabulated_3d_triplets_match_analytic_and_unit_norm() {
         for (ratio, kz) in [("1:1", 1u32), ("4:1", 2)] {
-            let kh = ratio.parse::<crate::smoke::basis::Ratio>().unwrap().k_hat();
+            let kh = ratio
+                .parse::<crate::smoke::basis::analytic::Ratio>()
+                .unwrap()
+                .k_hat();
             let k = [kh[0], kh[1], kz];
             for axis in Axis::ALL {
                 let t = Template3::derive(axis, k, CELLS).unwrap();

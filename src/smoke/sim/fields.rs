@@ -3,7 +3,7 @@
 //!
 //! Every field is a force per particle, in the units of `forces.buoyancy`, evaluated at the
 //! smoke particles and projected onto the active bases with buoyancy in one solve (step 3
-//! of [`super::sim`]): the smoke carries the force, as in the thesis' buoyancy, so a field
+//! of [`crate::smoke::sim`]): the smoke carries the force, as in the thesis' buoyancy, so a field
 //! acts where there is smoke and a radial field (an attractor) moves the smoke even though
 //! a curl-free force on a uniform incompressible fluid would do nothing.
 //!
@@ -138,10 +138,10 @@ impl Field {
                 strength,
                 radius,
             } => {
-                if let Err(e) = super::scene::v3(center, "center") {
+                if let Err(e) = crate::smoke::sim::scene::v3(center, "center") {
                     p.push(e);
                 }
-                match super::scene::v3(axis, "axis") {
+                match crate::smoke::sim::scene::v3(axis, "axis") {
                     Err(e) => p.push(e),
                     Ok(a) if a.norm() == 0.0 => p.push("axis must not be zero".into()),
                     Ok(a) if dimension == 2 && (a[0] != 0.0 || a[1] != 0.0) => p.push(format!(
@@ -158,7 +158,7 @@ impl Field {
                 strength,
                 radius,
             } => {
-                if let Err(e) = super::scene::v3(center, "center") {
+                if let Err(e) = crate::smoke::sim::scene::v3(center, "center") {
                     p.push(e);
                 }
                 finite(&mut p, "strength", *strength);
@@ -171,7 +171,7 @@ impl Field {
     /// The field ready to evaluate, or `None` when it is off (amplitude or strength 0).
     /// The field must be valid ([`Field::problems`] empty).
     pub fn ready(&self, dimension: usize) -> Option<Ready> {
-        let vec = |v: &[Real]| super::scene::v3(v, "").unwrap_or(V3::ZERO);
+        let vec = |v: &[Real]| crate::smoke::sim::scene::v3(v, "").unwrap_or(V3::ZERO);
         match self {
             Field::Noise {
                 amplitude,

@@ -14,9 +14,9 @@
 //! Only bases whose closed support lies inside the domain box are placed, so the flow has
 //! no normal component on the box walls.
 
-use super::basis::{split_frequency, Tiling};
-use super::template::{Template2, TemplateError};
 use crate::math::Real;
+use crate::smoke::basis::analytic::{split_frequency, Tiling};
+use crate::smoke::basis::tabulated::{Template2, TemplateError};
 
 /// Largest number of frequency octaves per axis.
 pub const MAX_LEVELS: u32 = 12;

@@ -6,9 +6,9 @@
 //! and the φ = 1/4 lattice of §3.6 (only the even offsets are orthogonal, so 4 colour
 //! groups per layer, notes §3). `iterfx smoke basis` prints these.
 
-use super::basis::{extrusion_prefactor, Tiling};
-use super::template::{Template2, Template3};
 use crate::math::Real;
+use crate::smoke::basis::analytic::{extrusion_prefactor, Tiling};
+use crate::smoke::basis::tabulated::{Template2, Template3};
 use serde::Serialize;
 
 /// |⟨b_i, b_j⟩| at or below this counts as orthogonal (the grid quadrature of an exactly
@@ -272,8 +272,8 @@ pub fn measure_3d(t: &Template3, samples: usize) -> Properties3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoke::basis::tests::{basis, RATIOS};
-    use crate::smoke::basis::Axis;
+    use crate::smoke::basis::analytic::tests::{basis, RATIOS};
+    use crate::smoke::basis::analytic::Axis;
 
     #[test]
     fn measured_properties_of_the_three_ratios() {

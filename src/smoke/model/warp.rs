@@ -720,7 +720,7 @@ mod tests {
     use crate::geom::shape::tests::RandomV3;
     use crate::geom::shape::{PlacedShape, Shape, Transform, Walls};
     use crate::math::SplitMix64;
-    use crate::smoke::template::Template2;
+    use crate::smoke::basis::tabulated::Template2;
     use std::sync::Arc;
 
     fn mat_close(a: &M3, b: &M3, tol: Real) -> bool {

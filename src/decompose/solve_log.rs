@@ -1,4 +1,5 @@
-//! Per-solve iteration record: objective and step curves, stop reason.
+//! Per-solve iteration record of the decomposition solvers: objective and step curves,
+//! stop reason (named `solve_log`, not `log`, so it does not shadow the `log` crate).
 
 use crate::math::Real;
 use serde::Serialize;
