@@ -1,6 +1,7 @@
-//! Compares upres surfaces with a reference implementation's (issue 14's accuracy metric):
-//! per frame, the reference's points covered within 0.5λc, our points near the reference,
-//! and the mean point-to-plane distance both ways (planes fitted within λc), in λc.
+//! Compares upres surfaces with a reference implementation's by the accuracy metric of
+//! `upres::compare`: per frame, the reference's points covered within 0.5λc, our points near
+//! the reference, and the mean point-to-plane distance both ways (planes fitted within λc),
+//! in λc.
 //!
 //! ```text
 //! cargo run --release --example upres_reference -- OURS REFERENCE LAMBDA_C [FIRST-LAST:STEP]

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Per-frame cost of the run report over a long run (issue 12, item 4): a cheap 2D smoke scene
+# Per-frame cost of the run report over a long run: a cheap 2D smoke scene
 # of N frames whose work per frame is constant (no sources: the same bases, no particles), so
 # any growth of the per-frame cost is the frame loop's (report, checkpoint, outputs). Prints, for each binary given, the wall time of the whole run; for binaries
 # whose report log has `elapsed_s` (the frame loop of src/pipeline/run.rs), the median

@@ -1,4 +1,5 @@
-//! One integration-test binary (see STYLE.md): topical modules below.
+//! One integration-test binary (`autotests = false` in Cargo.toml), linked once: topical
+//! modules below.
 
 #[path = "integration/util.rs"]
 mod util;

@@ -99,9 +99,9 @@ pub enum SmokeCommand {
 /// Flags of `iterfx smoke basis`.
 #[derive(clap::Args, Debug)]
 pub struct BasisArgs {
-    /// Anisotropy ratio of Table 3.1, read as the support aspect x:y (notes/smoke-basis.md
-    /// erratum 1): 1:1 is k = (1,1), 2:1 is k = (1,2), 4:1 is k = (1,4). Any X:Y with
-    /// sides up to 64 is accepted.
+    /// Anisotropy ratio of Table 3.1, read as the support aspect x:y (the reverse of the
+    /// k_x:k_y of §3.4.5): 1:1 is k = (1,1), 2:1 is k = (1,2), 4:1 is k = (1,4). Any X:Y
+    /// with sides up to 64 is accepted.
     #[arg(long, default_value = "1:1", value_name = "X:Y")]
     pub ratio: Ratio,
     /// 2: the 2D template. 3: also the x-, y- and z-aligned triplet at k = (k_x, k_y, 1),

@@ -1,4 +1,4 @@
-//! ADMM with the exact per-frequency `D × D` solve — beyond the paper (SPEC §4).
+//! ADMM with the exact per-frequency `D × D` solve — beyond the paper.
 //!
 //! The padded problem of §4.3.2 is put on a torus large enough that nothing wraps
 //! (`≥ w + 2·pad`); there `C̄` is circulant, so `(C̄ + ρI)x = v` is solved exactly,

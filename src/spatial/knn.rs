@@ -2,7 +2,7 @@
 //! of [`super::Grid`], for k-NN and sparse queries and for comparing the two structures
 //! (`iterfx-bench upres`; thesis §2.5 names neighbour search as the bottleneck).
 //!
-//! kiddo's types stay inside this file (STYLE: its v6 rewrote the API). Queries return the
+//! kiddo's types stay inside this file (its v6 rewrote the API). Queries return the
 //! same neighbours as [`super::Grid::for_each_within`] bit for bit: kiddo is asked for a
 //! slightly larger inclusive radius, and the squared distances are recomputed here with the
 //! grid's own formula and filtered with the grid's `d² < r²`. Neighbours are visited in

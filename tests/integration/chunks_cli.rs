@@ -1,6 +1,6 @@
-//! One resume and hand-over rule for every subcommand (issue 12), end to end: chunks that
-//! hand over checkpoints write the bytes of one uninterrupted run, refused resumes and
-//! hand-overs name what is wrong and touch nothing, warm starts survive, velocities use the
+//! One resume and hand-over rule for every subcommand, end to end: chunks that hand over
+//! checkpoints write the bytes of one uninterrupted run, refused resumes and hand-overs
+//! name what is wrong and touch nothing, warm starts survive, velocities use the
 //! real gap between the frames read.
 
 use crate::decompose_cli::{decompose, focal_stack, ok, read_json, write_rgbd};

@@ -1,4 +1,4 @@
-//! `iterfx decompose` end to end (SPEC §4): outputs and their formats, the ground-truth
+//! `iterfx decompose` end to end (thesis ch. 4): outputs and their formats, the ground-truth
 //! report, focal-slice selection, gaze correction, the relaxation bound, extreme sizes and
 //! spacings, and bad input (exit code, one error line naming the file, no partial output).
 //!
@@ -1070,7 +1070,7 @@ fn frames_of_a_single_stack_do_not_overwrite_each_other() {
 #[test]
 fn colour_channels_are_solved_independently() {
     // Changing the green channel of every slice leaves the red and blue displays
-    // bit-for-bit unchanged (SPEC §4: each colour channel is solved independently).
+    // bit-for-bit unchanged: each colour channel is solved independently.
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let rgbd = write_rgbd(dir, "c", W, H, 5);

@@ -1,5 +1,5 @@
-//! Inputs and flags that must not hang, panic or be silently ignored (issue 13): each is a
-//! one-line error naming what is wrong, exit 1 (files) or 2 (flags), within a second.
+//! Inputs and flags that must not hang, panic or be silently ignored: each is a one-line
+//! error naming what is wrong, exit 1 (files) or 2 (flags), within a second.
 
 use crate::util::{assert_one_line_error, bin, run};
 use std::time::{Duration, Instant};

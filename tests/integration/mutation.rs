@@ -1,4 +1,5 @@
-//! Seeded mutation tests of every file parser (issue 13, item 6; `docs/fuzzing.md`).
+//! Seeded mutation tests of every file parser (see `docs/fuzzing.md`), since any file a user
+//! passes may be malformed.
 //!
 //! Each parser of [`crate::parsers::TARGETS`] gets the repository's fixtures and small
 //! inputs generated here (every one of which it must accept), then a few thousand

@@ -1,6 +1,7 @@
-//! Shared behaviour of SPEC §1 through `iterfx decompose`: flags and config keys are one
-//! set, config precedence and errors, frame sequences (`--frames`, `--skip-missing`), the
-//! run report, `--resume`, atomic outputs, and thread-count independence.
+//! Behaviour shared by every subcommand, tested through `iterfx decompose`: flags and config
+//! keys are one set, config precedence and errors, frame sequences (`--frames`,
+//! `--skip-missing`), the run report, `--resume`, atomic outputs, and thread-count
+//! independence.
 
 use crate::decompose_cli::{
     decompose, f64s, focal_stack, ok, output_images, read_json, write_rgbd, H, W,

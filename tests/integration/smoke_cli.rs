@@ -37,7 +37,7 @@ fn smoke_basis_json_reproduces_table_3_1() {
     // ‖h‖: the exact value (the table prints 1.3121697019).
     let n = v["norm_h"].as_f64().unwrap();
     assert!((n - 1.312_169_701_884_273).abs() < 1e-12, "{n}");
-    // All 8 roots, 6 of them real (notes §2).
+    // All 8 roots (the Bezout bound), 6 of them real.
     assert_eq!(v["solutions"].as_array().map(Vec::len), Some(8));
     assert_eq!(v["real_solutions"], 6);
     let t = &v["tabulated"];

@@ -1,4 +1,6 @@
-//! `iterfx upres --model wrinkles` on the viscous-pour fixture (§2.C, issue 5).
+//! `iterfx upres --model wrinkles` on the viscous-pour fixture (§2.C): a run writes its
+//! frames and reports its iterations, bad wrinkle values are usage errors, and a stopped and
+//! resumed run writes the same files.
 
 use crate::util::{assert_one_line_error, bin, fixture, run};
 use std::fs;

@@ -4,17 +4,19 @@
 //! the 3D extrusion (Eq. 3.16) for x-, y- and z-aligned triplets, and the lattice tiling
 //! C^k = (φ/k_x)ℤ × (φ/k_y)ℤ with its colour groups (§3.4.1, §3.6).
 //!
-//! Errata of `notes/smoke-basis.md` applied here:
-//! * Eq. 3.14 sign: b^k(x, y) = h^k(x + 1/(2k_x), y + 1/(2k_y)) / ‖h^k‖ (erratum 5), so the
-//!   support is S^k = [−1/(2k_x), 1/(2k_x)] × [−1/(2k_y), 1/(2k_y)].
-//! * Table 3.1 labels: "(n:1)" is the support aspect x:y, i.e. k = (1, n) (erratum 1);
-//!   [`Ratio`] parses labels that way. Its ‖b^k̂‖ row is ‖h^k̂‖ (erratum 2).
+//! Errata of the text applied here:
+//! * Eq. 3.14 sign: b^k(x, y) = h^k(x + 1/(2k_x), y + 1/(2k_y)) / ‖h^k‖, not x − 1/(2k_x)
+//!   as printed, so the support is S^k = [−1/(2k_x), 1/(2k_x)] × [−1/(2k_y), 1/(2k_y)].
+//! * Table 3.1 labels: "(n:1)" is the support aspect x:y, i.e. k = (1, n), the reverse of
+//!   §3.4.5's (k_x:k_y); [`Ratio`] parses labels that way. Its ‖b^k̂‖ row is ‖h^k̂‖, the
+//!   divisor of Eq. 3.14.
 //! * Eq. 3.16 normalisation: the prefactor is √(8k_z/3), not 2k_z, which gives
-//!   ‖b_z‖² = 3k_z/2 (erratum 7); with it Eq. 3.20 holds. The un-normalised extrusion
-//!   h₃D = 2cos²(k_zπz)(h, 0) has ‖h₃D‖ = √(3/(2k_z))‖h‖, the ‖b‖ row of Table 3.4
-//!   (erratum 8).
-//! * φ = 1/4 tiling needs 4 colour groups per frequency layer (parity of the lattice index),
-//!   φ = 1/2 one (notes §3).
+//!   ‖b_z‖² = 3k_z/2 (Eq. 3.18 integrates the profile instead of its square); with it
+//!   Eq. 3.20 holds. The un-normalised extrusion h₃D = 2cos²(k_zπz)(h, 0) has
+//!   ‖h₃D‖ = √(3/(2k_z))‖h‖, the ‖b‖ row of Table 3.4, whose columns are (k_x:k_y:k_z),
+//!   unlike Table 3.1.
+//! * φ = 1/4 tiling needs 4 colour groups per frequency layer (parity of the lattice index:
+//!   only neighbours at even offsets are orthogonal), φ = 1/2 one.
 
 use crate::math::Real;
 use crate::smoke::basis::constraints::{self, ConstraintError, Solution, HARMONICS};
@@ -25,8 +27,9 @@ use std::str::FromStr;
 /// Largest side of a ratio label accepted on the command line.
 pub const MAX_RATIO_SIDE: u32 = 64;
 
-/// An anisotropy ratio label of Table 3.1, read as the support aspect x:y (notes
-/// erratum 1): "2:1" is a support twice as wide as tall, k̂ = (1, 2).
+/// An anisotropy ratio label of Table 3.1, read as the support aspect x:y (with rows
+/// (a_x, a_y), the reading that reproduces the table): "2:1" is a support twice as wide as
+/// tall, k̂ = (1, 2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Ratio {
     /// Support width (x), reduced.
@@ -306,7 +309,7 @@ impl Basis2 {
     }
 
     /// ⟨b^k_0, b^k_c⟩ in closed form for a centre offset c = (s_x/k_x, s_y/k_y), `s` in
-    /// units of the support size (O_s / ‖h‖², notes §1.3).
+    /// units of the support size (O_s / ‖h‖², O_s of [`constraints::overlap_form`]).
     pub fn overlap_closed_form(&self, s: [Real; 2]) -> Real {
         let q = constraints::overlap_form(self.k, s);
         constraints::quad_form(&q, &self.weights.flat()) / (self.norm_h * self.norm_h)
@@ -356,8 +359,8 @@ impl Axis {
     }
 }
 
-/// The corrected Eq. 3.16 prefactor √(8k/3) (notes erratum 7; the text's 2k gives
-/// ‖b‖² = 3k/2).
+/// The corrected Eq. 3.16 prefactor √(8k/3): the text's 2k gives ‖b‖² = 3k/2, since
+/// Eq. 3.18 integrates g instead of g².
 pub fn extrusion_prefactor(k_axis: u32) -> Real {
     (8.0 * k_axis as Real / 3.0).sqrt()
 }
@@ -474,7 +477,7 @@ impl Basis3 {
         ]
     }
     /// ‖h₃D‖ of the un-normalised extrusion 2cos²(kπs)(h, 0): √(3/(2k_axis))·‖h‖, the ‖b‖
-    /// row of Table 3.4 (notes erratum 8).
+    /// row of Table 3.4 (to 1e-8).
     pub fn norm_h3(&self) -> Real {
         (1.5 / self.k_axis() as Real).sqrt() * self.plane.norm_h()
     }
@@ -497,7 +500,8 @@ impl Basis3 {
 pub enum Tiling {
     /// φ = 1/2: every same-frequency neighbour is orthogonal (one group).
     Half,
-    /// φ = 1/4: 4 orthogonal groups by lattice-index parity (notes §3).
+    /// φ = 1/4: 4 orthogonal groups by lattice-index parity (only even offsets are
+    /// orthogonal).
     Quarter,
 }
 
@@ -533,7 +537,8 @@ impl Tiling {
     }
 }
 
-// Reference values are typed digit for digit from the thesis and the notes.
+// Reference values are typed digit for digit from the thesis and from an independent
+// verification of its construction (exact solves, quadrature).
 #[cfg(test)]
 #[allow(clippy::excessive_precision)]
 pub(crate) mod tests {
@@ -578,7 +583,7 @@ pub(crate) mod tests {
     ];
     /// Table 3.1's ‖b^k̂‖ row as printed.
     pub(crate) const TABLE_3_1_NORM: [Real; 3] = [0.9783644776, 1.3121697019, 1.7797075185];
-    /// Exact ‖h^k̂‖ (notes §2, 20 digits).
+    /// Exact ‖h^k̂‖ to 20 digits (Gröbner basis over ℚ, eigenvectors at 50 digits).
     pub(crate) const EXACT_NORM_H: [Real; 3] = [
         0.97836448329323115834,
         1.3121697018842731634,
@@ -676,14 +681,15 @@ pub(crate) mod tests {
                 "{}",
                 b.norm_h()
             );
-            // The printed norms carry the paper's numerical noise (notes erratum 2).
+            // The printed norms carry the paper's numerical noise (−5.7e-9 at (1:1),
+            // +3.8e-7 at (4:1)).
             assert!((b.norm_h() - TABLE_3_1_NORM[col]).abs() < 5e-7 * TABLE_3_1_NORM[col]);
         }
     }
 
     #[test]
     fn derived_weights_match_notes_to_25_digits() {
-        // notes §2 "Min-norm solutions to 25 digits", (2:1) and (4:1) columns.
+        // Min-norm weights to 25 digits from the exact solve, (2:1) and (4:1) columns.
         let want: [[Real; 8]; 2] = [
             [
                 0.0277351958555150702752537,
@@ -721,7 +727,8 @@ pub(crate) mod tests {
 
     #[test]
     fn transposed_orientation_gives_transposed_weights() {
-        // notes §1.6: k = (n, 1) has the min-norm weights Wᵀ of k = (1, n), same norm.
+        // k = (n, 1) is the diagonal mirror of k = (1, n) (up to sign): min-norm weights
+        // Wᵀ, same norm.
         for n in [2, 4] {
             let a = Basis2::derive([1, n]).unwrap();
             let b = Basis2::derive([n, 1]).unwrap();
@@ -839,7 +846,8 @@ pub(crate) mod tests {
 
     #[test]
     fn phi_quarter_overlaps_match_notes_and_need_four_colours() {
-        // notes §3 φ = 1/4 table (i = x offset, j = y offset, in quarter supports).
+        // ⟨b₀, b_(i,j)⟩ at φ = 1/4, computed independently (i = x offset, j = y offset, in
+        // quarter supports).
         let want: [[[Real; 4]; 4]; 3] = [
             [
                 [1.0, 0.17678, 0.0, -0.07145],
@@ -972,7 +980,7 @@ pub(crate) mod tests {
     }
 
     /// The 3D eigenflows of Appendix 3.9: e_z (Eq. 3.30) and e_x, e_y by cyclic permutation
-    /// (notes §4), at frequency K, on D.
+    /// x → y → z → x, at frequency K, on D.
     fn eigenflow3(axis: Axis, kk: [Real; 3], p: [Real; 3]) -> [Real; 3] {
         let (sx, cx) = (kk[0] * PI * p[0]).sin_cos();
         let (sy, cy) = (kk[1] * PI * p[1]).sin_cos();
@@ -1125,7 +1133,8 @@ pub(crate) mod tests {
 
     #[test]
     fn printed_eq_3_16_prefactor_is_not_unit_norm() {
-        // ∫ (2k cos²(kπz))² dz = 3k/2 (notes erratum 7) vs ∫ g² = 1 with √(8k/3).
+        // ∫ (2k cos²(kπz))² dz = 3k/2 (Eq. 3.18 integrates g, not g²) vs ∫ g² = 1 with
+        // √(8k/3).
         for k in [1u32, 2, 4] {
             let hw = 0.5 / k as Real;
             let g = gauss_legendre(24);

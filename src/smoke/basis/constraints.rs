@@ -4,19 +4,19 @@
 //! same-frequency orthogonality constraints (Eq. 3.12; Eq. 3.13 is missing from the text),
 //! solved for all 8 roots, keeping the real root of least ‖h^k‖ (§3.4.4).
 //!
-//! Errata of `notes/smoke-basis.md` applied here:
+//! Where the text is wrong or incomplete, as applied here:
 //! * Eq. 3.11 lists 12 rows, but for odd harmonics the (−1)^a rows repeat the others; the
 //!   rows are built as printed and eliminated numerically (rank 5, plus Eq. 3.8: 6), leaving
-//!   the free weights p = w₃₅, q = w₅₃, t = w₅₅ (notes §1.2, erratum 4).
-//! * Eq. 3.13 is written out in closed form (notes §1.3, erratum 3): the overlap integral is
+//!   the free weights p = w₃₅, q = w₅₃, t = w₅₅.
+//! * Eq. 3.13 is missing and written out here in closed form: the overlap integral is
 //!   over the intersection of the two supports, both copies clamped — the unclamped
 //!   periodic reading makes the constraints vacuous.
 //! * The solver finds all 8 roots (Bezout bound; 8, 6 and 6 of them real for
-//!   k = (1,1), (1,2), (1,4); notes §2, erratum 6) by total-degree homotopy
+//!   k = (1,1), (1,2), (1,4)) by total-degree homotopy
 //!   ([`crate::smoke::basis::homotopy`]) instead of Mathematica's `NSolve`.
 //! * Frequencies are k = (k_x, k_y) with the *first harmonic index multiplying k_x*; the
-//!   Table 3.1 label "(n:1)" is the support aspect x:y, i.e. k = (1, n) (erratum 1; see
-//!   [`crate::smoke::basis::analytic::Ratio`]).
+//!   Table 3.1 label "(n:1)" is the support aspect x:y, i.e. k = (1, n), the reverse of
+//!   §3.4.5's (k_x:k_y) (see [`crate::smoke::basis::analytic::Ratio`]).
 
 use crate::math::Real;
 use crate::smoke::basis::homotopy::{self, HomotopyError, QuadPoly, C64};
@@ -213,7 +213,7 @@ fn window(s: Real) -> Option<(Real, Real)> {
 }
 
 /// I_S(a, b, s) = ∫ sin(aπu) sin(bπ(u − s)) du over the intersection of [0, 1] and
-/// [s, 1 + s] (notes §1.3, for any shift s, in support units).
+/// [s, 1 + s], for any shift s in support units.
 pub fn i_sin(a: u32, b: u32, s: Real) -> Real {
     let Some((lo, hi)) = window(s) else {
         return 0.0;
@@ -235,7 +235,7 @@ pub fn i_cos(a: u32, b: u32, s: Real) -> Real {
 
 /// The symmetric 9 × 9 matrix Q with O_s(w) = wᵀ Q w =
 /// ∫ h^k(x, y) · h^k(x − s_x/k_x, y − s_y/k_y) over the support intersection, for a
-/// shift `s` in units of the support size (the missing Eq. 3.13, notes §1.3).
+/// shift `s` in units of the support size (the missing Eq. 3.13).
 pub fn overlap_form(k: [u32; 2], s: [Real; 2]) -> [[Real; 9]; 9] {
     let (kx, ky) = (k[0] as Real, k[1] as Real);
     let mut q = [[0.0; 9]; 9];
@@ -270,7 +270,7 @@ pub fn quad_form(q: &[[Real; 9]; 9], w: &[Real; 9]) -> Real {
 }
 
 /// ‖h^k‖² = Σ_a w_a² [(a_x k_x)² + (a_y k_y)²] / (4 k_x k_y): the eigenflows are mutually
-/// orthogonal on D^k (notes §1.4).
+/// orthogonal on D^k.
 pub fn norm_h_sq(k: [u32; 2], w: &[Real; 9]) -> Real {
     let (kx, ky) = (k[0] as Real, k[1] as Real);
     let mut s = 0.0;
@@ -288,7 +288,7 @@ pub const ORTHO_SHIFTS: [[Real; 2]; 3] = [[0.0, 0.5], [0.5, 0.5], [0.5, 0.0]];
 
 /// The orthogonality constraints (Eq. 3.12) in the free weights (p, q, t), scaled to
 /// P_s = π^n (k_x/k_y) O_s (n = 1 for a single-axis shift, 2 for the diagonal), which has
-/// rational coefficients (notes §1.3). Order: y, diagonal, x.
+/// rational coefficients. Order: y, diagonal, x.
 pub fn reduced_system(k: [u32; 2], lin: &Affine) -> [QuadPoly; 3] {
     std::array::from_fn(|e| {
         let s = ORTHO_SHIFTS[e];
@@ -419,7 +419,8 @@ mod tests {
 
     #[test]
     fn parametrisation_matches_notes_closed_form() {
-        // notes §1.2: w33 = (1 − 15p − 15q − 25t)/9, w13 = −(3 w33 + 5q), w15 = −(3p + 5t),
+        // Eqs. 3.8 and 3.11 solved for the other weights in closed form:
+        // w33 = (1 − 15p − 15q − 25t)/9, w13 = −(3 w33 + 5q), w15 = −(3p + 5t),
         // w31 = −(3 w33 + 5p), w51 = −(3q + 5t), w11 = 1.
         let lin = linear_parametrisation().unwrap();
         for z in [[0.1, -0.2, 0.3], [1.5, 0.25, -2.0], [0.0, 0.0, 0.0]] {
@@ -454,7 +455,7 @@ mod tests {
 
     #[test]
     fn one_d_integrals_match_notes_table_and_quadrature() {
-        // notes §1.3: π I_S(·,·,½) and π I_C(·,·,½), rows a, columns b ∈ (1, 3, 5).
+        // Exact π I_S(·,·,½) and π I_C(·,·,½), rows a, columns b ∈ (1, 3, 5).
         let ps = [
             [0.5, 0.5, 1.0 / 6.0],
             [0.5, -1.0 / 6.0, -0.5],
@@ -505,7 +506,8 @@ mod tests {
 
     #[test]
     fn reduced_polynomials_match_notes_test_vectors() {
-        // notes §1.3, P_s = π^n (k_x/k_y) O_s, order y, xy, x; coefficients of
+        // P_s = π^n (k_x/k_y) O_s derived independently (checked against brute-force
+        // quadrature to 1e-14), order y, xy, x; coefficients of
         // p², pq, pt, p, q², qt, q, t², t, 1.
         #[rustfmt::skip]
         let want: [([u32; 2], [[Real; 10]; 3]); 3] = [
@@ -606,7 +608,8 @@ mod tests {
 
     #[test]
     fn all_eight_roots_with_8_6_6_real_and_notes_norms() {
-        // notes §2: ‖h‖ of every real root, and the number of real roots.
+        // ‖h‖ of every real root and the number of real roots, from an independent exact
+        // solve (Gröbner basis over ℚ, eigenvectors at 50 digits).
         let want: [([u32; 2], &[Real]); 3] = [
             (
                 [1, 1],
@@ -669,8 +672,8 @@ mod tests {
 
     #[test]
     fn complex_pair_matches_notes() {
-        // notes §2, (2:1): (w35, w53, w55) = (0.112043 ∓ 0.056125i, −0.056133 ∓ 0.030465i,
-        // −0.021422 ± 0.039885i).
+        // The exact solve's (2:1) complex pair: (w35, w53, w55) = (0.112043 ∓ 0.056125i,
+        // −0.056133 ∓ 0.030465i, −0.021422 ± 0.039885i).
         let sols = solve([1, 2]).unwrap();
         let c = sols
             .iter()

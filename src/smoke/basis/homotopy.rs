@@ -7,9 +7,9 @@
 //! H(z, t) = (1 − t)·γ·G(z) + t·F(z) from t = 0 to t = 1 (the "γ trick": a generic complex γ
 //! keeps the paths apart and away from singularities), with an RK4 predictor, a Newton
 //! corrector and step-size control, then polished by Newton on F. When F reaches the
-//! Bezout bound (every root finite and regular, as for the basis constraints; notes
-//! `smoke-basis.md` §0, erratum 6) the 2ⁿ endpoints are exactly its roots; the solver checks
-//! that they are 2ⁿ distinct roots and retries with another γ otherwise.
+//! Bezout bound (every root finite and regular, as for the basis constraints: 8 roots at
+//! (1:1), (2:1) and (4:1)) the 2ⁿ endpoints are exactly its roots; the solver checks that
+//! they are 2ⁿ distinct roots and retries with another γ otherwise.
 
 use nalgebra::{Complex, ComplexField, DMatrix, DVector};
 

@@ -1,10 +1,10 @@
 //! Measured properties of tabulated templates, the claims of thesis §3.4.2–3.4.6 checked on
 //! what the simulation will actually evaluate: divergence (Eq. 3.6 fields are
 //! divergence-free), zero and C¹ on the support boundary (Eqs. 3.9–3.11), unit norm
-//! (Eq. 3.14, and Eq. 3.16 with the corrected √(8k/3) prefactor, notes erratum 7), and
+//! (Eq. 3.14, and Eq. 3.16 with the prefactor √(8k/3) instead of the printed 2k), and
 //! overlaps with same-frequency neighbours on the φ = 1/2 lattice (Eq. 3.12: orthogonal)
 //! and the φ = 1/4 lattice of §3.6 (only the even offsets are orthogonal, so 4 colour
-//! groups per layer, notes §3). `iterfx smoke basis` prints these.
+//! groups per layer). `iterfx smoke basis` prints these.
 
 use crate::math::Real;
 use crate::smoke::basis::analytic::{extrusion_prefactor, Tiling};
@@ -13,7 +13,7 @@ use serde::Serialize;
 
 /// |⟨b_i, b_j⟩| at or below this counts as orthogonal (the grid quadrature of an exactly
 /// orthogonal pair gives ≈ 1e-11 at the default 128 cells, ≈ 1e-9 at 64; the smallest
-/// non-zero φ = 1/4 overlap is ≈ 3e-6, notes §3).
+/// non-zero φ = 1/4 overlap is ≈ 3e-6, at (4:1)).
 pub const ORTHO_TOL: Real = 1e-8;
 
 /// Overlap with one neighbour at lattice offset (i, j) (in units of φ × support).

@@ -1,16 +1,17 @@
 //! Tabulated basis templates, thesis §3.4.5 ("the few remaining basis templates … are stored
 //! on a fine grid, and we evaluate these basis templates with tabulation"), with the
 //! scaling relations Eqs. 3.15 and 3.20 applied on lookup, the 3D extrusion of Eq. 3.16
-//! (corrected prefactor √(8k/3), notes erratum 7), and overlap integrals ⟨b_i, b_j⟩ by
-//! quadrature on the tabulated grid (the entries of BᵀB, §3.5.1).
+//! (corrected prefactor √(8k/3): the text's 2k gives ‖b‖² = 3k/2, since Eq. 3.18 integrates
+//! the profile instead of its square), and overlap integrals ⟨b_i, b_j⟩ by quadrature on the
+//! tabulated grid (the entries of BᵀB, §3.5.1).
 //!
 //! What is tabulated is the stream function ψ of b = (∂ψ/∂y, −∂ψ/∂x), with its exact
 //! derivatives ∂x^i ∂y^j ψ (i, j ≤ 2) at the grid nodes, interpolated by tensor-product
 //! quintic Hermite polynomials. ψ is then C² and the velocity C¹ everywhere, and the
 //! interpolated velocity is exactly divergence-free (∂x∂yψ − ∂y∂xψ = 0 in every cell). All
 //! nine nodal values vanish on ∂S (the constraints Eq. 3.11 zero ψ and all its first and
-//! second derivatives there; notes §1.2, §3), so the table is C¹ across the support
-//! boundary too, like the analytic template. Interpolation error is O(h⁵) in the velocity.
+//! second derivatives there), so the table is C¹ across the support boundary too, like the
+//! analytic template. Interpolation error is O(h⁵) in the velocity.
 
 use crate::math::Real;
 use crate::smoke::basis::analytic::{

@@ -2,10 +2,10 @@
 //! k = (2^a, 2^b) over a domain box, each tiled with centres o(k) + (i φ/k_x, j φ/k_y)
 //! (φ = 1/2 or 1/4), the layer offsets o(k) = φ(1 − 1/k)/2 of Eq. 3.28 (per axis), a flat
 //! basis index, the colour groups of the multicolour Gauss–Seidel sweep (§3.5.1: one group
-//! per layer at φ = 1/2, four by index parity at φ = 1/4, notes §3; layers never share a
-//! colour because different layers are not orthogonal), and the velocity reconstruction
-//! u(x) = Σ_i c_i b_i(x) (Eq. 3.3), which visits only the bases whose support contains x
-//! by lattice arithmetic per layer.
+//! per layer at φ = 1/2, four by index parity at φ = 1/4, where only even offsets are
+//! orthogonal; layers never share a colour because different layers are not orthogonal),
+//! and the velocity reconstruction u(x) = Σ_i c_i b_i(x) (Eq. 3.3), which visits only the
+//! bases whose support contains x by lattice arithmetic per layer.
 //!
 //! Units: the frequency k = (1, 1) has the unit square as support; a layer of frequency k
 //! has support 1/k_x × 1/k_y and lattice spacing φ/k_x × φ/k_y. Lattice indices are

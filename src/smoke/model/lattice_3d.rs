@@ -2,8 +2,8 @@
 //! k = (2^a, 2^a, 2^a) over a domain box, each tiled with centres o(k) + I φ/k per axis
 //! (φ = 1/2 or 1/4) with the layer offsets o(k) = φ(1 − 1/k)/2 of Eq. 3.28, identical on
 //! all three axes so that every centre carries a collocated x-, y-, z-aligned triplet
-//! (Eq. 3.16 with the corrected prefactor √(8k/3), notes erratum 7). Only bases whose
-//! closed support lies inside the box are placed.
+//! (Eq. 3.16 with the prefactor √(8k/3) that makes it unit-norm; the printed 2k gives
+//! ‖b‖² = 3k/2). Only bases whose closed support lies inside the box are placed.
 //!
 //! Flat index of the basis aligned with axis `a` at lattice node n of a layer:
 //! `first + 3 n + a`, n = (I_z ny + I_y) nx + I_x (relative indices).
@@ -373,10 +373,10 @@ impl Lattice3 {
     }
     /// Colour of the basis at node `idx` aligned with `axis`. Two bases of one layer, one
     /// alignment and one colour are orthogonal: their in-plane offset is even on both
-    /// plane axes (orthogonal plane templates, notes §3) unless it is zero, and then their
-    /// axial offset is a multiple of the support (disjoint). Bases of other alignments or
-    /// layers are not orthogonal in general (Appendix 3.9 only makes same-alignment
-    /// same-slice bases orthogonal).
+    /// plane axes (2D templates at even lattice offsets are orthogonal) unless it is zero,
+    /// and then their axial offset is a multiple of the support (disjoint). Bases of other
+    /// alignments or layers are not orthogonal in general (Appendix 3.9 only makes
+    /// same-alignment same-slice bases orthogonal).
     pub fn colour_of(&self, idx: [i64; 3], axis: usize) -> usize {
         let [p0, p1] = Axis::ALL[axis].plane();
         match self.spec.tiling {

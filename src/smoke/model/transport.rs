@@ -11,10 +11,12 @@
 //!   the coefficient (Σ w up to 1.17 in 2D at φ = 1/4), shown for comparison.
 //! * [`Method::Accurate`] (beyond the paper): the L² projection of the shifted basis onto
 //!   every same-layer basis whose support overlaps it (up to 8 × 8 at φ = 1/4), with the
-//!   overlap integrals in closed form (notes §1.3) — lattice offsets tabulated per layer,
-//!   shifted ones from per-axis tables of the 1D integrals — and the small SPD system
-//!   solved by Cholesky. The notes measure 0.63 relative L² error for the 4-corner move
-//!   at half a spacing; [`shift_quality`] measures both.
+//!   overlap integrals in closed form (1D sine and cosine integrals over the intersection
+//!   of the two supports) — lattice offsets tabulated per layer, shifted ones from per-axis
+//!   tables of the 1D integrals — and the small SPD system solved by Cholesky. At φ = 1/4
+//!   the 4-corner move of the actual basis has 0.63 relative L² error at half a spacing
+//!   along one axis (0.77 at the cell centre), even with optimal weights; [`shift_quality`]
+//!   measures both.
 
 use crate::math::Real;
 use crate::smoke::basis::analytic::{Basis2, Tiling};
@@ -573,7 +575,7 @@ mod tests {
         let acc_c = shift_quality(&b, Tiling::Quarter, [0.5, 0.5], Method::Accurate);
         eprintln!("half-spacing x: linear {half:?}\n accurate {acc:?}");
         eprintln!("cell centre: linear {centre:?}\n accurate {acc_c:?}");
-        // Notes §5: 0.628 (linear, (0.5, 0)) and 0.769 (cell centre).
+        // Computed independently: 0.628 (linear, (0.5, 0)) and 0.769 (cell centre).
         assert!((half.rel_l2 - 0.628).abs() < 1e-3, "{}", half.rel_l2);
         assert!((centre.rel_l2 - 0.769).abs() < 1e-3, "{}", centre.rel_l2);
         assert_eq!(half.coeff_sum, 1.0);
