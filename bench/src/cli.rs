@@ -1,4 +1,4 @@
-//! Command line of `iterfx-bench`: `iterfx-bench [decompose|upres|smoke] [flags]`, with the
+//! Command line of `iterfx-bench`: `iterfx-bench [decompose|upres|smoke|smoke3] [flags]`, with the
 //! exit codes of `iterfx` (0 success, 1 runtime failure, 2 usage error) and its one-line
 //! errors.
 
@@ -65,6 +65,8 @@ pub enum What {
     Upres,
     /// 2D smoke plume: Gauss–Seidel sweeps vs residual, φ and levels vs time and velocity error.
     Smoke,
+    /// 3D smoke plume: projection solvers on the plume's state; solver, φ, levels, coverage, substeps and RK order each against time and a reference run.
+    Smoke3,
 }
 
 /// The command line, with negative numbers accepted as values (as `iterfx` does), so that
@@ -161,6 +163,16 @@ pub fn run(a: &Args) -> Result<()> {
             };
             let report = smoke::run(&opts)?;
             println!("{}", smoke::markdown(&report));
+        }
+        What::Smoke3 => {
+            use crate::smoke3;
+            let opts = smoke3::BenchOptions {
+                out_dir: a.output.clone(),
+                quick: a.quick,
+                repeats: a.repeats.unwrap_or(smoke3::BenchOptions::default().repeats),
+            };
+            let report = smoke3::run(&opts)?;
+            println!("{}", smoke3::markdown(&report));
         }
     }
     println!("wrote {}", a.output.display());

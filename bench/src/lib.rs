@@ -12,5 +12,6 @@ pub mod common;
 pub mod decompose;
 pub mod plot;
 pub mod smoke;
+pub mod smoke3;
 pub mod upres;
 pub mod upres_reference;

@@ -260,7 +260,7 @@ pub fn buoyancy_samples(scene: &Scene, pos: &[V3]) -> Vec<ForceSample> {
     pos.iter().map(|&x| ForceSample { x, f, w: 1.0 }).collect()
 }
 
-fn fixed(solver: Solver, sweeps: usize) -> GsParams {
+pub fn fixed(solver: Solver, sweeps: usize) -> GsParams {
     GsParams {
         solver,
         max_sweeps: sweeps,
@@ -282,7 +282,7 @@ pub fn solver_name(s: Solver) -> &'static str {
 /// The converged solve: CG with the symmetric Gauss–Seidel preconditioner (its recurrence
 /// residual is free, so it is checked after every iteration); Gauss–Seidel itself stalls
 /// near 1e-4 at φ = 1/4.
-fn converged(tol: Real, max: usize) -> GsParams {
+pub fn converged(tol: Real, max: usize) -> GsParams {
     GsParams {
         solver: Solver::Cg,
         max_sweeps: max,
@@ -332,7 +332,7 @@ fn sim_for(scene: &Scene, dict: &mut Dictionary) -> anyhow::Result<(Sim, f64)> {
     Ok((sim, build))
 }
 
-fn run_frames(sim: &mut Sim, frames: usize) -> anyhow::Result<Vec<FrameStats>> {
+pub fn run_frames(sim: &mut Sim, frames: usize) -> anyhow::Result<Vec<FrameStats>> {
     (0..frames)
         .map(|_| {
             sim.step()
@@ -341,7 +341,7 @@ fn run_frames(sim: &mut Sim, frames: usize) -> anyhow::Result<Vec<FrameStats>> {
         .collect()
 }
 
-fn add_times(a: &mut StageTimes, b: &StageTimes, w: f64) {
+pub fn add_times(a: &mut StageTimes, b: &StageTimes, w: f64) {
     a.coverage += w * b.coverage;
     a.emit += w * b.emit;
     a.buoyancy += w * b.buoyancy;
@@ -352,7 +352,7 @@ fn add_times(a: &mut StageTimes, b: &StageTimes, w: f64) {
     a.particle_advection += w * b.particle_advection;
 }
 
-fn total(t: &StageTimes) -> f64 {
+pub fn total(t: &StageTimes) -> f64 {
     t.coverage
         + t.emit
         + t.buoyancy
@@ -363,7 +363,7 @@ fn total(t: &StageTimes) -> f64 {
         + t.particle_advection
 }
 
-fn timed<T>(repeats: usize, mut f: impl FnMut() -> T) -> (T, f64) {
+pub fn timed<T>(repeats: usize, mut f: impl FnMut() -> T) -> (T, f64) {
     let mut times = Vec::new();
     let mut out = None;
     for _ in 0..repeats.max(1) {
@@ -564,7 +564,7 @@ fn full_run(
 }
 
 /// RMS distance between particles of the same id (ids present in both runs).
-fn offset_rms(a: &HashMap<u64, V3>, b: &HashMap<u64, V3>) -> Real {
+pub fn offset_rms(a: &HashMap<u64, V3>, b: &HashMap<u64, V3>) -> Real {
     let mut ids: Vec<&u64> = a.keys().filter(|k| b.contains_key(k)).collect();
     ids.sort();
     if ids.is_empty() {

@@ -1,7 +1,9 @@
 //! The `iterfx-bench` binary. `iterfx-bench upres --quick` on its default data, the
 //! repository's fixtures: the harness writes its files, its numbers are sane, and the
 //! reference settings are at equal quality with the reference implementation's own surfaces
-//! (wall_splash frames 0, 5, 10). `iterfx-bench smoke --quick` writes its tables and plots.
+//! (wall_splash frames 0, 5, 10). `iterfx-bench smoke --quick` writes its tables and plots;
+//! `iterfx-bench smoke3 --quick` orders the 3D projection solvers and compares runs with its
+//! reference.
 
 use std::path::Path;
 use std::process::Command;
@@ -272,6 +274,59 @@ fn bench_smoke_quick_writes_csv_json_and_plots() {
     assert_eq!(v["runs"].as_array().unwrap().len(), 3);
 }
 
+/// `iterfx-bench smoke3 --quick`: the 3D harness on a one-level plume. Its numbers are
+/// deterministic (only the timings vary): every solver's velocity error falls with its
+/// iterations, a warm start beats a cold one at 10 sweeps, the converged solve reaches its
+/// tolerance, and in the full runs the reference is at zero distance from itself while the
+/// residual per frame orders the solvers as their iterations do.
+#[test]
+fn bench_smoke3_quick_orders_solvers_and_compares_runs_with_the_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("bench");
+    let r = run(bin().args(["smoke3", "--quick", "-o"]).arg(&out));
+    assert_eq!(r.code, 0, "stderr: {}", r.stderr);
+    assert!(r.stdout.contains("Projection solvers on the default run"));
+    for (name, rows) in [("smoke3_sweeps.csv", 14), ("smoke3_runs.csv", 5)] {
+        let text = std::fs::read_to_string(out.join(name)).unwrap();
+        assert!(text.lines().next().unwrap().contains("velocity_error"));
+        assert_eq!(text.lines().count() - 1, rows, "{name}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("smoke3_summary.json")).unwrap()).unwrap();
+    let error = |start: &str, solver: &str, n: u64| {
+        v["sweeps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["start"] == start && r["solver"] == solver && r["iterations"] == n)
+            .unwrap()["velocity_error"]
+            .as_f64()
+            .unwrap()
+    };
+    for start in ["cold", "warm"] {
+        assert!(error(start, "gauss-seidel", 1) > error(start, "gauss-seidel", 10));
+        assert!(error(start, "gauss-seidel", 10) > error(start, "gauss-seidel", 100));
+        assert!(error(start, "cg", 4) > error(start, "cg", 40));
+        assert!(error(start, "cg-jacobi", 4) > error(start, "cg-jacobi", 40));
+        assert!(error(start, "cg", 40) < 1e-4, "{start}");
+    }
+    assert!(error("warm", "gauss-seidel", 10) < error("cold", "gauss-seidel", 10));
+    assert!(v["converged"]["residual"].as_f64().unwrap() <= 1e-9);
+    let runs = v["runs"].as_array().unwrap();
+    let row = |name: &str| runs.iter().find(|r| r["setting"] == name).unwrap();
+    let num = |name: &str, key: &str| row(name)[key].as_f64().unwrap();
+    assert_eq!(num("reference", "velocity_error"), 0.0);
+    assert_eq!(num("reference", "particle_offset_rms"), 0.0);
+    assert!(num("reference", "residual_mean") <= 1e-4);
+    assert!(num("cg 20", "residual_mean") < num("default", "residual_mean"));
+    assert!(num("default", "residual_mean") < num("sweeps 3", "residual_mean"));
+    for r in runs {
+        let e = r["velocity_error"].as_f64().unwrap();
+        assert!(e.is_finite() && e < 1.0, "{}: {e}", r["setting"]);
+        assert_eq!(r["bases"], row("default")["bases"]);
+    }
+}
+
 #[test]
 fn bad_frame_ranges_are_usage_errors() {
     let dir = tempfile::tempdir().unwrap();
@@ -288,7 +343,7 @@ fn documented_help_is_current() {
     // `ITERFX_UPDATE_HELP=1 cargo test --release -p iterfx-bench documented_help`.
     let r = run(bin().arg("--help").env("COLUMNS", "100"));
     assert_eq!(r.code, 0);
-    for what in ["decompose", "upres", "smoke", "--data", "--quick"] {
+    for what in ["decompose", "upres", "smoke", "smoke3", "--data", "--quick"] {
         assert!(r.stdout.contains(what), "--help lacks {what}");
     }
     let doc = format!(

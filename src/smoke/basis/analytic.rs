@@ -688,7 +688,7 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn derived_weights_match_notes_to_25_digits() {
+    fn derived_weights_match_the_exact_solve_to_25_digits() {
         // Min-norm weights to 25 digits from the exact solve, (2:1) and (4:1) columns.
         let want: [[Real; 8]; 2] = [
             [
@@ -845,7 +845,7 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn phi_quarter_overlaps_match_notes_and_need_four_colours() {
+    fn phi_quarter_overlaps_match_the_exact_table_and_need_four_colours() {
         // ⟨b₀, b_(i,j)⟩ at φ = 1/4, computed independently (i = x offset, j = y offset, in
         // quarter supports).
         let want: [[[Real; 4]; 4]; 3] = [

@@ -418,7 +418,7 @@ mod tests {
     }
 
     #[test]
-    fn parametrisation_matches_notes_closed_form() {
+    fn parametrisation_matches_the_closed_form() {
         // Eqs. 3.8 and 3.11 solved for the other weights in closed form:
         // w33 = (1 − 15p − 15q − 25t)/9, w13 = −(3 w33 + 5q), w15 = −(3p + 5t),
         // w31 = −(3 w33 + 5p), w51 = −(3q + 5t), w11 = 1.
@@ -454,7 +454,7 @@ mod tests {
     }
 
     #[test]
-    fn one_d_integrals_match_notes_table_and_quadrature() {
+    fn one_d_integrals_match_the_exact_table_and_quadrature() {
         // Exact π I_S(·,·,½) and π I_C(·,·,½), rows a, columns b ∈ (1, 3, 5).
         let ps = [
             [0.5, 0.5, 1.0 / 6.0],
@@ -505,7 +505,7 @@ mod tests {
     }
 
     #[test]
-    fn reduced_polynomials_match_notes_test_vectors() {
+    fn reduced_polynomials_match_exact_test_vectors() {
         // P_s = π^n (k_x/k_y) O_s derived independently (checked against brute-force
         // quadrature to 1e-14), order y, xy, x; coefficients of
         // p², pq, pt, p, q², qt, q, t², t, 1.
@@ -671,7 +671,7 @@ mod tests {
     }
 
     #[test]
-    fn complex_pair_matches_notes() {
+    fn complex_pair_matches_the_exact_solve() {
         // The exact solve's (2:1) complex pair: (w35, w53, w55) = (0.112043 ∓ 0.056125i,
         // −0.056133 ∓ 0.030465i, −0.021422 ± 0.039885i).
         let sols = solve([1, 2]).unwrap();
