@@ -407,6 +407,14 @@ pub fn settings(quick: bool) -> Vec<(String, Knobs)> {
             ..k()
         },
     ));
+    // The equal-cost alternative to the default: twice the substeps, half the sweeps.
+    v.push((
+        "substeps 4 + sweeps 5".into(),
+        Knobs {
+            substeps: Some(4),
+            ..solver(Solver::GaussSeidel, 5)
+        },
+    ));
     v
 }
 
