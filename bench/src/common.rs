@@ -179,3 +179,24 @@ pub fn median(v: &[f64]) -> f64 {
         0.5 * (s[n / 2 - 1] + s[n / 2])
     }
 }
+
+/// A rayon pool of `n` threads (the benchmarks time on dedicated pools).
+pub fn pool(n: usize) -> anyhow::Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .context("building a rayon thread pool")
+}
+
+/// The first lines of every benchmark's Markdown: its title (`title` is Markdown, e.g.
+/// `` `iterfx-bench smoke` ``, with ` --quick` added inside the code span when `quick`)
+/// and the machine line.
+pub fn markdown_title(s: &mut String, command: &str, quick: bool, machine: &MachineInfo) {
+    use std::fmt::Write as _;
+    let _ = writeln!(
+        s,
+        "### `{command}{}`\n",
+        if quick { " --quick" } else { "" }
+    );
+    let _ = writeln!(s, "Machine: {}.\n", machine.one_line());
+}

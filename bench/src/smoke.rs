@@ -33,7 +33,7 @@
 use crate::common::load_average;
 use crate::common::{median, MachineInfo};
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
-use anyhow::{anyhow, Context};
+use anyhow::anyhow;
 use iterfx::geom::V3;
 use iterfx::math::Real;
 use iterfx::smoke::basis::analytic::Tiling;
@@ -260,7 +260,7 @@ pub fn buoyancy_samples(scene: &Scene, pos: &[V3]) -> Vec<ForceSample> {
     pos.iter().map(|&x| ForceSample { x, f, w: 1.0 }).collect()
 }
 
-pub fn fixed(solver: Solver, sweeps: usize) -> GsParams {
+fn fixed(solver: Solver, sweeps: usize) -> GsParams {
     GsParams {
         solver,
         max_sweeps: sweeps,
@@ -282,7 +282,7 @@ pub fn solver_name(s: Solver) -> &'static str {
 /// The converged solve: CG with the symmetric Gauss–Seidel preconditioner (its recurrence
 /// residual is free, so it is checked after every iteration); Gauss–Seidel itself stalls
 /// near 1e-4 at φ = 1/4.
-pub fn converged(tol: Real, max: usize) -> GsParams {
+fn converged(tol: Real, max: usize) -> GsParams {
     GsParams {
         solver: Solver::Cg,
         max_sweeps: max,
@@ -341,7 +341,32 @@ pub fn run_frames(sim: &mut Sim, frames: usize) -> anyhow::Result<Vec<FrameStats
         .collect()
 }
 
-pub fn add_times(a: &mut StageTimes, b: &StageTimes, w: f64) {
+/// Means over the frames of a run, frame 1 left out (it has no active bases before its
+/// first emission).
+#[derive(Clone, Debug, Default)]
+pub struct FrameMeans {
+    pub stages: StageTimes,
+    pub active: Real,
+    /// Sweeps (CG: iterations) per frame.
+    pub iterations: Real,
+    /// Final relative residual of the projection.
+    pub residual: Real,
+}
+
+pub fn frame_means(stats: &[FrameStats]) -> FrameMeans {
+    let timed = &stats[1.min(stats.len())..];
+    let w = 1.0 / timed.len().max(1) as f64;
+    let mut m = FrameMeans::default();
+    for st in timed {
+        add_times(&mut m.stages, &st.times, w);
+        m.active += w * st.active_bases as Real;
+        m.iterations += w * st.gs_sweeps as Real;
+        m.residual += w * st.gs_final_residual;
+    }
+    m
+}
+
+fn add_times(a: &mut StageTimes, b: &StageTimes, w: f64) {
     a.coverage += w * b.coverage;
     a.emit += w * b.emit;
     a.buoyancy += w * b.buoyancy;
@@ -363,7 +388,7 @@ pub fn total(t: &StageTimes) -> f64 {
         + t.particle_advection
 }
 
-pub fn timed<T>(repeats: usize, mut f: impl FnMut() -> T) -> (T, f64) {
+fn timed<T>(repeats: usize, mut f: impl FnMut() -> T) -> (T, f64) {
     let mut times = Vec::new();
     let mut out = None;
     for _ in 0..repeats.max(1) {
@@ -372,6 +397,92 @@ pub fn timed<T>(repeats: usize, mut f: impl FnMut() -> T) -> (T, f64) {
         times.push(t.elapsed().as_secs_f64());
     }
     (out.expect("at least one repeat"), median(&times))
+}
+
+/// One projection of a solver study (the 2D and the 3D bench).
+#[derive(Clone, Debug, Serialize)]
+pub struct SolverTrial {
+    /// "cold" (from zero) or "warm" (from the previous substep's force coefficients).
+    pub start: String,
+    /// `gauss-seidel`, `cg` or `cg-jacobi` (the scene key's values).
+    pub solver: String,
+    /// Sweeps, or CG iterations.
+    pub iterations: usize,
+    /// ‖BᵀB c − rhs‖ / ‖rhs‖ over the active bases.
+    pub residual: Real,
+    /// Relative L² velocity difference to the converged solve on the sample points.
+    pub velocity_error: Real,
+    /// Median seconds of one projection.
+    pub seconds: f64,
+}
+
+/// The converged solve of a solver study.
+#[derive(Clone, Debug)]
+pub struct ConvergedRun {
+    pub iterations: usize,
+    pub residual: Real,
+    pub seconds: f64,
+}
+
+/// What a solver study tries and against what.
+#[derive(Clone, Debug)]
+pub struct StudyPlan<'a> {
+    pub sweeps: &'a [usize],
+    /// CG iterations, for both preconditioners.
+    pub cg_iterations: &'a [usize],
+    pub repeats: usize,
+    /// The converged solve: relative residual and iteration cap (CG).
+    pub tol: Real,
+    pub max_iterations: usize,
+}
+
+/// Projects `rhs` onto `model`'s active set with every solver and count of `plan`, from zero
+/// ("cold") and from `warm` ("warm"), against a converged solve; velocity errors on `pts`.
+pub fn solver_study(
+    model: &dyn Model,
+    rhs: &[Real],
+    warm: &[Real],
+    pts: &[V3],
+    plan: &StudyPlan,
+) -> (ConvergedRun, Vec<SolverTrial>) {
+    let n = model.len();
+    let ((c_ref, rep), seconds) = timed(1, || {
+        let mut c = vec![0.0; n];
+        let rep = model.project(rhs, &mut c, converged(plan.tol, plan.max_iterations));
+        (c, rep)
+    });
+    let u_ref = sample(model, &c_ref, pts);
+    let conv = ConvergedRun {
+        iterations: rep.sweeps,
+        residual: rep.residuals.last().copied().unwrap_or(0.0),
+        seconds,
+    };
+    let runs: Vec<(Solver, usize)> = plan
+        .sweeps
+        .iter()
+        .map(|&s| (Solver::GaussSeidel, s))
+        .chain(plan.cg_iterations.iter().map(|&s| (Solver::Cg, s)))
+        .chain(plan.cg_iterations.iter().map(|&s| (Solver::CgJacobi, s)))
+        .collect();
+    let mut rows = Vec::new();
+    for (start, c0) in [("cold", vec![0.0; n]), ("warm", warm.to_vec())] {
+        for &(solver, s) in &runs {
+            let ((c, rep), seconds) = timed(plan.repeats, || {
+                let mut c = c0.clone();
+                let rep = model.project(rhs, &mut c, fixed(solver, s));
+                (c, rep)
+            });
+            rows.push(SolverTrial {
+                start: start.to_string(),
+                solver: solver_name(solver).to_string(),
+                iterations: s,
+                residual: rep.residuals.last().copied().unwrap_or(0.0),
+                velocity_error: relative_l2(&sample(model, &c, pts), &u_ref),
+                seconds,
+            });
+        }
+    }
+    (conv, rows)
 }
 
 /// Part 1: the sweep study on the state of a run (its particles, active set and last
@@ -387,54 +498,37 @@ fn sweep_study(
     let model = sim.model.as_ref();
     let active = model.active().iter().filter(|&&a| a).count();
     let rhs = model.rhs(&samples);
-    let n = model.len();
-    let ((c_ref, rep), seconds) = timed(1, || {
-        let mut c = vec![0.0; n];
-        let rep = model.project(
-            &rhs,
-            &mut c,
-            converged(cfg.converged_tol, cfg.converged_max_sweeps),
-        );
-        (c, rep)
-    });
-    let u_ref = sample(model, &c_ref, pts);
+    let plan = StudyPlan {
+        sweeps: &cfg.sweeps,
+        cg_iterations: &cfg.cg_iterations,
+        repeats: cfg.repeats,
+        tol: cfg.converged_tol,
+        max_iterations: cfg.converged_max_sweeps,
+    };
+    let (conv, trials) = solver_study(model, &rhs, &sim.c_force, pts, &plan);
     let conv = ConvergedSolve {
         phi,
         levels: cfg.sweep_levels,
         active_bases: active,
         particles: samples.len(),
-        sweeps: rep.sweeps,
-        residual: rep.residuals.last().copied().unwrap_or(0.0),
-        seconds,
+        sweeps: conv.iterations,
+        residual: conv.residual,
+        seconds: conv.seconds,
     };
-    let mut rows = Vec::new();
-    let runs: Vec<(Solver, usize)> = cfg
-        .sweeps
-        .iter()
-        .map(|&s| (Solver::GaussSeidel, s))
-        .chain(cfg.cg_iterations.iter().map(|&s| (Solver::Cg, s)))
-        .chain(cfg.cg_iterations.iter().map(|&s| (Solver::CgJacobi, s)))
+    let rows = trials
+        .into_iter()
+        .map(|t| SweepRow {
+            phi,
+            levels: cfg.sweep_levels,
+            active_bases: active,
+            start: t.start,
+            solver: t.solver,
+            sweeps: t.iterations,
+            residual: t.residual,
+            velocity_error: t.velocity_error,
+            seconds: t.seconds,
+        })
         .collect();
-    for (start, c0) in [("cold", vec![0.0; n]), ("warm", sim.c_force.clone())] {
-        for &(solver, s) in &runs {
-            let ((c, rep), seconds) = timed(cfg.repeats, || {
-                let mut c = c0.clone();
-                let rep = model.project(&rhs, &mut c, fixed(solver, s));
-                (c, rep)
-            });
-            rows.push(SweepRow {
-                phi,
-                levels: cfg.sweep_levels,
-                active_bases: active,
-                start: start.to_string(),
-                solver: solver_name(solver).to_string(),
-                sweeps: s,
-                residual: rep.residuals.last().copied().unwrap_or(0.0),
-                velocity_error: relative_l2(&sample(model, &c, pts), &u_ref),
-                seconds,
-            });
-        }
-    }
     Ok((conv, rows))
 }
 
@@ -515,16 +609,12 @@ fn full_run(
     let scene = with(&cfg.scene, phi, levels);
     let (mut sim, build_seconds) = sim_for(&scene, dict)?;
     let stats = run_frames(&mut sim, cfg.frames)?;
-    let timed = &stats[1.min(stats.len())..];
-    let w = 1.0 / timed.len().max(1) as f64;
-    let mut stages = StageTimes::default();
-    let mut active = 0.0;
-    let mut res = 0.0;
-    for st in timed {
-        add_times(&mut stages, &st.times, w);
-        active += w * st.active_bases as Real;
-        res += w * st.gs_final_residual;
-    }
+    let FrameMeans {
+        stages,
+        active,
+        residual: res,
+        ..
+    } = frame_means(&stats);
     let c = sim.coupled().into_owned();
     let model = sim.model.as_ref();
     let u = sample(model, &c, pts);
@@ -576,11 +666,7 @@ pub fn offset_rms(a: &HashMap<u64, V3>, b: &HashMap<u64, V3>) -> Real {
 
 /// Runs the benchmark (single-threaded) and writes the `smoke_*` files into `out_dir`.
 pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .context("building a rayon thread pool")?;
-    pool.install(|| run_in_pool(opts))
+    crate::common::pool(1)?.install(|| run_in_pool(opts))
 }
 
 fn run_in_pool(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
@@ -873,12 +959,7 @@ pub fn plots(r: &BenchReport) -> (LinePlot, LinePlot) {
 pub fn markdown(r: &BenchReport) -> String {
     let c = &r.config;
     let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "### `iterfx-bench smoke{}`\n",
-        if c.quick { " --quick" } else { "" }
-    );
-    let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
+    crate::common::markdown_title(&mut s, "iterfx-bench smoke", c.quick, &r.machine);
     let load = crate::common::load_text;
     let _ = writeln!(
         s,

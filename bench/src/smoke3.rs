@@ -27,8 +27,8 @@
 
 use crate::common::{load_average, MachineInfo};
 use crate::smoke::{
-    add_times, buoyancy_samples, converged, fixed, offset_rms, relative_l2, run_frames, sample,
-    solver_name, timed, total,
+    buoyancy_samples, frame_means, offset_rms, relative_l2, run_frames, sample, solver_name,
+    solver_study, total, FrameMeans, SolverTrial, StudyPlan,
 };
 use anyhow::{anyhow, Context};
 use iterfx::geom::V3;
@@ -94,17 +94,6 @@ pub struct BenchConfig {
     pub threads: usize,
 }
 
-/// One projection of the sweep study.
-#[derive(Clone, Debug, Serialize)]
-pub struct SweepRow {
-    pub start: String,
-    pub solver: String,
-    pub iterations: usize,
-    pub residual: Real,
-    pub velocity_error: Real,
-    pub seconds: f64,
-}
-
 /// The converged solve of the sweep study.
 #[derive(Clone, Debug, Serialize)]
 pub struct ConvergedSolve {
@@ -143,7 +132,7 @@ pub struct BenchReport {
     pub load_average_start: Option<[Real; 3]>,
     pub load_average_end: Option<[Real; 3]>,
     pub converged: ConvergedSolve,
-    pub sweeps: Vec<SweepRow>,
+    pub sweeps: Vec<SolverTrial>,
     pub runs: Vec<RunRow>,
     pub files: Vec<PathBuf>,
     pub total_s: f64,
@@ -236,16 +225,12 @@ fn full_run(cfg: &BenchConfig, setting: &str, knobs: &Knobs, pts: &[V3]) -> anyh
     let build_seconds = t.elapsed().as_secs_f64();
     let mut sim = Sim::new(&scene, model, Vec::new()).map_err(|e| anyhow!("{setting}: {e}"))?;
     let stats = run_frames(&mut sim, cfg.frames)?;
-    // Frame 1 has no active bases before its first emission: left out of the means.
-    let timed = &stats[1.min(stats.len())..];
-    let w = 1.0 / timed.len().max(1) as f64;
-    let (mut stages, mut active, mut iters, mut res) = (StageTimes::default(), 0.0, 0.0, 0.0);
-    for st in timed {
-        add_times(&mut stages, &st.times, w);
-        active += w * st.active_bases as Real;
-        iters += w * st.gs_sweeps as Real;
-        res += w * st.gs_final_residual;
-    }
+    let FrameMeans {
+        stages,
+        active,
+        iterations: iters,
+        residual: res,
+    } = frame_means(&stats);
     let c = sim.coupled().into_owned();
     let u = sample(sim.model.as_ref(), &c, pts);
     let u_rms = (u.iter().map(|v| v.norm2()).sum::<Real>() / u.len().max(1) as Real).sqrt();
@@ -279,58 +264,25 @@ fn full_run(cfg: &BenchConfig, setting: &str, knobs: &Knobs, pts: &[V3]) -> anyh
 }
 
 /// Part 1 on the default run's final state.
-fn sweep_study(
-    cfg: &BenchConfig,
-    sim: &Sim,
-    pts: &[V3],
-) -> anyhow::Result<(ConvergedSolve, Vec<SweepRow>)> {
+fn sweep_study(cfg: &BenchConfig, sim: &Sim, pts: &[V3]) -> (ConvergedSolve, Vec<SolverTrial>) {
     let samples = buoyancy_samples(&sim.scene, &sim.particles.pos);
     let model = sim.model.as_ref();
-    let n = model.len();
-    let rhs = model.rhs(&samples);
-    let ((c_ref, rep), seconds) = timed(1, || {
-        let mut c = vec![0.0; n];
-        let rep = model.project(
-            &rhs,
-            &mut c,
-            converged(cfg.converged_tol, cfg.converged_max_iterations),
-        );
-        (c, rep)
-    });
-    let u_ref = sample(model, &c_ref, pts);
+    let plan = StudyPlan {
+        sweeps: &cfg.sweeps,
+        cg_iterations: &cfg.cg_iterations,
+        repeats: cfg.repeats,
+        tol: cfg.converged_tol,
+        max_iterations: cfg.converged_max_iterations,
+    };
+    let (conv, rows) = solver_study(model, &model.rhs(&samples), &sim.c_force, pts, &plan);
     let conv = ConvergedSolve {
         active_bases: model.active().iter().filter(|&&a| a).count(),
         particles: samples.len(),
-        iterations: rep.sweeps,
-        residual: rep.residuals.last().copied().unwrap_or(0.0),
-        seconds,
+        iterations: conv.iterations,
+        residual: conv.residual,
+        seconds: conv.seconds,
     };
-    let runs: Vec<(Solver, usize)> = cfg
-        .sweeps
-        .iter()
-        .map(|&s| (Solver::GaussSeidel, s))
-        .chain(cfg.cg_iterations.iter().map(|&s| (Solver::Cg, s)))
-        .chain(cfg.cg_iterations.iter().map(|&s| (Solver::CgJacobi, s)))
-        .collect();
-    let mut rows = Vec::new();
-    for (start, c0) in [("cold", vec![0.0; n]), ("warm", sim.c_force.clone())] {
-        for &(solver, s) in &runs {
-            let ((c, rep), seconds) = timed(cfg.repeats, || {
-                let mut c = c0.clone();
-                let rep = model.project(&rhs, &mut c, fixed(solver, s));
-                (c, rep)
-            });
-            rows.push(SweepRow {
-                start: start.to_string(),
-                solver: solver_name(solver).to_string(),
-                iterations: s,
-                residual: rep.residuals.last().copied().unwrap_or(0.0),
-                velocity_error: relative_l2(&sample(model, &c, pts), &u_ref),
-                seconds,
-            });
-        }
-    }
-    Ok((conv, rows))
+    (conv, rows)
 }
 
 /// The rows of part 2: (setting, knobs), the default first.
@@ -420,11 +372,7 @@ pub fn settings(quick: bool) -> Vec<(String, Knobs)> {
 
 /// Runs the benchmark (single-threaded) and writes the `smoke3_*` files into `out_dir`.
 pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .context("building a rayon thread pool")?;
-    pool.install(|| run_in_pool(opts))
+    crate::common::pool(1)?.install(|| run_in_pool(opts))
 }
 
 fn run_in_pool(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
@@ -473,7 +421,7 @@ fn run_in_pool(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         row.velocity_error = relative_l2(&r.u, &reference.u);
         row.particle_offset_rms = offset_rms(&r.particles, &reference.particles);
         if setting == "default" {
-            study = Some(sweep_study(&cfg, &r.sim, &pts)?);
+            study = Some(sweep_study(&cfg, &r.sim, &pts));
         }
         log::info!(
             "smoke3 bench: {setting} done ({:.1} s)",
@@ -549,12 +497,7 @@ fn write_files(report: &mut BenchReport, dir: &Path, t_start: Instant) -> anyhow
 pub fn markdown(r: &BenchReport) -> String {
     let c = &r.config;
     let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "### `iterfx-bench smoke3{}`\n",
-        if c.quick { " --quick" } else { "" }
-    );
-    let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
+    crate::common::markdown_title(&mut s, "iterfx-bench smoke3", c.quick, &r.machine);
     let load = crate::common::load_text;
     let _ = writeln!(
         s,

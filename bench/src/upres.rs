@@ -20,6 +20,7 @@
 //!    hard-wired to the grid, so the whole frame is not rerun on the kd-tree; the per-frame
 //!    figure is the sum of the measured queries, not a measured frame.
 
+use crate::common::pool;
 use crate::common::{load_average, median, repo_path, MachineInfo};
 use crate::plot::{LinePlot, Marker, Series, PALETTE};
 pub use crate::upres_reference::ReferenceOptions;
@@ -840,13 +841,6 @@ pub(crate) fn load_frames(dir: &Path, range: (i64, i64)) -> anyhow::Result<Vec<P
         .collect()
 }
 
-fn pool(n: usize) -> anyhow::Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build()
-        .context("building a rayon thread pool")
-}
-
 /// Runs the benchmark and writes `upres_*.csv`, `upres_summary.json` and the plots.
 pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     let t_start = Instant::now();
@@ -1383,12 +1377,7 @@ fn ms(s: Real) -> String {
 pub fn markdown(r: &BenchReport) -> String {
     let mut s = String::new();
     let c = &r.config;
-    let _ = writeln!(
-        s,
-        "### `iterfx-bench upres{}`\n",
-        if c.quick { " --quick" } else { "" }
-    );
-    let _ = writeln!(s, "Machine: {}.\n", r.machine.one_line());
+    crate::common::markdown_title(&mut s, "iterfx-bench upres", c.quick, &r.machine);
     let load = crate::common::load_text;
     let _ = writeln!(
         s,

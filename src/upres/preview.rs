@@ -30,14 +30,51 @@ impl View {
     }
 }
 
+/// The light of both renders, in view axes (right, up, towards the camera).
+const LIGHT: V3 = V3([0.0, 0.6, 0.8]);
+
+/// The orthographic camera of a [`View`]: screen position (pixels, rows running down) and
+/// depth (towards the camera) of a world point, and a world radius in pixels.
+struct Camera {
+    axes: (V3, V3, V3),
+    centre: V3,
+    half: Real,
+    px: Real,
+}
+
+impl Camera {
+    fn new(view: &View) -> Self {
+        let half = (view.hi - view.lo).norm() * 0.5;
+        Camera {
+            axes: View::basis(),
+            centre: (view.lo + view.hi) * 0.5,
+            half,
+            px: view.size as Real / (2.0 * half.max(1e-300)),
+        }
+    }
+
+    /// (column, row, depth) of `x`.
+    fn project(&self, x: V3) -> (Real, Real, Real) {
+        let (right, up, back) = self.axes;
+        let d = x - self.centre;
+        (
+            (d.dot(right) + self.half) * self.px,
+            (self.half - d.dot(up)) * self.px,
+            d.dot(back),
+        )
+    }
+
+    /// A disc radius in pixels, at least 0.75 so that every point covers a pixel.
+    fn radius_px(&self, radius: Real) -> Real {
+        (radius * self.px).max(0.75)
+    }
+}
+
 /// Renders `points` coloured by `value[i]` scaled by `scale` (|value| = scale is full
 /// colour), discs of `radius` in world units, lit by screen-space normals.
 pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &View) -> Image {
-    let (right, up, back) = View::basis();
-    let c = (view.lo + view.hi) * 0.5;
-    let half = (view.hi - view.lo).norm() * 0.5;
-    let n = view.size;
-    let px = n as Real / (2.0 * half.max(1e-300));
+    let cam = Camera::new(view);
+    let (n, px) = (view.size, cam.px);
     let mut depth = vec![Real::NEG_INFINITY; n * n];
     // The background, overwritten by the splats' colours, then lit where covered.
     let background = Plane {
@@ -46,14 +83,11 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
         data: vec![0.08; n * n],
     };
     let mut rgb = [background.clone(), background.clone(), background];
-    let rpx = (radius * px).max(0.75);
+    let rpx = cam.radius_px(radius);
     // Splat: per pixel the nearest point's depth and colour; the covered rows' range.
     let (mut row0, mut row1) = (n, 0);
     for (i, &x) in points.iter().enumerate() {
-        let d = x - c;
-        let (u, v, w) = (d.dot(right), d.dot(up), d.dot(back));
-        let cx = (u + half) * px;
-        let cy = (half - v) * px;
+        let (cx, cy, w) = cam.project(x);
         let s = (value.get(i).copied().unwrap_or(0.0) / scale.max(1e-300)).clamp(-1.0, 1.0);
         let base = [0.25, 0.45, 0.75];
         let col = if s >= 0.0 {
@@ -117,8 +151,6 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
     };
     // Over a disc radius, at most 2 px (enough to bridge the discs' steps, and cheap).
     let smooth = weighted_blur(&raw, &covered, rpx.min(2.0));
-    // The light in view axes (right, up, back).
-    let light = V3::new(0.0, 0.6, 0.8);
     let slope = |k: usize, a: usize, b: usize, steps: Real| {
         (smooth.data[a] - smooth.data[b]) * px / steps.max(1.0)
             * (covered.data[k] > 0.0) as u8 as Real
@@ -136,7 +168,7 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
             // Image rows run down, v runs up.
             let dv = slope(k, t, b, ((t != k) as u8 + (b != k) as u8) as Real);
             let nrm = V3::new(-du, -dv, 1.0).normalized();
-            let lambert = 0.25 + 0.75 * nrm.dot(light).max(0.0);
+            let lambert = 0.25 + 0.75 * nrm.dot(LIGHT).max(0.0);
             for ch in 0..3 {
                 rgb[ch].data[k] = (rgb[ch].data[k] * lambert).clamp(0.0, 1.0);
             }
@@ -153,62 +185,28 @@ pub fn render(points: &[V3], value: &[Real], scale: Real, radius: Real, view: &V
 ///
 /// The splat is memory-bound (tens of thousands of discs at random places in a 512² image),
 /// so it keeps one interleaved `(depth, light)` pair of `f32` per pixel (2 MB at 512², a
-/// quarter of four `f64` planes) and visits the discs band by band down the image (a stable
-/// counting sort of their top rows into bands of 16 rows, whose pixels stay in cache); the
-/// colour planes are filled in one pass at the end. Ties in depth keep the earlier point, so
-/// the image does not depend on anything but the input order, as before.
+/// quarter of four `f64` planes) and visits the discs band by band down the image (bands of
+/// 16 rows, whose pixels stay in cache); the colour planes are filled in one pass at the end.
+/// The visiting order is a total order on the points, so the image depends on nothing but
+/// the input.
 pub fn render_spheres(points: &[V3], radius: Real, view: &View) -> Image {
-    let (right, up, back) = View::basis();
-    let c = (view.lo + view.hi) * 0.5;
-    let half = (view.hi - view.lo).norm() * 0.5;
+    let cam = Camera::new(view);
     let n = view.size;
-    let px = n as Real / (2.0 * half.max(1e-300));
-    let rpx = (radius * px).max(0.75);
-    let light = V3::new(0.0, 0.6, 0.8);
+    let rpx = cam.radius_px(radius);
     let inv = 1.0 / rpx;
-    // Screen centre and depth per point, and the band of its top row.
-    const BAND: usize = 16;
-    let bands = n.div_ceil(BAND);
-    let screen: Vec<(Real, Real, Real)> = points
+    let screen: Vec<(Real, Real, Real)> = points.iter().map(|&x| cam.project(x)).collect();
+    // Band by band down the image (the band of a disc's top row, 16 rows each), nearest
+    // first within a band so that most hidden pixels fail the cheap bound (the sphere's
+    // nearest point) before the square root; by index on ties, so the order is total.
+    let mut order: Vec<(u32, Real, u32)> = screen
         .iter()
-        .map(|&x| {
-            let d = x - c;
-            (
-                (d.dot(right) + half) * px,
-                (half - d.dot(up)) * px,
-                d.dot(back),
-            )
-        })
+        .enumerate()
+        .map(|(i, &(_, cy, w))| ((cy - rpx).floor().max(0.0) as u32 / 16, -w, i as u32))
         .collect();
-    let band_of = |cy: Real| ((cy - rpx).floor().max(0.0) as usize / BAND).min(bands - 1);
-    let mut start = vec![0usize; bands + 1];
-    for &(_, cy, _) in &screen {
-        start[band_of(cy) + 1] += 1;
-    }
-    for b in 0..bands {
-        start[b + 1] += start[b];
-    }
-    let mut order = vec![0u32; screen.len()];
-    for (i, &(_, cy, _)) in screen.iter().enumerate() {
-        let b = band_of(cy);
-        order[start[b]] = i as u32;
-        start[b] += 1;
-    }
-    // `start[b]` is now the end of band b.
-    // Nearest first within a band, so that most hidden pixels fail the cheap bound (the
-    // sphere's nearest point) before the square root. Sorted by index on ties: deterministic.
-    for b in 0..bands {
-        let lo = if b == 0 { 0 } else { start[b - 1] };
-        order[lo..start[b]].sort_unstable_by(|&i, &j| {
-            screen[j as usize]
-                .2
-                .total_cmp(&screen[i as usize].2)
-                .then(i.cmp(&j))
-        });
-    }
+    order.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
     let mut buf = vec![(f32::NEG_INFINITY, 0f32); n * n];
-    let (ly, lz) = (light.0[1] as f32, light.0[2] as f32);
-    for &i in &order {
+    let (ly, lz) = (LIGHT.0[1] as f32, LIGHT.0[2] as f32);
+    for &(_, _, i) in &order {
         let (cx, cy, w) = screen[i as usize];
         let nearest = (w + radius) as f32;
         let (y0, y1) = (
