@@ -76,6 +76,7 @@ fn main() {
         &mut cc,
         GsParams {
             solver: Solver::GaussSeidel,
+            blocks: iterfx::smoke::model::projection::Blocks::Point,
             max_sweeps: 10,
             tol: 0.0,
             parallel: true,
@@ -101,6 +102,7 @@ fn main() {
             &mut c,
             GsParams {
                 solver,
+                blocks: iterfx::smoke::model::projection::Blocks::Point,
                 max_sweeps: n,
                 tol,
                 parallel: true,

@@ -41,7 +41,7 @@ use iterfx::smoke::model::cascade::CascadeParams;
 use iterfx::smoke::model::factory::SIM_CELLS;
 use iterfx::smoke::model::interactions_2d::Dictionary;
 use iterfx::smoke::model::lattice_2d::LatticeSpec;
-use iterfx::smoke::model::projection::{GsParams, Solver};
+use iterfx::smoke::model::projection::{Blocks, GsParams, Solver};
 use iterfx::smoke::model::reduced_2d::Model2;
 use iterfx::smoke::model::transport::Method;
 use iterfx::smoke::model::{ForceSample, Model};
@@ -260,9 +260,10 @@ pub fn buoyancy_samples(scene: &Scene, pos: &[V3]) -> Vec<ForceSample> {
     pos.iter().map(|&x| ForceSample { x, f, w: 1.0 }).collect()
 }
 
-fn fixed(solver: Solver, sweeps: usize) -> GsParams {
+fn fixed(solver: Solver, blocks: Blocks, sweeps: usize) -> GsParams {
     GsParams {
         solver,
+        blocks,
         max_sweeps: sweeps,
         tol: 0.0,
         parallel: true,
@@ -285,6 +286,7 @@ pub fn solver_name(s: Solver) -> &'static str {
 fn converged(tol: Real, max: usize) -> GsParams {
     GsParams {
         solver: Solver::Cg,
+        blocks: Blocks::Point,
         max_sweeps: max,
         tol,
         parallel: true,
@@ -434,6 +436,8 @@ pub struct StudyPlan<'a> {
     /// The converged solve: relative residual and iteration cap (CG).
     pub tol: Real,
     pub max_iterations: usize,
+    /// Also every solver with line blocks (3D models; named `…-line`).
+    pub lines: bool,
 }
 
 /// Projects `rhs` onto `model`'s active set with every solver and count of `plan`, from zero
@@ -457,24 +461,40 @@ pub fn solver_study(
         residual: rep.residuals.last().copied().unwrap_or(0.0),
         seconds,
     };
-    let runs: Vec<(Solver, usize)> = plan
-        .sweeps
-        .iter()
-        .map(|&s| (Solver::GaussSeidel, s))
-        .chain(plan.cg_iterations.iter().map(|&s| (Solver::Cg, s)))
-        .chain(plan.cg_iterations.iter().map(|&s| (Solver::CgJacobi, s)))
+    let blocks: &[Blocks] = if plan.lines {
+        &[Blocks::Point, Blocks::Line]
+    } else {
+        &[Blocks::Point]
+    };
+    let runs: Vec<(Solver, Blocks, usize)> = (blocks.iter())
+        .flat_map(|&b| {
+            (plan
+                .sweeps
+                .iter()
+                .map(move |&s| (Solver::GaussSeidel, b, s)))
+            .chain(plan.cg_iterations.iter().map(move |&s| (Solver::Cg, b, s)))
+            .chain(
+                plan.cg_iterations
+                    .iter()
+                    .map(move |&s| (Solver::CgJacobi, b, s)),
+            )
+        })
         .collect();
     let mut rows = Vec::new();
     for (start, c0) in [("cold", vec![0.0; n]), ("warm", warm.to_vec())] {
-        for &(solver, s) in &runs {
+        for &(solver, b, s) in &runs {
             let ((c, rep), seconds) = timed(plan.repeats, || {
                 let mut c = c0.clone();
-                let rep = model.project(rhs, &mut c, fixed(solver, s));
+                let rep = model.project(rhs, &mut c, fixed(solver, b, s));
                 (c, rep)
             });
+            let name = match b {
+                Blocks::Point => solver_name(solver).to_string(),
+                Blocks::Line => format!("{}-line", solver_name(solver)),
+            };
             rows.push(SolverTrial {
                 start: start.to_string(),
-                solver: solver_name(solver).to_string(),
+                solver: name,
                 iterations: s,
                 residual: rep.residuals.last().copied().unwrap_or(0.0),
                 velocity_error: relative_l2(&sample(model, &c, pts), &u_ref),
@@ -504,6 +524,7 @@ fn sweep_study(
         repeats: cfg.repeats,
         tol: cfg.converged_tol,
         max_iterations: cfg.converged_max_sweeps,
+        lines: false,
     };
     let (conv, trials) = solver_study(model, &rhs, &sim.c_force, pts, &plan);
     let conv = ConvergedSolve {
@@ -569,7 +590,7 @@ fn projection_study(
         let ((c10, rep10), s10) = timed(cfg.repeats, || {
             let rhs = model.rhs(&samples);
             let mut c = vec![0.0; n];
-            let rep = model.project(&rhs, &mut c, fixed(Solver::GaussSeidel, 10));
+            let rep = model.project(&rhs, &mut c, fixed(Solver::GaussSeidel, Blocks::Point, 10));
             (c, rep)
         });
         let u10 = sample(model, &c10, pts);
@@ -1157,7 +1178,7 @@ mod tests {
             let mut e = vec![energy(&m, &rhs, &c)];
             let mut res = Vec::new();
             for _ in 0..40 {
-                let rep = m.project(&rhs, &mut c, fixed(Solver::GaussSeidel, 1));
+                let rep = m.project(&rhs, &mut c, fixed(Solver::GaussSeidel, Blocks::Point, 1));
                 res.push(rep.residuals.last().copied().unwrap());
                 e.push(energy(&m, &rhs, &c));
             }

@@ -264,7 +264,7 @@ fn full_run(cfg: &BenchConfig, setting: &str, knobs: &Knobs, pts: &[V3]) -> anyh
 }
 
 /// Part 1 on the default run's final state.
-fn sweep_study(cfg: &BenchConfig, sim: &Sim, pts: &[V3]) -> (ConvergedSolve, Vec<SolverTrial>) {
+pub fn sweep_study(cfg: &BenchConfig, sim: &Sim, pts: &[V3]) -> (ConvergedSolve, Vec<SolverTrial>) {
     let samples = buoyancy_samples(&sim.scene, &sim.particles.pos);
     let model = sim.model.as_ref();
     let plan = StudyPlan {
@@ -273,6 +273,7 @@ fn sweep_study(cfg: &BenchConfig, sim: &Sim, pts: &[V3]) -> (ConvergedSolve, Vec
         repeats: cfg.repeats,
         tol: cfg.converged_tol,
         max_iterations: cfg.converged_max_iterations,
+        lines: true,
     };
     let (conv, rows) = solver_study(model, &model.rhs(&samples), &sim.c_force, pts, &plan);
     let conv = ConvergedSolve {

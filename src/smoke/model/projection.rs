@@ -37,11 +37,30 @@ pub enum Solver {
     CgJacobi,
 }
 
+/// What one Gauss–Seidel update solves for (the sweeps of [`Solver::GaussSeidel`] and of
+/// the `Cg` preconditioner, and the diagonal of `CgJacobi`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Blocks {
+    /// One coefficient at a time (the thesis).
+    #[default]
+    Point,
+    /// Every active basis on one lattice line of a 3D layer, along the axis the bases are
+    /// aligned with, at once: an exact solve of the line's banded block of BᵀB (not in the
+    /// thesis). At φ = 1/4 the near-null space of BᵀB alternates in sign along exactly these
+    /// lines (four quarter-shifted cos² profiles span only three functions), which a point
+    /// update barely touches. Costs the same row products as a point sweep. Models without
+    /// lines ([`ActiveGram::lines`] is `None`, 2D) fall back to points.
+    Line,
+}
+
 /// Projection solver parameters (named for the thesis' solver, which is the default).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GsParams {
     /// Which solver (default Gauss–Seidel).
     pub solver: Solver,
+    /// Point or line updates (default point).
+    pub blocks: Blocks,
     /// Most sweeps, or CG iterations (default 10, the thesis' "no more than 10 Gauss–Seidel
     /// iterations").
     pub max_sweeps: usize,
@@ -65,6 +84,7 @@ impl Default for GsParams {
     fn default() -> Self {
         GsParams {
             solver: Solver::GaussSeidel,
+            blocks: Blocks::Point,
             max_sweeps: 10,
             tol: 1e-10,
             parallel: true,
@@ -178,6 +198,102 @@ pub trait ActiveGram: Sync {
     /// Colour groups of the active bases in sweep order: no Gram entry between two bases
     /// of a group.
     fn groups(&self) -> &[Vec<usize>];
+    /// The active bases in line blocks ([`Blocks::Line`]), when the model has them.
+    fn lines(&self) -> Option<&Lines> {
+        None
+    }
+}
+
+/// Band width of a line block: bases more than this many lattice steps apart along their
+/// axis do not overlap (support / spacing − 1 = 3 at φ = 1/4, 1 at φ = 1/2).
+pub const BAND: usize = 3;
+
+/// The active bases on one lattice line (one layer, one alignment, fixed in-plane indices,
+/// increasing axial index) with the LDLᵀ factors of their block of BᵀB.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Line {
+    bases: Vec<usize>,
+    /// l[s][k − 1] = L[s][s − k], k = 1..=BAND.
+    l: Vec<[Real; BAND]>,
+    d: Vec<Real>,
+}
+
+impl Line {
+    /// Factors the block whose entry between the bases at axial indices `pos[s]` and
+    /// `pos[t]` is `g[|pos[s] − pos[t]|]` (0 beyond [`BAND`]; `g[0]` is the diagonal).
+    /// `pos` must increase. `None` when a pivot falls below 1e-10 of its diagonal entry
+    /// (not positive definite in working precision).
+    pub fn new(bases: Vec<usize>, pos: &[i64], g: &[Real; BAND + 1]) -> Option<Line> {
+        let m = bases.len();
+        debug_assert_eq!(pos.len(), m);
+        let entry = |s: usize, t: usize| {
+            let dp = pos[s].abs_diff(pos[t]) as usize;
+            if dp <= BAND {
+                g[dp]
+            } else {
+                0.0
+            }
+        };
+        let mut l = vec![[0.0; BAND]; m];
+        let mut d = vec![0.0; m];
+        for s in 0..m {
+            for t in s.saturating_sub(BAND)..s {
+                let mut v = entry(s, t);
+                for u in s.saturating_sub(BAND)..t {
+                    v -= l[s][s - u - 1] * l[t][t - u - 1] * d[u];
+                }
+                l[s][s - t - 1] = v / d[t];
+            }
+            let mut v = entry(s, s);
+            for u in s.saturating_sub(BAND)..s {
+                v -= l[s][s - u - 1] * l[s][s - u - 1] * d[u];
+            }
+            if !(v.is_finite() && v > 1e-10 * entry(s, s)) {
+                return None;
+            }
+            d[s] = v;
+        }
+        Some(Line { bases, l, d })
+    }
+    /// A line of one basis (the point update).
+    pub fn point(i: usize, diag: Real) -> Line {
+        Line {
+            bases: vec![i],
+            l: vec![[0.0; BAND]],
+            d: vec![diag],
+        }
+    }
+    pub fn bases(&self) -> &[usize] {
+        &self.bases
+    }
+    /// r ← (block)⁻¹ r.
+    pub fn solve(&self, r: &mut [Real]) {
+        let m = r.len();
+        for s in 0..m {
+            let mut v = r[s];
+            for k in 1..=BAND.min(s) {
+                v -= self.l[s][k - 1] * r[s - k];
+            }
+            r[s] = v;
+        }
+        for s in 0..m {
+            r[s] /= self.d[s];
+        }
+        for s in (0..m).rev() {
+            let mut v = r[s];
+            for k in 1..=BAND.min(m - 1 - s) {
+                v -= self.l[s + k][k - 1] * r[s + k];
+            }
+            r[s] = v;
+        }
+    }
+}
+
+/// Line blocks in groups: no Gram entry between two lines of a group, so a group is
+/// updated in parallel with the bits of the sequential sweep.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Lines {
+    pub groups: Vec<Vec<Line>>,
 }
 
 /// The 2D model's active block: [`Interactions`] rows, [`Lattice`] colours.
@@ -247,6 +363,66 @@ fn sweep<'g>(
                 c[i] = update(a, rhs, c, i);
             }
         }
+    }
+}
+
+/// The correction of one line block for `A c = rhs`: (block)⁻¹ (rhs − A c) on its bases.
+fn line_correction(a: &impl ActiveGram, line: &Line, rhs: &[Real], c: &[Real]) -> Vec<Real> {
+    let mut r: Vec<Real> = line
+        .bases
+        .iter()
+        .map(|&i| rhs[i] - a.row_dot(i, c))
+        .collect();
+    line.solve(&mut r);
+    r
+}
+
+/// One block Gauss–Seidel pass over line `groups` (in the given order) for `A c = rhs`.
+fn sweep_lines<'g>(
+    a: &impl ActiveGram,
+    groups: impl Iterator<Item = &'g Vec<Line>>,
+    rhs: &[Real],
+    c: &mut [Real],
+    parallel: bool,
+) {
+    for g in groups {
+        if parallel {
+            let snapshot: &[Real] = c;
+            let dz: Vec<Vec<Real>> = g
+                .par_iter()
+                .map(|line| line_correction(a, line, rhs, snapshot))
+                .collect();
+            for (line, dz) in g.iter().zip(dz) {
+                for (&i, v) in line.bases.iter().zip(dz) {
+                    c[i] += v;
+                }
+            }
+        } else {
+            for line in g {
+                let dz = line_correction(a, line, rhs, c);
+                for (&i, v) in line.bases.iter().zip(dz) {
+                    c[i] += v;
+                }
+            }
+        }
+    }
+}
+
+/// The line blocks `p` asks for, if the model has them.
+fn lines_of(a: &impl ActiveGram, p: GsParams) -> Option<&Lines> {
+    match p.blocks {
+        Blocks::Point => None,
+        Blocks::Line => a.lines(),
+    }
+}
+
+/// One forward (or backward) pass of the sweep `p` asks for.
+fn pass(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], p: GsParams, backward: bool) {
+    match (lines_of(a, p), backward) {
+        (Some(l), false) => sweep_lines(a, l.groups.iter(), rhs, c, p.parallel),
+        (Some(l), true) => sweep_lines(a, l.groups.iter().rev(), rhs, c, p.parallel),
+        (None, false) => sweep(a, a.groups().iter(), rhs, c, p.parallel),
+        (None, true) => sweep(a, a.groups().iter().rev(), rhs, c, p.parallel),
     }
 }
 
@@ -358,7 +534,7 @@ fn gs_loop(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsP
         stop = Stop::Converged;
     }
     while stop == Stop::MaxSweeps && sweeps < p.max_sweeps {
-        sweep(a, a.groups().iter(), rhs, c, p.parallel);
+        pass(a, rhs, c, p, false);
         sweeps += 1;
         if !p.check_after(sweeps) {
             continue;
@@ -378,9 +554,31 @@ fn gs_loop(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsP
     }
 }
 
-/// z = M⁻¹ r for the preconditioner of `solver` (inactive entries stay 0).
-fn precondition(a: &impl ActiveGram, solver: Solver, r: &[Real], parallel: bool) -> Vec<Real> {
-    match solver {
+/// z = M⁻¹ r for the preconditioner of `p` (inactive entries stay 0).
+fn precondition(a: &impl ActiveGram, p: GsParams, r: &[Real]) -> Vec<Real> {
+    match p.solver {
+        // Line blocks: block Jacobi, each line solved exactly (lines of a group or of
+        // different groups alike: every line is independent here).
+        Solver::CgJacobi | Solver::GaussSeidel if lines_of(a, p).is_some() => {
+            let lines = lines_of(a, p).into_iter().flat_map(|l| &l.groups);
+            let mut z = vec![0.0; a.bases()];
+            for g in lines {
+                let parts: Vec<Vec<Real>> = g
+                    .par_iter()
+                    .map(|line| {
+                        let mut v: Vec<Real> = line.bases.iter().map(|&i| r[i]).collect();
+                        line.solve(&mut v);
+                        v
+                    })
+                    .collect();
+                for (line, v) in g.iter().zip(parts) {
+                    for (&i, x) in line.bases.iter().zip(v) {
+                        z[i] = x;
+                    }
+                }
+            }
+            z
+        }
         // (Gauss–Seidel never calls this; it gets the diagonal like `cg-jacobi`.)
         Solver::CgJacobi | Solver::GaussSeidel => (0..a.bases())
             .into_par_iter()
@@ -394,11 +592,17 @@ fn precondition(a: &impl ActiveGram, solver: Solver, r: &[Real], parallel: bool)
             .collect(),
         Solver::Cg => {
             let mut z = vec![0.0; a.bases()];
-            sweep(a, a.groups().iter(), r, &mut z, parallel);
-            sweep(a, a.groups().iter().rev(), r, &mut z, parallel);
+            pass(a, r, &mut z, p, false);
+            pass(a, r, &mut z, p, true);
             z
         }
     }
+}
+
+/// The preconditioner of `p` applied to `r`, for tests of other modules.
+#[cfg(test)]
+pub(crate) fn precondition_for_test(a: &impl ActiveGram, p: GsParams, r: &[Real]) -> Vec<Real> {
+    precondition(a, p, r)
 }
 
 /// Preconditioned conjugate gradients on the active block; stops at `tol` (checked as
@@ -423,7 +627,7 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
     } else if residuals[0] <= p.tol {
         stop = Stop::Converged;
     }
-    let mut z = precondition(a, p.solver, &r, p.parallel);
+    let mut z = precondition(a, p, &r);
     let mut rz = sum_fixed(n, |i| r[i] * z[i]);
     let mut dir = z.clone();
     // Iterations whose residual is in `residuals` (0: the initial one).
@@ -463,7 +667,7 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
         if its == p.max_sweeps {
             break;
         }
-        z = precondition(a, p.solver, &r, p.parallel);
+        z = precondition(a, p, &r);
         let rz_new = sum_fixed(n, |i| r[i] * z[i]);
         let beta = rz_new / rz;
         rz = rz_new;
@@ -487,6 +691,35 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
 mod tests {
     use super::*;
     use crate::smoke::model::interactions_2d::fixture;
+
+    /// A line block's factors solve its block exactly, gaps in the line included, and a
+    /// block that is not positive definite is refused.
+    #[test]
+    fn line_block_solves_its_banded_block() {
+        let g = [1.0, 0.55, 0.2, 0.03];
+        let pos = [0i64, 1, 2, 4, 5, 6, 7, 11, 12, 14];
+        let m = pos.len();
+        let line = Line::new((0..m).collect(), &pos, &g).expect("positive definite");
+        let a = |s: usize, t: usize| {
+            g.get(pos[s].abs_diff(pos[t]) as usize)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        let want: Vec<Real> = (0..m).map(|s| (s as Real * 0.7).sin() + 0.2).collect();
+        let mut r: Vec<Real> = (0..m)
+            .map(|s| (0..m).map(|t| a(s, t) * want[t]).sum())
+            .collect();
+        line.solve(&mut r);
+        for (x, y) in r.iter().zip(&want) {
+            assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+        }
+        // g[1] > g[0] / 2 on a contiguous line is indefinite ([1, -1, …] has negative energy).
+        assert!(Line::new((0..6).collect(), &[0, 1, 2, 3, 4, 5], &[1.0, 0.9, 0.0, 0.0]).is_none());
+        let one = Line::point(7, 2.0);
+        let mut v = [3.0];
+        one.solve(&mut v);
+        assert_eq!((one.bases(), v), (&[7usize][..], [1.5]));
+    }
 
     fn fmt_res(r: &[Real]) -> String {
         r.iter()
@@ -541,6 +774,7 @@ mod tests {
         let rhs = gram_apply(inter, &want);
         let params = GsParams {
             solver: Solver::GaussSeidel,
+            blocks: Blocks::Point,
             max_sweeps: 200,
             tol: 1e-12,
             parallel: true,
@@ -676,6 +910,7 @@ mod tests {
     fn cg(solver: Solver, iterations: usize, tol: Real) -> GsParams {
         GsParams {
             solver,
+            blocks: Blocks::Point,
             max_sweeps: iterations,
             tol,
             parallel: true,
@@ -769,8 +1004,13 @@ mod tests {
         let v: Vec<Real> = (0..n)
             .map(|i| ((i * 53 % 13) as Real - 6.0) / 6.0)
             .collect();
-        let mu = precondition(&a, Solver::Cg, &u, true);
-        let mv = precondition(&a, Solver::Cg, &v, true);
+        let p = GsParams {
+            solver: Solver::Cg,
+            blocks: Blocks::Point,
+            ..GsParams::default()
+        };
+        let mu = precondition(&a, p, &u);
+        let mv = precondition(&a, p, &v);
         let (x, y): (Real, Real) = (
             mu.iter().zip(&v).map(|(a, b)| a * b).sum(),
             u.iter().zip(&mv).map(|(a, b)| a * b).sum(),

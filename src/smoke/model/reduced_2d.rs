@@ -331,6 +331,7 @@ mod tests {
             &mut c,
             GsParams {
                 solver: crate::smoke::model::projection::Solver::GaussSeidel,
+                blocks: crate::smoke::model::projection::Blocks::Point,
                 max_sweeps: 400,
                 tol: 1e-12,
                 parallel: true,

@@ -27,7 +27,7 @@ use crate::smoke::basis::analytic::Axis;
 use crate::smoke::model::cascade::CascadeParams;
 use crate::smoke::model::interactions_3d::{Dictionary3, Stencils};
 use crate::smoke::model::lattice_3d::{Lattice3, Lattice3Spec};
-use crate::smoke::model::projection::{GsParams, GsReport};
+use crate::smoke::model::projection::{GsParams, GsReport, Line, Lines, BAND};
 use crate::smoke::model::transport::MoveReport;
 use crate::smoke::model::{ForceSample, Model, ModelError, TransportReport, Warp};
 use rayon::prelude::*;
@@ -119,7 +119,63 @@ pub struct Model3 {
     tau: Vec<Real>,
     active: Vec<bool>,
     groups: Vec<Vec<usize>>,
+    /// G between two bases of one layer and alignment `d` = 0..=BAND steps apart along
+    /// their axis, per layer and axis (translation invariant: the lattice is regular).
+    band: Vec<[[Real; BAND + 1]; 3]>,
+    /// The active bases in line blocks (`gauss_seidel.blocks: "line"`).
+    lines: Lines,
     warps: Warps,
+}
+
+/// The line blocks of the `active` bases: per layer and alignment, the active bases on
+/// each lattice line along that axis, grouped by in-plane index modulo the support in
+/// lattice steps (4 at φ = 1/4, 2 at φ = 1/2) so that lines of a group do not overlap.
+/// A line whose block is not positive definite in working precision (not expected: its
+/// bases are independent) is factored with its diagonal doubled, a damped block update.
+fn line_blocks(lat: &Lattice3, band: &[[[Real; BAND + 1]; 3]], active: &[bool]) -> Lines {
+    let reach: i64 = match lat.tiling() {
+        crate::smoke::basis::analytic::Tiling::Quarter => 4,
+        crate::smoke::basis::analytic::Tiling::Half => 2,
+    };
+    let mut groups = Vec::new();
+    for (l, layer) in lat.layers().iter().enumerate() {
+        for (a, axis) in Axis::ALL.iter().enumerate() {
+            let [p0, p1] = axis.plane();
+            let mut by_colour: Vec<Vec<Line>> = vec![Vec::new(); (reach * reach) as usize];
+            for i1 in 0..layer.n[p1] {
+                for i0 in 0..layer.n[p0] {
+                    let mut bases = Vec::new();
+                    let mut pos = Vec::new();
+                    for t in 0..layer.n[a] {
+                        let mut r = [0usize; 3];
+                        r[p0] = i0;
+                        r[p1] = i1;
+                        r[a] = t;
+                        let flat =
+                            layer.first + 3 * ((r[2] * layer.n[1] + r[1]) * layer.n[0] + r[0]) + a;
+                        if active[flat] {
+                            bases.push(flat);
+                            pos.push(t as i64);
+                        }
+                    }
+                    if bases.is_empty() {
+                        continue;
+                    }
+                    let colour = (layer.lo[p0] + i0 as i64).rem_euclid(reach)
+                        + reach * (layer.lo[p1] + i1 as i64).rem_euclid(reach);
+                    let g = band[l][a];
+                    let line = Line::new(bases.clone(), &pos, &g).unwrap_or_else(|| {
+                        let mut damped = g;
+                        damped[0] *= 2.0;
+                        Line::new(bases, &pos, &damped).expect("a doubled diagonal dominates")
+                    });
+                    by_colour[colour as usize].push(line);
+                }
+            }
+            groups.extend(by_colour.into_iter().filter(|g| !g.is_empty()));
+        }
+    }
+    Lines { groups }
 }
 
 /// Where one basis' coefficient goes: targets and weights, moved, off-axis weight.
@@ -209,15 +265,40 @@ impl Model3 {
         let n = lat.len();
         let groups = lat.colour_groups(|_| true);
         let warps = Warps::new(n, lat.spec().lo, lat.spec().hi);
-        Ok(Model3 {
+        let mut m = Model3 {
             lat,
             st,
             params: cascade,
             tau,
             active: vec![true; n],
             groups,
+            band: Vec::new(),
+            lines: Lines::default(),
             warps,
-        })
+        };
+        m.band = m.line_band();
+        m.lines = line_blocks(&m.lat, &m.band, &m.active);
+        Ok(m)
+    }
+
+    /// The within-line Gram entries per layer and axis, read off the stencils at the
+    /// layer's first node (0 where the layer has too few nodes along the axis).
+    fn line_band(&self) -> Vec<[[Real; BAND + 1]; 3]> {
+        (self.lat.layers().iter())
+            .map(|layer| {
+                [0, 1, 2].map(|a| {
+                    let first = layer.first + a;
+                    let step = 3 * layer.lin([0, 1, 2].map(|b| (b == a) as i64)) as usize;
+                    [0, 1, 2, 3].map(|d| {
+                        if d < layer.n[a] {
+                            self.gram(first, first + d * step)
+                        } else {
+                            0.0
+                        }
+                    })
+                })
+            })
+            .collect()
     }
 
     /// The same model with other cascade parameters (stencils reused).
@@ -462,6 +543,9 @@ impl crate::smoke::model::projection::ActiveGram for Model3 {
     fn groups(&self) -> &[Vec<usize>] {
         &self.groups
     }
+    fn lines(&self) -> Option<&Lines> {
+        Some(&self.lines)
+    }
 }
 
 impl Model for Model3 {
@@ -504,6 +588,7 @@ impl Model for Model3 {
         self.active = active;
         let a = &self.active;
         self.groups = self.lat.colour_groups(|i| a[i]);
+        self.lines = line_blocks(&self.lat, &self.band, &self.active);
         Ok(())
     }
     fn set_warp(&mut self, i: usize, warp: Option<Arc<dyn Warp>>) {
@@ -988,6 +1073,7 @@ mod tests {
         let rhs = m.gram_apply(&want);
         let params = GsParams {
             solver: crate::smoke::model::projection::Solver::GaussSeidel,
+            blocks: crate::smoke::model::projection::Blocks::Point,
             max_sweeps: 400,
             tol: 1e-12,
             parallel: true,
@@ -1101,6 +1187,163 @@ mod tests {
             Stop::ZeroRhs
         );
         assert!(z.iter().all(|v| *v == 0.0));
+    }
+
+    /// Line blocks (`gauss_seidel.blocks: "line"`): every active basis in exactly one line,
+    /// lines of one group free of Gram entries between them, each line's factors solving
+    /// the block of the stencils; the line sweep is the same in parallel, sequentially and
+    /// on 1 or 2 threads, reaches the combination it was given, and gains on the point
+    /// sweep where φ = 1/4 makes the point sweep crawl; the line preconditioners are
+    /// symmetric, so CG stays CG.
+    #[test]
+    fn smoke3_line_blocks_partition_the_active_set_and_outrun_point_sweeps() {
+        use crate::smoke::model::projection::{ActiveGram, Blocks, Solver};
+        let mut m = fixture().clone();
+        let n = m.len();
+        // A partial active set: a ball, so that lines have ends and gaps inside the box.
+        let active: Vec<bool> = (0..n)
+            .map(|i| {
+                let c = m.lattice().centre(i);
+                let r2: Real = c.iter().map(|v| (v - 0.75) * (v - 0.75)).sum();
+                r2 < 0.45 * 0.45 || (i % 7 == 0 && r2 < 0.6 * 0.6)
+            })
+            .collect();
+        m.set_active(active.clone()).unwrap();
+        let lines = m.lines().unwrap();
+        let mut seen = vec![0usize; n];
+        for g in &lines.groups {
+            for (k, a) in g.iter().enumerate() {
+                for &i in a.bases() {
+                    seen[i] += 1;
+                }
+                for b in &g[k + 1..] {
+                    for &i in a.bases() {
+                        for &j in b.bases() {
+                            assert_eq!(m.gram(i, j), 0.0, "lines of one group overlap: {i}, {j}");
+                        }
+                    }
+                }
+            }
+        }
+        assert!((0..n).all(|i| seen[i] == active[i] as usize));
+        let longest = lines
+            .groups
+            .iter()
+            .flatten()
+            .max_by_key(|l| l.bases().len())
+            .unwrap();
+        assert!(longest.bases().len() >= 4);
+        let b = longest.bases();
+        let want: Vec<Real> = (0..b.len()).map(|s| (s as Real).cos()).collect();
+        let mut r: Vec<Real> = (0..b.len())
+            .map(|s| (0..b.len()).map(|t| m.gram(b[s], b[t]) * want[t]).sum())
+            .collect();
+        longest.solve(&mut r);
+        assert!(r.iter().zip(&want).all(|(x, y)| (x - y).abs() < 1e-10));
+
+        let mut want = coeffs(n);
+        for (w, &a) in want.iter_mut().zip(&active) {
+            if !a {
+                *w = 0.0;
+            }
+        }
+        let rhs = m.gram_apply(&want);
+        let gs = |blocks, sweeps, parallel| {
+            let mut c = vec![0.0; n];
+            let p = GsParams {
+                solver: Solver::GaussSeidel,
+                blocks,
+                max_sweeps: sweeps,
+                tol: 0.0,
+                parallel,
+                residual_every: 1,
+            };
+            let rep = m.project(&rhs, &mut c, p);
+            (c, rep.residuals)
+        };
+        let (line, line_res) = gs(Blocks::Line, 10, true);
+        assert!(gs(Blocks::Line, 10, false) == (line.clone(), line_res.clone()));
+        assert!(pool(1, || gs(Blocks::Line, 10, true)) == pool(2, || gs(Blocks::Line, 10, true)));
+        let (point, point_res) = gs(Blocks::Point, 10, true);
+        let energy = |c: &[Real]| {
+            let e: Vec<Real> = c.iter().zip(&want).map(|(a, b)| a - b).collect();
+            let ae = m.gram_apply(&e);
+            e.iter().zip(&ae).map(|(a, b)| a * b).sum::<Real>().sqrt()
+        };
+        eprintln!(
+            "10 sweeps: residual point {:.2e} line {:.2e}; velocity error point {:.3e} line {:.3e}",
+            point_res[10],
+            line_res[10],
+            energy(&point),
+            energy(&line)
+        );
+        assert!(line_res[10] < 0.5 * point_res[10]);
+        assert!(energy(&line) < 0.5 * energy(&point));
+        // Where the point sweep stalls, the line sweep goes on to the combination.
+        let (far, far_res) = gs(Blocks::Line, 300, true);
+        let (_, point_far) = gs(Blocks::Point, 300, true);
+        let err = (far.iter().zip(&want))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, Real::max);
+        eprintln!(
+            "300 sweeps: residual point {:.2e}, line {:.2e} (max coefficient error {err:.2e})",
+            point_far[300], far_res[300]
+        );
+        assert!(far_res[300] < 1e-8 && err < 1e-6);
+        assert!(point_far[300] > 100.0 * far_res[300]);
+
+        // Symmetric preconditioners, and CG with them converges in fewer iterations.
+        let u: Vec<Real> = (0..n)
+            .map(|i| {
+                if active[i] {
+                    ((i * 37 % 11) as Real - 5.0) / 5.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let v: Vec<Real> = (0..n)
+            .map(|i| {
+                if active[i] {
+                    ((i * 53 % 13) as Real - 6.0) / 6.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let dot = |a: &[Real], b: &[Real]| a.iter().zip(b).map(|(x, y)| x * y).sum::<Real>();
+        let cg = |solver, blocks| {
+            let mut c = vec![0.0; n];
+            let p = GsParams {
+                solver,
+                blocks,
+                max_sweeps: 500,
+                tol: 1e-8,
+                parallel: true,
+                residual_every: 1,
+            };
+            m.project(&rhs, &mut c, p).sweeps
+        };
+        for solver in [Solver::Cg, Solver::CgJacobi] {
+            let p = GsParams {
+                solver,
+                blocks: Blocks::Line,
+                ..GsParams::default()
+            };
+            let (mu, mv) = (
+                crate::smoke::model::projection::precondition_for_test(&m, p, &u),
+                crate::smoke::model::projection::precondition_for_test(&m, p, &v),
+            );
+            let (x, y) = (dot(&mu, &v), dot(&u, &mv));
+            assert!(
+                (x - y).abs() <= 1e-10 * x.abs().max(1.0),
+                "{solver:?}: {x} vs {y}"
+            );
+            assert!(dot(&mu, &u) > 0.0);
+            let (pt, ln) = (cg(solver, Blocks::Point), cg(solver, Blocks::Line));
+            eprintln!("{solver:?} to 1e-8: {pt} iterations with points, {ln} with lines");
+            assert!(ln < pt);
+        }
     }
 
     #[test]

@@ -50,7 +50,6 @@ pub use diagnostics::{divergence, spectrum, Divergence, Spectrum};
 use crate::geom::{PlacedShape, V3};
 use crate::io::checkpoint::Checkpoint;
 use crate::math::Real;
-use crate::smoke::model::projection::GsParams;
 use crate::smoke::model::{ForceSample, Model, ModelError};
 use crate::smoke::sim::particles::{advect, emit, obstacles_at, push_out, Emitter, Particles};
 use crate::smoke::sim::scene::{v3, Scene, SceneObstacle};
@@ -392,13 +391,7 @@ impl Sim {
         // Project on the band alone, then restore the coverage.
         self.model.set_active(band).map_err(model_err)?;
         let rhs = self.model.rhs(&samples);
-        let gs = GsParams {
-            solver: self.scene.gauss_seidel.solver,
-            max_sweeps: self.scene.gauss_seidel.sweeps,
-            tol: self.scene.gauss_seidel.tol,
-            parallel: true,
-            residual_every: self.scene.gauss_seidel.residual_every,
-        };
+        let gs = self.scene.gauss_seidel.params();
         self.model.project(&rhs, &mut self.c_boundary, gs);
         self.model.set_active(active).map_err(model_err)?;
         Ok(())
@@ -498,13 +491,7 @@ impl Sim {
         }
         if !samples.is_empty() {
             let rhs = self.model.rhs(&samples);
-            let gs = GsParams {
-                solver: self.scene.gauss_seidel.solver,
-                max_sweeps: self.scene.gauss_seidel.sweeps,
-                tol: self.scene.gauss_seidel.tol,
-                parallel: true,
-                residual_every: self.scene.gauss_seidel.residual_every,
-            };
+            let gs = self.scene.gauss_seidel.params();
             let rep = self.model.project(&rhs, &mut self.c_force, gs);
             st.gs_sweeps += rep.sweeps;
             st.gs_final_residual = rep.residuals.last().copied().unwrap_or(0.0);
@@ -802,7 +789,7 @@ pub mod mock {
                 })
                 .collect()
         }
-        fn project(&self, rhs: &[Real], c: &mut [Real], _gs: GsParams) -> GsReport {
+        fn project(&self, rhs: &[Real], c: &mut [Real], _gs: crate::smoke::model::projection::GsParams) -> GsReport {
             c.copy_from_slice(rhs);
             GsReport {
                 residuals: vec![1.0, 0.0],

@@ -238,6 +238,11 @@ pub struct GaussSeidel {
     /// The projection's solver: `gauss-seidel` (default, the thesis), `cg` (conjugate
     /// gradients preconditioned by a symmetric Gauss–Seidel sweep) or `cg-jacobi`.
     pub solver: crate::smoke::model::projection::Solver,
+    /// What one update solves for: `point` (default, the thesis: one coefficient) or
+    /// `line` (3D only: every active basis on one lattice line along its own axis, an
+    /// exact banded solve; the Gauss–Seidel sweeps, the `cg` preconditioner's sweeps and
+    /// the `cg-jacobi` diagonal all become line blocks).
+    pub blocks: crate::smoke::model::projection::Blocks,
     /// Most sweeps (CG: iterations) per projection (default 10).
     pub sweeps: usize,
     /// Relative residual to stop at (default 0: always run `sweeps` sweeps, as the thesis
@@ -364,10 +369,25 @@ impl Default for Energy {
     }
 }
 
+impl GaussSeidel {
+    /// The solver parameters of these keys (updates in parallel).
+    pub fn params(&self) -> crate::smoke::model::projection::GsParams {
+        crate::smoke::model::projection::GsParams {
+            solver: self.solver,
+            blocks: self.blocks,
+            max_sweeps: self.sweeps,
+            tol: self.tol,
+            parallel: true,
+            residual_every: self.residual_every,
+        }
+    }
+}
+
 impl Default for GaussSeidel {
     fn default() -> Self {
         GaussSeidel {
             solver: crate::smoke::model::projection::Solver::GaussSeidel,
+            blocks: crate::smoke::model::projection::Blocks::Point,
             sweeps: 10,
             tol: 0.0,
             residual_every: 0,
@@ -571,6 +591,11 @@ impl Scene {
                 "gauss_seidel.sweeps must be in 1..=10000, got {}",
                 self.gauss_seidel.sweeps
             ));
+        }
+        if self.dimension == 2
+            && self.gauss_seidel.blocks == crate::smoke::model::projection::Blocks::Line
+        {
+            p.push("gauss_seidel.blocks \"line\" needs a 3D scene (2D bases have no line blocks); use \"point\"".into());
         }
         if !nonneg(self.gauss_seidel.tol) {
             p.push(format!(
@@ -1062,6 +1087,18 @@ mod tests {
             e.contains("invalid scene: obstacles[0].radius: invalid type") && e.contains("line 2"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn line_blocks_are_3d_only_and_a_wrong_value_names_its_key() {
+        let s = Scene::parse(r#"{"gauss_seidel": {"blocks": "line", "solver": "cg"}}"#, "s").unwrap();
+        assert!(s.problems().is_empty(), "{:?}", s.problems());
+        assert_eq!(s.gauss_seidel.params().blocks, crate::smoke::model::projection::Blocks::Line);
+        let s = Scene::parse(r#"{"dimension": 2, "gauss_seidel": {"blocks": "line"}}"#, "s").unwrap();
+        let p = s.problems();
+        assert!(p.iter().any(|m| m.contains("gauss_seidel.blocks") && m.contains("3D")), "{p:?}");
+        let e = Scene::parse(r#"{"gauss_seidel": {"blocks": "lines"}}"#, "s.json").unwrap_err();
+        assert!(e.contains("gauss_seidel.blocks") && e.contains("expected `point` or `line`"), "{e}");
     }
 
     #[test]
