@@ -77,6 +77,7 @@ fn main() {
         GsParams {
             solver: Solver::GaussSeidel,
             blocks: iterfx::smoke::model::projection::Blocks::Point,
+            assemble_mb: 4096,
             max_sweeps: 10,
             tol: 0.0,
             parallel: true,
@@ -103,6 +104,7 @@ fn main() {
             GsParams {
                 solver,
                 blocks: iterfx::smoke::model::projection::Blocks::Point,
+                assemble_mb: 4096,
                 max_sweeps: n,
                 tol,
                 parallel: true,

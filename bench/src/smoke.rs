@@ -264,6 +264,7 @@ fn fixed(solver: Solver, blocks: Blocks, sweeps: usize) -> GsParams {
     GsParams {
         solver,
         blocks,
+        assemble_mb: 4096,
         max_sweeps: sweeps,
         tol: 0.0,
         parallel: true,
@@ -287,6 +288,7 @@ fn converged(tol: Real, max: usize) -> GsParams {
     GsParams {
         solver: Solver::Cg,
         blocks: Blocks::Point,
+        assemble_mb: 4096,
         max_sweeps: max,
         tol,
         parallel: true,

@@ -34,7 +34,7 @@ use anyhow::{anyhow, Context};
 use iterfx::geom::V3;
 use iterfx::math::Real;
 use iterfx::smoke::model::factory::build_model;
-use iterfx::smoke::model::projection::Solver;
+use iterfx::smoke::model::projection::{Blocks, Solver};
 use iterfx::smoke::sim::scene::Scene;
 use iterfx::smoke::sim::{Sim, StageTimes};
 use serde::Serialize;
@@ -67,6 +67,7 @@ impl Default for BenchOptions {
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Knobs {
     pub solver: Option<Solver>,
+    pub blocks: Option<Blocks>,
     pub sweeps: Option<usize>,
     pub tol: Option<Real>,
     pub phi: Option<Real>,
@@ -171,6 +172,13 @@ pub fn scene_with(base: &Scene, k: &Knobs) -> anyhow::Result<Scene> {
     }
     if let Some(s) = k.sweeps {
         set(&mut v, &["gauss_seidel", "sweeps"], s.into());
+    }
+    if let Some(b) = k.blocks {
+        set(
+            &mut v,
+            &["gauss_seidel", "blocks"],
+            serde_json::to_value(b).context("blocks")?,
+        );
     }
     if let Some(t) = k.tol {
         set(&mut v, &["gauss_seidel", "tol"], t.into());
@@ -358,6 +366,21 @@ pub fn settings(quick: bool) -> Vec<(String, Knobs)> {
         Knobs {
             rk: Some("rk2".into()),
             ..k()
+        },
+    ));
+    // Line blocks: the sweeps of the default, and block-Jacobi CG at about their cost.
+    v.push((
+        "line sweeps 10".into(),
+        Knobs {
+            blocks: Some(Blocks::Line),
+            ..k()
+        },
+    ));
+    v.push((
+        "cg-jacobi line 40".into(),
+        Knobs {
+            blocks: Some(Blocks::Line),
+            ..solver(Solver::CgJacobi, 40)
         },
     ));
     // The equal-cost alternative to the default: twice the substeps, half the sweeps.

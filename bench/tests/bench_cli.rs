@@ -276,7 +276,8 @@ fn bench_smoke_quick_writes_csv_json_and_plots() {
 
 /// `iterfx-bench smoke3 --quick`: the 3D harness on a one-level plume. Its numbers are
 /// deterministic (only the timings vary): every solver's velocity error falls with its
-/// iterations, a warm start beats a cold one at 10 sweeps, the converged solve reaches its
+/// iterations and with line blocks against points, a warm start beats a cold one at 10
+/// sweeps, the converged solve reaches its
 /// tolerance, and in the full runs the reference is at zero distance from itself while the
 /// residual per frame orders the solvers as their iterations do.
 #[test]
@@ -286,7 +287,7 @@ fn bench_smoke3_quick_orders_solvers_and_compares_runs_with_the_reference() {
     let r = run(bin().args(["smoke3", "--quick", "-o"]).arg(&out));
     assert_eq!(r.code, 0, "stderr: {}", r.stderr);
     assert!(r.stdout.contains("Projection solvers on the default run"));
-    for (name, rows) in [("smoke3_sweeps.csv", 14), ("smoke3_runs.csv", 5)] {
+    for (name, rows) in [("smoke3_sweeps.csv", 28), ("smoke3_runs.csv", 5)] {
         let text = std::fs::read_to_string(out.join(name)).unwrap();
         assert!(text.lines().next().unwrap().contains("velocity_error"));
         assert_eq!(text.lines().count() - 1, rows, "{name}");
@@ -309,6 +310,19 @@ fn bench_smoke3_quick_orders_solvers_and_compares_runs_with_the_reference() {
         assert!(error(start, "cg", 4) > error(start, "cg", 40));
         assert!(error(start, "cg-jacobi", 4) > error(start, "cg-jacobi", 40));
         assert!(error(start, "cg", 40) < 1e-4, "{start}");
+        // Line blocks: every solver gains on its point form at equal iterations.
+        for (solver, n) in [
+            ("gauss-seidel", 10),
+            ("cg", 4),
+            ("cg-jacobi", 4),
+            ("cg-jacobi", 40),
+        ] {
+            let line = format!("{solver}-line");
+            assert!(
+                error(start, &line, n) < error(start, solver, n),
+                "{start} {solver} {n}"
+            );
+        }
     }
     assert!(error("warm", "gauss-seidel", 10) < error("cold", "gauss-seidel", 10));
     assert!(v["converged"]["residual"].as_f64().unwrap() <= 1e-9);

@@ -858,6 +858,19 @@ impl Stencils {
         }
     }
 
+    /// Most entries [`Stencils::gram_row`] visits for the row (li, idx, ai) over every
+    /// column layer: the lengths of its lists, before the box cuts them.
+    pub fn gram_row_len(&self, li: usize, idx: [i64; 3], ai: usize) -> usize {
+        (0..self.layers)
+            .map(|lj| {
+                let p = self.pair(li, lj);
+                let (_, rl) = p.base(idx);
+                let nres = (p.down * p.down * p.down) as usize;
+                p.gram[ai * nres + rl].entries.len()
+            })
+            .sum()
+    }
+
     /// Calls `f(j, t_ij, r_ij)` for every column of row i (any alignment of i).
     #[inline]
     pub fn tr_row(

@@ -61,6 +61,10 @@ pub struct GsParams {
     pub solver: Solver,
     /// Point or line updates (default point).
     pub blocks: Blocks,
+    /// Most memory, in MiB, for assembling the active block's rows once per solve when the
+    /// model recomputes them at every product (3D; default 4096, 0: never): the same
+    /// results, products 2–4× faster in 3D.
+    pub assemble_mb: usize,
     /// Most sweeps, or CG iterations (default 10, the thesis' "no more than 10 Gauss–Seidel
     /// iterations").
     pub max_sweeps: usize,
@@ -85,6 +89,7 @@ impl Default for GsParams {
         GsParams {
             solver: Solver::GaussSeidel,
             blocks: Blocks::Point,
+            assemble_mb: 4096,
             max_sweeps: 10,
             tol: 1e-10,
             parallel: true,
@@ -195,6 +200,16 @@ pub trait ActiveGram: Sync {
     fn diag(&self, i: usize) -> Real;
     /// (BᵀB c)_i over every j (the solvers keep inactive coefficients at zero).
     fn row_dot(&self, i: usize, c: &[Real]) -> Real;
+    /// Calls `f(j, G_ij)` for every stored entry of row i, in the order `row_dot` sums.
+    fn row_entries(&self, i: usize, f: impl FnMut(usize, Real));
+    /// Whether rows are recomputed at every product (so that [`Assembled`] pays).
+    fn rows_are_computed(&self) -> bool {
+        false
+    }
+    /// At least the number of entries [`ActiveGram::row_entries`] visits for row i.
+    fn row_len_bound(&self, _i: usize) -> usize {
+        usize::MAX
+    }
     /// Colour groups of the active bases in sweep order: no Gram entry between two bases
     /// of a group.
     fn groups(&self) -> &[Vec<usize>];
@@ -289,6 +304,137 @@ impl Line {
     }
 }
 
+/// The active block of BᵀB assembled as compressed rows over active columns only, for a
+/// model whose rows are otherwise recomputed from stencils at every product (3D: about
+/// twice the entries, half of them inactive, and most rows near a wall of the box, where
+/// the stencil visit checks bounds per entry). Rows are kept in chunks of [`CHUNK`] bases
+/// (built in parallel, never concatenated). Entries keep the model's order, so a product
+/// gives the bits of the model's own, up to the sign of an exact zero (inactive
+/// coefficients are zero).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Assembled {
+    chunks: Vec<RowChunk>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+struct RowChunk {
+    /// Start of each row of the chunk in `cols`/`vals`, and the end of the last.
+    offsets: Vec<u32>,
+    cols: Vec<u32>,
+    vals: Vec<Real>,
+}
+
+/// Bytes per stored entry of [`Assembled`] (a u32 column and an f64 value).
+pub const ASSEMBLED_ENTRY_BYTES: usize = 12;
+
+impl Assembled {
+    /// The rows of `a`'s active bases, or `None` when they could hold more than
+    /// `max_entries` entries ([`ActiveGram::row_len_bound`] summed over the active rows)
+    /// or there are more than u32::MAX bases.
+    pub fn build(a: &impl ActiveGram, max_entries: usize) -> Option<Assembled> {
+        let mut out = Assembled::default();
+        out.fill(a, max_entries).then_some(out)
+    }
+    /// [`Assembled::build`] into `self`, reusing its memory (a solve per substep then
+    /// touches no fresh pages); false (and `self` emptied) when it does not fit.
+    pub fn fill(&mut self, a: &impl ActiveGram, max_entries: usize) -> bool {
+        let n = a.bases();
+        let bounds: Vec<usize> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                (k * CHUNK..((k + 1) * CHUNK).min(n))
+                    .filter(|&i| a.is_active(i))
+                    .map(|i| a.row_len_bound(i))
+                    .sum()
+            })
+            .collect();
+        let bound = bounds.iter().fold(0usize, |s, &b| s.saturating_add(b));
+        if n > u32::MAX as usize
+            || bound > max_entries
+            || bounds.iter().any(|&b| b > u32::MAX as usize)
+        {
+            self.chunks.clear();
+            return false;
+        }
+        self.chunks.resize_with(bounds.len(), RowChunk::default);
+        self.chunks.truncate(bounds.len());
+        self.chunks
+            .par_iter_mut()
+            .zip(bounds.par_iter())
+            .enumerate()
+            .for_each(|(k, (ch, &b))| {
+                ch.offsets.clear();
+                ch.cols.clear();
+                ch.vals.clear();
+                ch.cols.reserve(b);
+                ch.vals.reserve(b);
+                ch.offsets.push(0);
+                for i in k * CHUNK..((k + 1) * CHUNK).min(n) {
+                    if a.is_active(i) {
+                        a.row_entries(i, |j, g| {
+                            if a.is_active(j) {
+                                ch.cols.push(j as u32);
+                                ch.vals.push(g);
+                            }
+                        });
+                    }
+                    ch.offsets.push(ch.cols.len() as u32);
+                }
+            });
+        true
+    }
+    /// Stored entries.
+    pub fn entries(&self) -> usize {
+        self.chunks.iter().map(|c| c.vals.len()).sum()
+    }
+    /// (BᵀB c)_i over the active columns.
+    #[inline]
+    pub fn row_dot(&self, i: usize, c: &[Real]) -> Real {
+        let ch = &self.chunks[i / CHUNK];
+        let r = i % CHUNK;
+        let (a, b) = (ch.offsets[r] as usize, ch.offsets[r + 1] as usize);
+        let mut s = 0.0;
+        for (&j, &g) in ch.cols[a..b].iter().zip(&ch.vals[a..b]) {
+            s += g * c[j as usize];
+        }
+        s
+    }
+}
+
+/// A model's active block with its rows read from an [`Assembled`] copy.
+pub struct WithAssembled<'a, A: ActiveGram> {
+    pub model: &'a A,
+    pub rows: &'a Assembled,
+}
+
+impl<A: ActiveGram> ActiveGram for WithAssembled<'_, A> {
+    fn bases(&self) -> usize {
+        self.model.bases()
+    }
+    fn is_active(&self, i: usize) -> bool {
+        self.model.is_active(i)
+    }
+    fn diag(&self, i: usize) -> Real {
+        self.model.diag(i)
+    }
+    #[inline]
+    fn row_dot(&self, i: usize, c: &[Real]) -> Real {
+        self.rows.row_dot(i, c)
+    }
+    fn row_entries(&self, i: usize, f: impl FnMut(usize, Real)) {
+        self.model.row_entries(i, f)
+    }
+    fn row_len_bound(&self, i: usize) -> usize {
+        self.model.row_len_bound(i)
+    }
+    fn groups(&self) -> &[Vec<usize>] {
+        self.model.groups()
+    }
+    fn lines(&self) -> Option<&Lines> {
+        self.model.lines()
+    }
+}
+
 /// Line blocks in groups: no Gram entry between two lines of a group, so a group is
 /// updated in parallel with the bits of the sequential sweep.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -319,6 +465,14 @@ impl ActiveGram for Active2<'_> {
             s += e.c.gram * c[e.j];
         }
         s
+    }
+    fn row_entries(&self, i: usize, mut f: impl FnMut(usize, Real)) {
+        for e in &self.inter.rows[i] {
+            f(e.j, e.c.gram);
+        }
+    }
+    fn row_len_bound(&self, i: usize) -> usize {
+        self.inter.rows[i].len()
     }
     fn groups(&self) -> &[Vec<usize>] {
         &self.groups
@@ -496,6 +650,17 @@ impl GsReport {
 /// sides are ignored). A wrong-length `rhs` or `c` gives an empty report with
 /// [`Stop::NotFinite`].
 pub fn solve(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], params: GsParams) -> GsReport {
+    solve_in(a, rhs, c, params, &mut Assembled::default())
+}
+
+/// [`solve`] with the rows assembled into `rows` (its memory reused from solve to solve).
+pub fn solve_in(
+    a: &impl ActiveGram,
+    rhs: &[Real],
+    c: &mut [Real],
+    params: GsParams,
+    rows: &mut Assembled,
+) -> GsReport {
     let n = a.bases();
     if rhs.len() != n || c.len() != n {
         return GsReport::not_finite();
@@ -520,9 +685,18 @@ pub fn solve(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], params: GsParams
             stop: Stop::ZeroRhs,
         };
     }
-    match params.solver {
-        Solver::GaussSeidel => gs_loop(a, &rhs, c, norm, params),
-        Solver::Cg | Solver::CgJacobi => pcg(a, &rhs, c, norm, params),
+    let max = params.assemble_mb.saturating_mul(1 << 20) / ASSEMBLED_ENTRY_BYTES;
+    if params.assemble_mb > 0 && a.rows_are_computed() && rows.fill(a, max) {
+        run(&WithAssembled { model: a, rows }, &rhs, c, norm, params)
+    } else {
+        run(a, &rhs, c, norm, params)
+    }
+}
+
+fn run(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParams) -> GsReport {
+    match p.solver {
+        Solver::GaussSeidel => gs_loop(a, rhs, c, norm, p),
+        Solver::Cg | Solver::CgJacobi => pcg(a, rhs, c, norm, p),
     }
 }
 
@@ -775,6 +949,7 @@ mod tests {
         let params = GsParams {
             solver: Solver::GaussSeidel,
             blocks: Blocks::Point,
+            assemble_mb: 4096,
             max_sweeps: 200,
             tol: 1e-12,
             parallel: true,
@@ -911,6 +1086,7 @@ mod tests {
         GsParams {
             solver,
             blocks: Blocks::Point,
+            assemble_mb: 4096,
             max_sweeps: iterations,
             tol,
             parallel: true,
@@ -1007,6 +1183,7 @@ mod tests {
         let p = GsParams {
             solver: Solver::Cg,
             blocks: Blocks::Point,
+            assemble_mb: 4096,
             ..GsParams::default()
         };
         let mu = precondition(&a, p, &u);

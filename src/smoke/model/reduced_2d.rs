@@ -332,6 +332,7 @@ mod tests {
             GsParams {
                 solver: crate::smoke::model::projection::Solver::GaussSeidel,
                 blocks: crate::smoke::model::projection::Blocks::Point,
+                assemble_mb: 4096,
                 max_sweeps: 400,
                 tol: 1e-12,
                 parallel: true,

@@ -125,6 +125,19 @@ pub struct Model3 {
     /// The active bases in line blocks (`gauss_seidel.blocks: "line"`).
     lines: Lines,
     warps: Warps,
+    /// Memory of the projection's assembled rows, kept from solve to solve.
+    rows: RowScratch,
+}
+
+/// The projection's assembled rows, reused by every solve of one model (a clone starts
+/// empty).
+#[derive(Debug, Default)]
+struct RowScratch(std::sync::Mutex<crate::smoke::model::projection::Assembled>);
+
+impl Clone for RowScratch {
+    fn clone(&self) -> Self {
+        RowScratch::default()
+    }
 }
 
 /// The line blocks of the `active` bases: per layer and alignment, the active bases on
@@ -275,6 +288,7 @@ impl Model3 {
             band: Vec::new(),
             lines: Lines::default(),
             warps,
+            rows: RowScratch::default(),
         };
         m.band = m.line_band();
         m.lines = line_blocks(&m.lat, &m.band, &m.active);
@@ -540,6 +554,18 @@ impl crate::smoke::model::projection::ActiveGram for Model3 {
     fn row_dot(&self, i: usize, c: &[Real]) -> Real {
         self.gram_dot(i, c)
     }
+    fn row_entries(&self, i: usize, f: impl FnMut(usize, Real)) {
+        let (li, idx, ai) = self.lat.locate(i);
+        self.st
+            .gram_row(&self.lat, li, idx, ai, 0..self.st.layers, f);
+    }
+    fn rows_are_computed(&self) -> bool {
+        true
+    }
+    fn row_len_bound(&self, i: usize) -> usize {
+        let (li, idx, ai) = self.lat.locate(i);
+        self.st.gram_row_len(li, idx, ai)
+    }
     fn groups(&self) -> &[Vec<usize>] {
         &self.groups
     }
@@ -646,7 +672,8 @@ impl Model for Model3 {
     }
 
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
-        crate::smoke::model::projection::solve(self, rhs, c, gs)
+        let mut rows = self.rows.0.lock().unwrap_or_else(|e| e.into_inner());
+        crate::smoke::model::projection::solve_in(self, rhs, c, gs, &mut rows)
     }
 
     fn transport_by(
@@ -1074,6 +1101,7 @@ mod tests {
         let params = GsParams {
             solver: crate::smoke::model::projection::Solver::GaussSeidel,
             blocks: crate::smoke::model::projection::Blocks::Point,
+            assemble_mb: 4096,
             max_sweeps: 400,
             tol: 1e-12,
             parallel: true,
@@ -1253,6 +1281,7 @@ mod tests {
             let p = GsParams {
                 solver: Solver::GaussSeidel,
                 blocks,
+                assemble_mb: 4096,
                 max_sweeps: sweeps,
                 tol: 0.0,
                 parallel,
@@ -1317,6 +1346,7 @@ mod tests {
             let p = GsParams {
                 solver,
                 blocks,
+                assemble_mb: 4096,
                 max_sweeps: 500,
                 tol: 1e-8,
                 parallel: true,
@@ -1328,6 +1358,7 @@ mod tests {
             let p = GsParams {
                 solver,
                 blocks: Blocks::Line,
+                assemble_mb: 4096,
                 ..GsParams::default()
             };
             let (mu, mv) = (
@@ -1343,6 +1374,50 @@ mod tests {
             let (pt, ln) = (cg(solver, Blocks::Point), cg(solver, Blocks::Line));
             eprintln!("{solver:?} to 1e-8: {pt} iterations with points, {ln} with lines");
             assert!(ln < pt);
+        }
+    }
+
+    /// Assembled rows (`gauss_seidel.assemble_mb`) hold exactly the active entries of the
+    /// stencils and give the solves of the stencils bit for bit, for every solver and
+    /// both block kinds; a budget too small for them falls back to the stencils.
+    #[test]
+    fn smoke3_assembled_rows_give_the_stencils_bits() {
+        use crate::smoke::model::projection::{ActiveGram, Assembled, Blocks, Solver};
+        let mut m = fixture().clone();
+        let n = m.len();
+        let active: Vec<bool> = (0..n).map(|i| i % 5 != 1 && i % 11 != 3).collect();
+        m.set_active(active.clone()).unwrap();
+        let rows = Assembled::build(&m, usize::MAX).unwrap();
+        let mut stored = 0;
+        for i in (0..n).filter(|&i| active[i]) {
+            m.row_entries(i, |j, _| stored += active[j] as usize);
+        }
+        assert_eq!(rows.entries(), stored);
+        assert!(Assembled::build(&m, stored - 1).is_none());
+        let c = coeffs(n);
+        let masked: Vec<Real> = (0..n).map(|i| if active[i] { c[i] } else { 0.0 }).collect();
+        for i in (0..n).filter(|&i| active[i]) {
+            assert_eq!(rows.row_dot(i, &masked), m.row_dot(i, &masked));
+        }
+        let rhs: Vec<Real> = m.gram_apply(&masked).iter().map(|v| v + 0.01).collect();
+        for solver in [Solver::GaussSeidel, Solver::Cg, Solver::CgJacobi] {
+            for blocks in [Blocks::Point, Blocks::Line] {
+                let solve = |assemble_mb| {
+                    let mut c = vec![0.0; n];
+                    let p = GsParams {
+                        solver,
+                        blocks,
+                        assemble_mb,
+                        max_sweeps: 12,
+                        tol: 0.0,
+                        parallel: true,
+                        residual_every: 1,
+                    };
+                    let rep = m.project(&rhs, &mut c, p);
+                    (c, rep.residuals)
+                };
+                assert!(solve(0) == solve(64), "{solver:?} {blocks:?}");
+            }
         }
     }
 

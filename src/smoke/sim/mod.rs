@@ -789,7 +789,12 @@ pub mod mock {
                 })
                 .collect()
         }
-        fn project(&self, rhs: &[Real], c: &mut [Real], _gs: crate::smoke::model::projection::GsParams) -> GsReport {
+        fn project(
+            &self,
+            rhs: &[Real],
+            c: &mut [Real],
+            _gs: crate::smoke::model::projection::GsParams,
+        ) -> GsReport {
             c.copy_from_slice(rhs);
             GsReport {
                 residuals: vec![1.0, 0.0],

@@ -243,6 +243,11 @@ pub struct GaussSeidel {
     /// exact banded solve; the Gauss–Seidel sweeps, the `cg` preconditioner's sweeps and
     /// the `cg-jacobi` diagonal all become line blocks).
     pub blocks: crate::smoke::model::projection::Blocks,
+    /// Most memory in MiB for the projection's assembled rows (3D; default 4096, 0:
+    /// never): each solve assembles the active block once and its products then read
+    /// stored rows instead of recomputing them from stencils (same results, ≈ 4× faster
+    /// products on the 3D bench plume, 12 bytes per entry).
+    pub assemble_mb: usize,
     /// Most sweeps (CG: iterations) per projection (default 10).
     pub sweeps: usize,
     /// Relative residual to stop at (default 0: always run `sweeps` sweeps, as the thesis
@@ -375,6 +380,7 @@ impl GaussSeidel {
         crate::smoke::model::projection::GsParams {
             solver: self.solver,
             blocks: self.blocks,
+            assemble_mb: self.assemble_mb,
             max_sweeps: self.sweeps,
             tol: self.tol,
             parallel: true,
@@ -388,6 +394,7 @@ impl Default for GaussSeidel {
         GaussSeidel {
             solver: crate::smoke::model::projection::Solver::GaussSeidel,
             blocks: crate::smoke::model::projection::Blocks::Point,
+            assemble_mb: 4096,
             sweeps: 10,
             tol: 0.0,
             residual_every: 0,
@@ -1091,14 +1098,32 @@ mod tests {
 
     #[test]
     fn line_blocks_are_3d_only_and_a_wrong_value_names_its_key() {
-        let s = Scene::parse(r#"{"gauss_seidel": {"blocks": "line", "solver": "cg"}}"#, "s").unwrap();
+        let s = Scene::parse(
+            r#"{"gauss_seidel": {"blocks": "line", "solver": "cg"}}"#,
+            "s",
+        )
+        .unwrap();
         assert!(s.problems().is_empty(), "{:?}", s.problems());
-        assert_eq!(s.gauss_seidel.params().blocks, crate::smoke::model::projection::Blocks::Line);
-        let s = Scene::parse(r#"{"dimension": 2, "gauss_seidel": {"blocks": "line"}}"#, "s").unwrap();
+        assert_eq!(
+            s.gauss_seidel.params().blocks,
+            crate::smoke::model::projection::Blocks::Line
+        );
+        let s = Scene::parse(
+            r#"{"dimension": 2, "gauss_seidel": {"blocks": "line"}}"#,
+            "s",
+        )
+        .unwrap();
         let p = s.problems();
-        assert!(p.iter().any(|m| m.contains("gauss_seidel.blocks") && m.contains("3D")), "{p:?}");
+        assert!(
+            p.iter()
+                .any(|m| m.contains("gauss_seidel.blocks") && m.contains("3D")),
+            "{p:?}"
+        );
         let e = Scene::parse(r#"{"gauss_seidel": {"blocks": "lines"}}"#, "s.json").unwrap_err();
-        assert!(e.contains("gauss_seidel.blocks") && e.contains("expected `point` or `line`"), "{e}");
+        assert!(
+            e.contains("gauss_seidel.blocks") && e.contains("expected `point` or `line`"),
+            "{e}"
+        );
     }
 
     #[test]
