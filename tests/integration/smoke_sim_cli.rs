@@ -105,17 +105,23 @@ fn bad_scenes_are_one_line_usage_errors_without_outputs() {
 fn a_scene_without_particles_runs_and_writes_empty_caches() {
     // No sources at all, once with bases everywhere and once with bases only around
     // particles (so none at all): the run completes, each frame's cache is a valid PLY with
-    // zero vertices, and no velocity appears from nothing.
+    // zero vertices, and no velocity appears from nothing. The same in 3D with every basis
+    // active and the line-block CG solver.
     let d = tempfile::tempdir().unwrap();
-    for strategy in ["regular", "particles"] {
-        let s = write(
-            d.path(),
-            &format!("empty_{strategy}.json"),
-            &format!(
+    for strategy in ["regular", "particles", "regular-3d-line"] {
+        let scene = if strategy == "regular-3d-line" {
+            r#"{"dimension": 3, "domain": {"min": [0, 0, 0], "max": [1, 1, 1]}, "frames": 3,
+                "layers": {"coarsest": 1, "levels": 1}, "coverage": {"strategy": "regular"},
+                "gauss_seidel": {"solver": "cg-jacobi", "blocks": "line", "sweeps": 40, "tol": 1e-6},
+                "sources": []}"#
+                .to_string()
+        } else {
+            format!(
                 r#"{{"dimension": 2, "domain": {{"min": [0, 0], "max": [1, 1]}}, "frames": 3,
                     "layers": {{"levels": 2}}, "coverage": {{"strategy": "{strategy}"}}, "sources": []}}"#
-            ),
-        );
+            )
+        };
+        let s = write(d.path(), &format!("empty_{strategy}.json"), &scene);
         let out = d.path().join(format!("out_{strategy}"));
         let r = run(bin()
             .args(["smoke", "-q", "--scene"])
