@@ -154,25 +154,18 @@ pub fn run(a: &Args) -> Result<()> {
             let report = upres::run(&opts)?;
             println!("{}", upres::markdown(&report));
         }
-        What::Smoke => {
-            use crate::smoke;
+        What::Smoke | What::Smoke3 => {
+            use crate::{smoke, smoke3};
             let opts = smoke::BenchOptions {
                 out_dir: a.output.clone(),
                 quick: a.quick,
                 repeats: a.repeats.unwrap_or(smoke::BenchOptions::default().repeats),
             };
-            let report = smoke::run(&opts)?;
-            println!("{}", smoke::markdown(&report));
-        }
-        What::Smoke3 => {
-            use crate::smoke3;
-            let opts = smoke3::BenchOptions {
-                out_dir: a.output.clone(),
-                quick: a.quick,
-                repeats: a.repeats.unwrap_or(smoke3::BenchOptions::default().repeats),
-            };
-            let report = smoke3::run(&opts)?;
-            println!("{}", smoke3::markdown(&report));
+            if matches!(a.what, What::Smoke) {
+                println!("{}", smoke::markdown(&smoke::run(&opts)?));
+            } else {
+                println!("{}", smoke3::markdown(&smoke3::run(&opts)?));
+            }
         }
     }
     println!("wrote {}", a.output.display());

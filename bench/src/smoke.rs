@@ -53,13 +53,14 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// What to run.
+/// What to run (the 2D and the 3D smoke bench alike).
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
     pub out_dir: PathBuf,
-    /// Seconds instead of minutes: levels 1–2 (reference 3), 4 frames, a coarse grid.
+    /// Seconds instead of minutes. 2D: levels 1–2 (reference 3), 4 frames, a coarse grid;
+    /// 3D: 1 level, 3 frames, a handful of rows.
     pub quick: bool,
-    /// Timed repeats of each projection (the median is reported).
+    /// Timed repeats of each projection of the solver study (the median is reported).
     pub repeats: usize,
 }
 

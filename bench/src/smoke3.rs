@@ -43,25 +43,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// What to run.
-#[derive(Clone, Debug)]
-pub struct BenchOptions {
-    pub out_dir: PathBuf,
-    /// Seconds instead of minutes: 1 level, 3 frames, a handful of rows.
-    pub quick: bool,
-    /// Timed repeats of each projection of the sweep study (the median is reported).
-    pub repeats: usize,
-}
-
-impl Default for BenchOptions {
-    fn default() -> Self {
-        BenchOptions {
-            out_dir: PathBuf::from("docs/bench"),
-            quick: false,
-            repeats: 3,
-        }
-    }
-}
+/// What to run: the options of the 2D bench, which say what `quick` drops in 3D.
+pub use crate::smoke::BenchOptions;
 
 /// One setting of a scene, changed from the default (`None`: the default's).
 #[derive(Clone, Debug, Default, Serialize)]

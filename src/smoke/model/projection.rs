@@ -238,7 +238,7 @@ impl Line {
     /// `pos[t]` is `g[|pos[s] − pos[t]|]` (0 beyond [`BAND`]; `g[0]` is the diagonal).
     /// `pos` must increase. `None` when a pivot falls below 1e-10 of its diagonal entry
     /// (not positive definite in working precision).
-    pub fn new(bases: Vec<usize>, pos: &[i64], g: &[Real; BAND + 1]) -> Option<Line> {
+    pub fn new(bases: &[usize], pos: &[i64], g: &[Real; BAND + 1]) -> Option<Line> {
         let m = bases.len();
         debug_assert_eq!(pos.len(), m);
         let entry = |s: usize, t: usize| {
@@ -268,14 +268,19 @@ impl Line {
             }
             d[s] = v;
         }
-        Some(Line { bases, l, d })
+        Some(Line {
+            bases: bases.to_vec(),
+            l,
+            d,
+        })
     }
-    /// A line of one basis (the point update).
-    pub fn point(i: usize, diag: Real) -> Line {
+    /// The block's diagonal `diag` alone (no coupling along the line): a point update of
+    /// one basis, or of several at once when the factors fail.
+    pub fn diagonal(bases: &[usize], diag: Real) -> Line {
         Line {
-            bases: vec![i],
-            l: vec![[0.0; BAND]],
-            d: vec![diag],
+            bases: bases.to_vec(),
+            l: vec![[0.0; BAND]; bases.len()],
+            d: vec![diag; bases.len()],
         }
     }
     pub fn bases(&self) -> &[usize] {
@@ -357,7 +362,6 @@ impl Assembled {
             return false;
         }
         self.chunks.resize_with(bounds.len(), RowChunk::default);
-        self.chunks.truncate(bounds.len());
         self.chunks
             .par_iter_mut()
             .zip(bounds.par_iter())
@@ -470,9 +474,6 @@ impl ActiveGram for Active2<'_> {
         for e in &self.inter.rows[i] {
             f(e.j, e.c.gram);
         }
-    }
-    fn row_len_bound(&self, i: usize) -> usize {
-        self.inter.rows[i].len()
     }
     fn groups(&self) -> &[Vec<usize>] {
         &self.groups
@@ -689,6 +690,8 @@ pub fn solve_in(
     if params.assemble_mb > 0 && a.rows_are_computed() && rows.fill(a, max) {
         run(&WithAssembled { model: a, rows }, &rhs, c, norm, params)
     } else {
+        // `rows` holds what the last solve read: nothing (`fill` empties it too).
+        rows.chunks.clear();
         run(a, &rhs, c, norm, params)
     }
 }
@@ -730,31 +733,33 @@ fn gs_loop(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsP
 
 /// z = M⁻¹ r for the preconditioner of `p` (inactive entries stay 0).
 fn precondition(a: &impl ActiveGram, p: GsParams, r: &[Real]) -> Vec<Real> {
-    match p.solver {
-        // Line blocks: block Jacobi, each line solved exactly (lines of a group or of
-        // different groups alike: every line is independent here).
-        Solver::CgJacobi | Solver::GaussSeidel if lines_of(a, p).is_some() => {
-            let lines = lines_of(a, p).into_iter().flat_map(|l| &l.groups);
+    match (p.solver, lines_of(a, p)) {
+        (Solver::Cg, _) => {
             let mut z = vec![0.0; a.bases()];
-            for g in lines {
-                let parts: Vec<Vec<Real>> = g
-                    .par_iter()
-                    .map(|line| {
-                        let mut v: Vec<Real> = line.bases.iter().map(|&i| r[i]).collect();
-                        line.solve(&mut v);
-                        v
-                    })
-                    .collect();
-                for (line, v) in g.iter().zip(parts) {
-                    for (&i, x) in line.bases.iter().zip(v) {
-                        z[i] = x;
-                    }
+            pass(a, r, &mut z, p, false);
+            pass(a, r, &mut z, p, true);
+            z
+        }
+        // Line blocks: block Jacobi, every line solved exactly and independently.
+        // (Gauss–Seidel never calls this; it gets what `cg-jacobi` gets.)
+        (Solver::CgJacobi | Solver::GaussSeidel, Some(lines)) => {
+            let parts: Vec<(&Line, Vec<Real>)> = (lines.groups.par_iter())
+                .flat_map_iter(|g| g.iter())
+                .map(|line| {
+                    let mut v: Vec<Real> = line.bases.iter().map(|&i| r[i]).collect();
+                    line.solve(&mut v);
+                    (line, v)
+                })
+                .collect();
+            let mut z = vec![0.0; a.bases()];
+            for (line, v) in parts {
+                for (&i, x) in line.bases.iter().zip(v) {
+                    z[i] = x;
                 }
             }
             z
         }
-        // (Gauss–Seidel never calls this; it gets the diagonal like `cg-jacobi`.)
-        Solver::CgJacobi | Solver::GaussSeidel => (0..a.bases())
+        (Solver::CgJacobi | Solver::GaussSeidel, None) => (0..a.bases())
             .into_par_iter()
             .map(|i| {
                 if a.is_active(i) {
@@ -764,12 +769,6 @@ fn precondition(a: &impl ActiveGram, p: GsParams, r: &[Real]) -> Vec<Real> {
                 }
             })
             .collect(),
-        Solver::Cg => {
-            let mut z = vec![0.0; a.bases()];
-            pass(a, r, &mut z, p, false);
-            pass(a, r, &mut z, p, true);
-            z
-        }
     }
 }
 
@@ -873,7 +872,8 @@ mod tests {
         let g = [1.0, 0.55, 0.2, 0.03];
         let pos = [0i64, 1, 2, 4, 5, 6, 7, 11, 12, 14];
         let m = pos.len();
-        let line = Line::new((0..m).collect(), &pos, &g).expect("positive definite");
+        let bases: Vec<usize> = (0..m).collect();
+        let line = Line::new(&bases, &pos, &g).expect("positive definite");
         let a = |s: usize, t: usize| {
             g.get(pos[s].abs_diff(pos[t]) as usize)
                 .copied()
@@ -888,11 +888,11 @@ mod tests {
             assert!((x - y).abs() < 1e-12, "{x} vs {y}");
         }
         // g[1] > g[0] / 2 on a contiguous line is indefinite ([1, -1, …] has negative energy).
-        assert!(Line::new((0..6).collect(), &[0, 1, 2, 3, 4, 5], &[1.0, 0.9, 0.0, 0.0]).is_none());
-        let one = Line::point(7, 2.0);
-        let mut v = [3.0];
-        one.solve(&mut v);
-        assert_eq!((one.bases(), v), (&[7usize][..], [1.5]));
+        assert!(Line::new(&bases[..6], &[0, 1, 2, 3, 4, 5], &[1.0, 0.9, 0.0, 0.0]).is_none());
+        let two = Line::diagonal(&[7, 9], 2.0);
+        let mut v = [3.0, -1.0];
+        two.solve(&mut v);
+        assert_eq!((two.bases(), v), (&[7usize, 9][..], [1.5, -0.5]));
     }
 
     fn fmt_res(r: &[Real]) -> String {

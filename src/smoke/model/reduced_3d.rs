@@ -144,7 +144,8 @@ impl Clone for RowScratch {
 /// each lattice line along that axis, grouped by in-plane index modulo the support in
 /// lattice steps (4 at φ = 1/4, 2 at φ = 1/2) so that lines of a group do not overlap.
 /// A line whose block is not positive definite in working precision (not expected: its
-/// bases are independent) is factored with its diagonal doubled, a damped block update.
+/// bases are independent) is factored with its diagonal doubled, a damped block update,
+/// or failing that updated by that doubled diagonal alone.
 fn line_blocks(lat: &Lattice3, band: &[[[Real; BAND + 1]; 3]], active: &[bool]) -> Lines {
     let reach: i64 = match lat.tiling() {
         crate::smoke::basis::analytic::Tiling::Quarter => 4,
@@ -177,11 +178,11 @@ fn line_blocks(lat: &Lattice3, band: &[[[Real; BAND + 1]; 3]], active: &[bool]) 
                     let colour = (layer.lo[p0] + i0 as i64).rem_euclid(reach)
                         + reach * (layer.lo[p1] + i1 as i64).rem_euclid(reach);
                     let g = band[l][a];
-                    let line = Line::new(bases.clone(), &pos, &g).unwrap_or_else(|| {
-                        let mut damped = g;
-                        damped[0] *= 2.0;
-                        Line::new(bases, &pos, &damped).expect("a doubled diagonal dominates")
-                    });
+                    let mut damped = g;
+                    damped[0] *= 2.0;
+                    let line = (Line::new(&bases, &pos, &g))
+                        .or_else(|| Line::new(&bases, &pos, &damped))
+                        .unwrap_or_else(|| Line::diagonal(&bases, damped[0]));
                     by_colour[colour as usize].push(line);
                 }
             }
@@ -1416,7 +1417,16 @@ mod tests {
                     let rep = m.project(&rhs, &mut c, p);
                     (c, rep.residuals)
                 };
-                assert!(solve(0) == solve(64), "{solver:?} {blocks:?}");
+                let stencils = solve(0);
+                assert_eq!(
+                    m.rows.0.lock().unwrap().entries(),
+                    0,
+                    "0: no rows assembled"
+                );
+                let assembled = solve(64);
+                // The 64 MiB solve did read assembled rows (the model keeps them).
+                assert_eq!(m.rows.0.lock().unwrap().entries(), stored);
+                assert!(stencils == assembled, "{solver:?} {blocks:?}");
             }
         }
     }
