@@ -17,7 +17,7 @@ fn main() -> anyhow::Result<()> {
             frames,
             grid: 16,
             sweeps: vec![3, 5, 10, 20],
-            cg_iterations: vec![3, 4, 6, 8, 12, 20, 40],
+            cg_iterations: vec![8, 10, 12, 14, 16, 20, 40],
             converged_tol: 1e-9,
             converged_max_iterations: 3000,
             repeats,

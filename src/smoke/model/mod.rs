@@ -39,6 +39,7 @@ pub mod lattice_3d;
 pub mod projection;
 pub mod reduced_2d;
 pub mod reduced_3d;
+pub mod split_cg;
 pub mod transport;
 pub mod warp;
 

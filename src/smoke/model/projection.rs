@@ -13,13 +13,15 @@
 //! velocity error itself, so the near-null space that makes Gauss–Seidel crawl at φ = 1/4
 //! costs it nothing. `Cg` is preconditioned by one symmetric multicolour Gauss–Seidel sweep
 //! (the colour groups forward, then backward: symmetric, so CG stays CG), `CgJacobi` by the
-//! diagonal. Dot products are summed in fixed chunks, so results do not depend on the
+//! diagonal. `Cg` runs in Eisenstat's form on a sweep-ordered copy of the rows when memory
+//! allows ([`crate::smoke::model::split_cg`]): one product per iteration instead of three. Dot products are summed in fixed chunks, so results do not depend on the
 //! thread count. Every solver works through [`ActiveGram`], which both models implement.
 
 use crate::math::Real;
 use crate::smoke::basis::tabulated::gauss_legendre;
 use crate::smoke::model::interactions_2d::Interactions;
 use crate::smoke::model::lattice_2d::Lattice;
+use crate::smoke::model::split_cg::{self, Split};
 use rayon::prelude::*;
 
 /// The linear solver of the projection.
@@ -29,8 +31,10 @@ pub enum Solver {
     /// Multicolour Gauss–Seidel (the thesis).
     #[default]
     GaussSeidel,
-    /// Conjugate gradients preconditioned by a symmetric Gauss–Seidel sweep; one iteration
-    /// costs about three sweeps (a Gram product and the two half-sweeps).
+    /// Conjugate gradients preconditioned by a symmetric Gauss–Seidel sweep. With memory
+    /// for a sweep-ordered copy of the rows ([`GsParams::assemble_mb`]) an iteration
+    /// costs about one Gram product (Eisenstat's form, [`crate::smoke::model::split_cg`]);
+    /// without, a product and the two half-sweeps (about three sweeps).
     Cg,
     /// Conjugate gradients preconditioned by the diagonal; one iteration costs about one
     /// sweep.
@@ -61,9 +65,11 @@ pub struct GsParams {
     pub solver: Solver,
     /// Point or line updates (default point).
     pub blocks: Blocks,
-    /// Most memory, in MiB, for assembling the active block's rows once per solve when the
-    /// model recomputes them at every product (3D; default 4096, 0: never): the same
-    /// results, products 2–4× faster in 3D.
+    /// Most memory, in MiB, for copying the active block's rows once per solve: in model
+    /// order when the model recomputes them at every product (3D: the same results,
+    /// products 2–4× faster), in sweep order split at the diagonal blocks for
+    /// [`Solver::Cg`] (2D and 3D: the same iterates up to rounding at a third of the cost
+    /// per iteration). Default 4096, 0: never.
     pub assemble_mb: usize,
     /// Most sweeps, or CG iterations (default 10, the thesis' "no more than 10 Gauss–Seidel
     /// iterations").
@@ -231,6 +237,8 @@ pub struct Line {
     /// l[s][k − 1] = L[s][s − k], k = 1..=BAND.
     l: Vec<[Real; BAND]>,
     d: Vec<Real>,
+    /// The factors are of the block itself (false: [`Line::diagonal`]'s fallback).
+    pub(crate) exact: bool,
 }
 
 impl Line {
@@ -272,6 +280,7 @@ impl Line {
             bases: bases.to_vec(),
             l,
             d,
+            exact: true,
         })
     }
     /// The block's diagonal `diag` alone (no coupling along the line): a point update of
@@ -281,6 +290,7 @@ impl Line {
             bases: bases.to_vec(),
             l: vec![[0.0; BAND]; bases.len()],
             d: vec![diag; bases.len()],
+            exact: bases.len() <= 1,
         }
     }
     pub fn bases(&self) -> &[usize] {
@@ -319,6 +329,9 @@ impl Line {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Assembled {
     chunks: Vec<RowChunk>,
+    /// The rows in sweep order, split at the diagonal blocks, for [`Solver::Cg`]
+    /// ([`crate::smoke::model::split_cg`]).
+    split: Split,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -387,9 +400,13 @@ impl Assembled {
             });
         true
     }
-    /// Stored entries.
+    /// Stored entries (model-order rows and split rows).
     pub fn entries(&self) -> usize {
-        self.chunks.iter().map(|c| c.vals.len()).sum()
+        self.chunks.iter().map(|c| c.vals.len()).sum::<usize>() + self.split.entries()
+    }
+    /// Entries of the split rows of [`Solver::Cg`].
+    pub fn split_entries(&self) -> usize {
+        self.split.entries()
     }
     /// (BᵀB c)_i over the active columns.
     #[inline]
@@ -475,6 +492,9 @@ impl ActiveGram for Active2<'_> {
             f(e.j, e.c.gram);
         }
     }
+    fn row_len_bound(&self, i: usize) -> usize {
+        self.inter.rows[i].len()
+    }
     fn groups(&self) -> &[Vec<usize>] {
         &self.groups
     }
@@ -484,7 +504,7 @@ impl ActiveGram for Active2<'_> {
 const CHUNK: usize = 1024;
 
 /// Σ f(i) over `0..n`, in fixed chunks summed in order (the same bits on any thread count).
-fn sum_fixed(n: usize, f: impl Fn(usize) -> Real + Sync) -> Real {
+pub(crate) fn sum_fixed(n: usize, f: impl Fn(usize) -> Real + Sync) -> Real {
     let parts: Vec<Real> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
         .map(|k| (k * CHUNK..((k + 1) * CHUNK).min(n)).map(&f).sum())
@@ -687,6 +707,11 @@ pub fn solve_in(
         };
     }
     let max = params.assemble_mb.saturating_mul(1 << 20) / ASSEMBLED_ENTRY_BYTES;
+    if split_cg::applies(&params) && rows.split.fill(a, lines_of(a, params), max) {
+        rows.chunks = Vec::new();
+        return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
+    }
+    rows.split = Split::default();
     if params.assemble_mb > 0 && a.rows_are_computed() && rows.fill(a, max) {
         run(&WithAssembled { model: a, rows }, &rhs, c, norm, params)
     } else {
@@ -1245,5 +1270,78 @@ mod tests {
         let mut c = vec![0.0; n];
         let rep = gauss_seidel(lat, inter, &vec![0.0; n], &mut c, cg(Solver::Cg, 5, 0.0));
         assert_eq!(rep.stop, Stop::ZeroRhs);
+    }
+
+    /// `cg` on split rows (the default: memory for them) and the explicit symmetric-sweep
+    /// CG (`assemble_mb: 0`) give the same iterates up to rounding on a partial active set,
+    /// cold and warm, and the same residual curve; the split rows hold the active entries
+    /// of the stored rows without the zeros between bases of one colour group.
+    #[test]
+    fn smoke_project_split_cg_is_the_symmetric_sweep_cg() {
+        let (lat, _, inter) = fixture();
+        let n = lat.len();
+        let active: Vec<bool> = (0..n).map(|i| i % 7 != 3 && i % 4 != 1).collect();
+        let mut want = target(n);
+        for (w, &a) in want.iter_mut().zip(&active) {
+            if !a {
+                *w = 0.0;
+            }
+        }
+        let rhs = gram_apply(inter, &want);
+        let groups: Vec<Vec<usize>> = (lat.colour_groups().into_iter())
+            .map(|g| g.into_iter().filter(|&i| active[i]).collect::<Vec<_>>())
+            .filter(|g| !g.is_empty())
+            .collect();
+        let a = Active2 {
+            inter,
+            active: Some(&active),
+            groups,
+        };
+        let mut split = Split::default();
+        assert!(split.fill(&a, None, usize::MAX));
+        let nonzero: usize = (0..n)
+            .filter(|&i| active[i])
+            .map(|i| {
+                (inter.rows[i].iter())
+                    .filter(|e| active[e.j] && e.c.gram != 0.0)
+                    .count()
+            })
+            .sum();
+        assert_eq!(
+            (split.len(), split.entries()),
+            (active.iter().filter(|&&x| x).count(), nonzero)
+        );
+        let all: usize = (0..n)
+            .filter(|&i| active[i])
+            .map(|i| inter.rows[i].len())
+            .sum();
+        assert!(!split.fill(&a, None, all - 1) && split.is_empty());
+        for start in [0.0, 0.7] {
+            for its in [1, 3, 8, 20] {
+                let run = |assemble_mb| {
+                    let mut c: Vec<Real> = want.iter().map(|w| start * w).collect();
+                    let p = GsParams {
+                        assemble_mb,
+                        ..cg(Solver::Cg, its, 0.0)
+                    };
+                    let rep = gauss_seidel_active(lat, inter, &rhs, &mut c, p, Some(&active));
+                    (c, rep)
+                };
+                let ((explicit, er), (split, sr)) = (run(0), run(4096));
+                let diff = energy_error(inter, &split, &explicit).sqrt();
+                let err = energy_error(inter, &explicit, &want).sqrt();
+                // Rounding: relative to the error, or at the floor once converged.
+                let floor = 1e-12 * energy_error(inter, &vec![0.0; n], &want).sqrt();
+                assert!(
+                    diff <= 1e-9 * err + floor,
+                    "start {start}, {its}: {diff:e} vs {err:e}"
+                );
+                assert_eq!(er.residuals.len(), sr.residuals.len());
+                for (x, y) in er.residuals.iter().zip(&sr.residuals) {
+                    assert!((x - y).abs() <= 1e-8 * x, "{x} vs {y}");
+                }
+                assert!((0..n).filter(|&i| !active[i]).all(|i| split[i] == 0.0));
+            }
+        }
     }
 }

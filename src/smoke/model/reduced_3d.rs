@@ -1379,8 +1379,9 @@ mod tests {
     }
 
     /// Assembled rows (`gauss_seidel.assemble_mb`) hold exactly the active entries of the
-    /// stencils and give the solves of the stencils bit for bit, for every solver and
-    /// both block kinds; a budget too small for them falls back to the stencils.
+    /// stencils and give the solves of the stencils bit for bit, for Gauss–Seidel and
+    /// `cg-jacobi` and both block kinds (`cg` reads split rows); a budget too small for
+    /// them falls back to the stencils.
     #[test]
     fn smoke3_assembled_rows_give_the_stencils_bits() {
         use crate::smoke::model::projection::{ActiveGram, Assembled, Blocks, Solver};
@@ -1424,11 +1425,107 @@ mod tests {
                     "0: no rows assembled"
                 );
                 let assembled = solve(64);
-                // The 64 MiB solve did read assembled rows (the model keeps them).
-                assert_eq!(m.rows.0.lock().unwrap().entries(), stored);
-                assert!(stencils == assembled, "{solver:?} {blocks:?}");
+                let kept = m.rows.0.lock().unwrap();
+                if solver == Solver::Cg {
+                    // `cg` reads its split rows instead (same iterates up to rounding:
+                    // `smoke3_split_cg_…`); zeros between bases of one group are dropped.
+                    assert_eq!(kept.entries(), kept.split_entries());
+                    assert!(kept.split_entries() > stored / 2 && kept.split_entries() <= stored);
+                } else {
+                    // The 64 MiB solve did read assembled rows (the model keeps them).
+                    assert_eq!((kept.entries(), kept.split_entries()), (stored, 0));
+                    assert!(stencils == assembled, "{solver:?} {blocks:?}");
+                }
             }
         }
+    }
+
+    /// `cg` on split rows (Eisenstat's form, one product per iteration) follows the
+    /// explicit symmetric-sweep CG of the stencil rows iterate by iterate, with point and
+    /// line blocks, cold and warm; it reports the true residual, gives the same bits on 1
+    /// and 2 threads, converges, and refuses a budget too small for its rows.
+    #[test]
+    fn smoke3_split_cg_is_the_symmetric_sweep_cg() {
+        use crate::smoke::model::projection::{Blocks, Solver};
+        let mut m = fixture().clone();
+        let n = m.len();
+        let active: Vec<bool> = (0..n)
+            .map(|i| {
+                let c = m.lattice().centre(i);
+                let r2: Real = c.iter().map(|v| (v - 0.75) * (v - 0.75)).sum();
+                r2 < 0.5 * 0.5 || i % 9 == 0
+            })
+            .collect();
+        m.set_active(active.clone()).unwrap();
+        let on = |v: Vec<Real>| -> Vec<Real> {
+            v.iter()
+                .zip(&active)
+                .map(|(x, &a)| if a { *x } else { 0.0 })
+                .collect()
+        };
+        let want = on(coeffs(n));
+        let rhs = on(m.gram_apply(&want));
+        let warm = on((0..n)
+            .map(|i| want[i] * 0.8 + ((i % 5) as Real - 2.0) * 0.05)
+            .collect());
+        let energy = |c: &[Real], d: &[Real]| {
+            let e: Vec<Real> = c.iter().zip(d).map(|(a, b)| a - b).collect();
+            let ae = m.gram_apply(&e);
+            e.iter().zip(&ae).map(|(a, b)| a * b).sum::<Real>().sqrt()
+        };
+        let run = |blocks, start: &[Real], its, assemble_mb, tol| {
+            let mut c = start.to_vec();
+            let p = GsParams {
+                solver: Solver::Cg,
+                blocks,
+                assemble_mb,
+                max_sweeps: its,
+                tol,
+                parallel: true,
+                residual_every: 1,
+            };
+            let rep = m.project(&rhs, &mut c, p);
+            (c, rep)
+        };
+        let norm = rhs.iter().map(|v| v * v).sum::<Real>().sqrt();
+        for blocks in [Blocks::Point, Blocks::Line] {
+            for start in [vec![0.0; n], warm.clone()] {
+                for its in [1, 4, 15] {
+                    let (explicit, er) = run(blocks, &start, its, 0, 0.0);
+                    let (split, sr) = run(blocks, &start, its, 64, 0.0);
+                    assert!(m.rows.0.lock().unwrap().split_entries() > 0);
+                    assert_eq!((er.sweeps, sr.sweeps), (its, its));
+                    // The same iterate: the difference is rounding, far below the error.
+                    let diff = energy(&split, &explicit);
+                    let err = energy(&explicit, &want);
+                    assert!(diff <= 1e-9 * err, "{blocks:?} {its}: {diff:e} vs {err:e}");
+                    for (a, b) in er.residuals.iter().zip(&sr.residuals) {
+                        assert!((a - b).abs() <= 1e-7 * a, "{blocks:?} {its}: {a} vs {b}");
+                    }
+                    // The reported residual is the true one.
+                    let ac = m.gram_apply(&split);
+                    let res = (0..n)
+                        .filter(|&i| active[i])
+                        .map(|i| (rhs[i] - ac[i]).powi(2))
+                        .sum::<Real>()
+                        .sqrt()
+                        / norm;
+                    let last = *sr.residuals.last().unwrap();
+                    assert!((res - last).abs() <= 1e-8 * res, "{res} vs {last}");
+                }
+            }
+            let one = pool(1, || run(blocks, &warm, 15, 64, 0.0));
+            let two = pool(2, || run(blocks, &warm, 15, 64, 0.0));
+            assert!(one == two, "{blocks:?}: thread count changed the bits");
+            let (c, rep) = run(blocks, &warm, 400, 64, 1e-9);
+            assert_eq!(rep.stop, crate::smoke::model::projection::Stop::Converged);
+            assert!(energy(&c, &want) < 1e-6 * energy(&vec![0.0; n], &want));
+        }
+        // Too small a budget: the explicit form on the stencils, no split rows kept.
+        let (tight, _) = run(Blocks::Point, &warm, 4, 1, 0.0);
+        let (explicit, _) = run(Blocks::Point, &warm, 4, 0, 0.0);
+        assert_eq!(m.rows.0.lock().unwrap().split_entries(), 0);
+        assert!(tight == explicit);
     }
 
     #[test]

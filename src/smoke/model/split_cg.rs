@@ -1,0 +1,464 @@
+//! Conjugate gradients preconditioned by a symmetric Gauss–Seidel sweep at the cost of one
+//! Gram product per iteration (Eisenstat's trick; S. C. Eisenstat, "Efficient
+//! implementation of a class of preconditioned conjugate gradient methods", SIAM J. Sci.
+//! Stat. Comput. 2, 1981). Not in the thesis.
+//!
+//! Write the active block in sweep order as A = L + D + Lᵀ: D the diagonal blocks (one
+//! basis each, or one line each with [`Blocks::Line`]), L the entries to bases of earlier
+//! colour groups. The symmetric sweep of [`Solver::Cg`] is M = (D + L) D⁻¹ (D + Lᵀ), and CG
+//! with it is CG on Â = (D + L)⁻¹ A (D + Lᵀ)⁻¹ with the preconditioner D in the variable
+//! ŷ = (D + Lᵀ) c. Since A = (D + L) + (D + Lᵀ) − D,
+//!
+//!   Â v = t + (D + L)⁻¹ (v − D t),  t = (D + Lᵀ)⁻¹ v,
+//!
+//! one backward and one forward triangular solve, which between them read every entry of
+//! the block once: one product per iteration, where the explicit sweep costs a product and
+//! two sweeps (three). The iterates are those of the explicit form up to rounding, and
+//! c += α t needs no extra solve. The residual b − A c = (D + L) r̂ costs the L entries when
+//! it is checked.
+//!
+//! The rows are copied once per solve into [`Split`]: positions in sweep order (colour
+//! group by colour group, the bases of a line contiguous), each row as its L, D and Lᵀ
+//! entries, so the triangular solves run through memory in order. Within a colour group
+//! blocks are independent (no Gram entry joins two of them), so a group is solved in
+//! parallel with the bits of the sequential solve; dot products sum in fixed chunks: the
+//! same bits on any thread count.
+
+use crate::math::Real;
+use crate::smoke::model::projection::{
+    sum_fixed, ActiveGram, Blocks, GsParams, GsReport, Line, Lines, Stop,
+};
+use rayon::prelude::*;
+
+/// Positions per chunk of stored rows (built in parallel).
+const CHUNK: usize = 1024;
+/// Groups with fewer positions are solved sequentially (the same bits; no fork cost).
+const PARALLEL_MIN: usize = 256;
+
+/// The active block in sweep order with every row split into its L, D and Lᵀ entries
+/// (module docs). Memory is kept from solve to solve.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Split {
+    /// The basis at each position.
+    basis: Vec<usize>,
+    /// Positions of colour group g: `group_start[g]..group_start[g + 1]`.
+    group_start: Vec<usize>,
+    /// Diagonal blocks of group g: `group_blocks[g]..group_blocks[g + 1]`, indices into
+    /// `block_start` (and, with lines, the g-th line group's lines in order).
+    group_blocks: Vec<usize>,
+    /// Positions of block b: `block_start[b]..block_start[b + 1]`.
+    block_start: Vec<usize>,
+    /// Whether the blocks are lines (solved by their [`Line`] factors) or single bases.
+    lines: bool,
+    /// (BᵀB)_pp.
+    diag: Vec<Real>,
+    chunks: Vec<SplitChunk>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+struct SplitChunk {
+    /// Row r of the chunk: L entries at `seg[3r]..seg[3r + 1]`, D entries (the diagonal
+    /// included) up to `seg[3r + 2]`, Lᵀ entries up to `seg[3r + 3]`.
+    seg: Vec<u32>,
+    /// Column positions.
+    cols: Vec<u32>,
+    vals: Vec<Real>,
+}
+
+/// Which part of a row a product reads.
+#[derive(Clone, Copy)]
+enum Part {
+    Lower,
+    Diag,
+    Upper,
+    All,
+}
+
+impl Split {
+    /// Fills `self` with the active block of `a` in the order of `lines` (line blocks) or
+    /// of `a`'s colour groups (points). False, and `self` emptied, when the rows could hold
+    /// more than `max_entries` entries, when the groups do not hold every active basis
+    /// exactly once, or when a line's factors are not exact (the diagonal fallback of
+    /// [`Line::diagonal`]: its block is not the one stored in the rows).
+    pub fn fill(&mut self, a: &impl ActiveGram, lines: Option<&Lines>, max_entries: usize) -> bool {
+        let ok = self.fill_inner(a, lines, max_entries);
+        if !ok {
+            *self = Split::default();
+        }
+        ok
+    }
+
+    fn fill_inner(
+        &mut self,
+        a: &impl ActiveGram,
+        lines: Option<&Lines>,
+        max_entries: usize,
+    ) -> bool {
+        let n = a.bases();
+        if n > u32::MAX as usize {
+            return false;
+        }
+        self.basis.clear();
+        self.group_start.clear();
+        self.group_blocks.clear();
+        self.block_start.clear();
+        self.lines = lines.is_some();
+        self.group_start.push(0);
+        self.group_blocks.push(0);
+        self.block_start.push(0);
+        match lines {
+            Some(l) => {
+                for g in &l.groups {
+                    for line in g {
+                        if !line.is_exact() {
+                            return false;
+                        }
+                        self.basis.extend_from_slice(line.bases());
+                        self.block_start.push(self.basis.len());
+                    }
+                    self.group_start.push(self.basis.len());
+                    self.group_blocks.push(self.block_start.len() - 1);
+                }
+            }
+            None => {
+                for g in a.groups() {
+                    for &i in g {
+                        self.basis.push(i);
+                        self.block_start.push(self.basis.len());
+                    }
+                    self.group_start.push(self.basis.len());
+                    self.group_blocks.push(self.block_start.len() - 1);
+                }
+            }
+        }
+        // Position and group of every basis; every active basis exactly once.
+        const NONE: u32 = u32::MAX;
+        let mut pos = vec![NONE; n];
+        let mut group = vec![0u32; self.basis.len()];
+        for g in 0..self.group_start.len() - 1 {
+            for p in self.group_start[g]..self.group_start[g + 1] {
+                let i = self.basis[p];
+                if i >= n || !a.is_active(i) || pos[i] != NONE {
+                    return false;
+                }
+                pos[i] = p as u32;
+                group[p] = g as u32;
+            }
+        }
+        if (0..n).filter(|&i| a.is_active(i)).count() != self.basis.len() {
+            return false;
+        }
+        let mut block = vec![0u32; self.basis.len()];
+        for b in 0..self.block_start.len() - 1 {
+            for p in self.block_start[b]..self.block_start[b + 1] {
+                block[p] = b as u32;
+            }
+        }
+        let m = self.basis.len();
+        let bounds: Vec<usize> = (0..m.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                (k * CHUNK..((k + 1) * CHUNK).min(m))
+                    .map(|p| a.row_len_bound(self.basis[p]))
+                    .fold(0usize, |s, b| s.saturating_add(b))
+            })
+            .collect();
+        let bound = bounds.iter().fold(0usize, |s, &b| s.saturating_add(b));
+        if bound > max_entries || bounds.iter().any(|&b| b > u32::MAX as usize) {
+            return false;
+        }
+        self.diag.clear();
+        self.diag.extend(self.basis.iter().map(|&i| a.diag(i)));
+        self.chunks.resize_with(bounds.len(), SplitChunk::default);
+        let basis = &self.basis;
+        let consistent: bool = self
+            .chunks
+            .par_iter_mut()
+            .zip(bounds.par_iter())
+            .enumerate()
+            .map(|(k, (ch, &b))| {
+                ch.seg.clear();
+                ch.cols.clear();
+                ch.vals.clear();
+                ch.cols.reserve(b);
+                ch.vals.reserve(b);
+                ch.seg.push(0);
+                let mut ok = true;
+                let mut parts: [Vec<(u32, Real)>; 3] = Default::default();
+                for p in k * CHUNK..((k + 1) * CHUNK).min(m) {
+                    parts.iter_mut().for_each(Vec::clear);
+                    a.row_entries(basis[p], |j, v| {
+                        let q = pos[j];
+                        if q == NONE {
+                            return;
+                        }
+                        let (gp, gq) = (group[p], group[q as usize]);
+                        let part = if gq < gp {
+                            0
+                        } else if gq > gp {
+                            2
+                        } else if block[q as usize] == block[p] {
+                            1
+                        } else {
+                            // Two blocks of one group must not interact.
+                            ok &= v == 0.0;
+                            return;
+                        };
+                        parts[part].push((q, v));
+                    });
+                    for part in &parts {
+                        for &(q, v) in part {
+                            ch.cols.push(q);
+                            ch.vals.push(v);
+                        }
+                        ch.seg.push(ch.cols.len() as u32);
+                    }
+                }
+                ok
+            })
+            .reduce(|| true, |x, y| x && y);
+        consistent
+    }
+
+    /// Active bases.
+    pub fn len(&self) -> usize {
+        self.basis.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.basis.is_empty()
+    }
+    /// Stored entries.
+    pub fn entries(&self) -> usize {
+        self.chunks.iter().map(|c| c.vals.len()).sum()
+    }
+
+    /// Σ over the entries of `part` of row p of G_pq v_q.
+    #[inline]
+    fn dot(&self, p: usize, part: Part, v: &[Real]) -> Real {
+        let ch = &self.chunks[p / CHUNK];
+        let r = 3 * (p % CHUNK);
+        let (s, e) = match part {
+            Part::Lower => (ch.seg[r], ch.seg[r + 1]),
+            Part::Diag => (ch.seg[r + 1], ch.seg[r + 2]),
+            Part::Upper => (ch.seg[r + 2], ch.seg[r + 3]),
+            Part::All => (ch.seg[r], ch.seg[r + 3]),
+        };
+        let (s, e) = (s as usize, e as usize);
+        let mut acc = 0.0;
+        for (&q, &g) in ch.cols[s..e].iter().zip(&ch.vals[s..e]) {
+            acc += g * v[q as usize];
+        }
+        acc
+    }
+
+    /// out_p = Σ_part G_pq v_q for every position.
+    fn product(&self, part: Part, v: &[Real], out: &mut [Real]) {
+        out.par_iter_mut()
+            .with_min_len(PARALLEL_MIN)
+            .enumerate()
+            .for_each(|(p, o)| *o = self.dot(p, part, v));
+    }
+
+    /// Solves (D + L) y = v (forward) or (D + Lᵀ) y = v (backward) group by group.
+    fn triangular(&self, lines: Option<&Lines>, v: &[Real], y: &mut [Real], backward: bool) {
+        let groups = self.group_start.len() - 1;
+        for k in 0..groups {
+            let g = if backward { groups - 1 - k } else { k };
+            let (s, e) = (self.group_start[g], self.group_start[g + 1]);
+            // Forward solves read earlier groups (positions < s), backward ones later
+            // groups (positions ≥ e).
+            let (before, rest) = y.split_at_mut(s);
+            let (cur, after) = rest.split_at_mut(e - s);
+            let (known, part): (&[Real], Part) = if backward {
+                (after, Part::Upper)
+            } else {
+                (before, Part::Lower)
+            };
+            // Columns index the whole vector: offset the known side back.
+            let off = if backward { e } else { 0 };
+            let rhs = |p: usize| -> Real {
+                let ch = &self.chunks[p / CHUNK];
+                let r = 3 * (p % CHUNK);
+                let (a, b) = match part {
+                    Part::Lower => (ch.seg[r] as usize, ch.seg[r + 1] as usize),
+                    _ => (ch.seg[r + 2] as usize, ch.seg[r + 3] as usize),
+                };
+                let mut acc = v[p];
+                for (&q, &gv) in ch.cols[a..b].iter().zip(&ch.vals[a..b]) {
+                    acc -= gv * known[q as usize - off];
+                }
+                acc
+            };
+            let (b0, b1) = (self.group_blocks[g], self.group_blocks[g + 1]);
+            match (self.lines, lines) {
+                (true, Some(l)) => {
+                    let group = &l.groups[g];
+                    debug_assert_eq!(group.len(), b1 - b0);
+                    let solve_block = |b: usize, out: &mut [Real]| {
+                        let p0 = self.block_start[b];
+                        for (t, o) in out.iter_mut().enumerate() {
+                            *o = rhs(p0 + t);
+                        }
+                        group[b - b0].solve(out);
+                    };
+                    if e - s >= PARALLEL_MIN {
+                        let mut slices: Vec<(usize, &mut [Real])> = Vec::with_capacity(b1 - b0);
+                        let mut tail = cur;
+                        for b in b0..b1 {
+                            let len = self.block_start[b + 1] - self.block_start[b];
+                            let (head, t) = tail.split_at_mut(len);
+                            slices.push((b, head));
+                            tail = t;
+                        }
+                        slices
+                            .into_par_iter()
+                            .for_each(|(b, out)| solve_block(b, out));
+                    } else {
+                        let mut tail = cur;
+                        for b in b0..b1 {
+                            let len = self.block_start[b + 1] - self.block_start[b];
+                            let (head, t) = tail.split_at_mut(len);
+                            solve_block(b, head);
+                            tail = t;
+                        }
+                    }
+                }
+                _ => {
+                    let point = |t: usize, o: &mut Real| *o = rhs(s + t) / self.diag[s + t];
+                    if e - s >= PARALLEL_MIN {
+                        cur.par_iter_mut()
+                            .enumerate()
+                            .for_each(|(t, o)| point(t, o));
+                    } else {
+                        cur.iter_mut().enumerate().for_each(|(t, o)| point(t, o));
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Line {
+    /// Whether the factors are of the line's block itself (not [`Line::diagonal`]'s
+    /// fallback for a block that did not factor).
+    pub fn is_exact(&self) -> bool {
+        self.exact
+    }
+}
+
+/// Whether `p` asks for the split-row CG (the `cg` solver with memory for its rows).
+pub fn applies(p: &GsParams) -> bool {
+    p.solver == crate::smoke::model::projection::Solver::Cg && p.assemble_mb > 0
+}
+
+/// CG with the symmetric sweep of `p` in Eisenstat's form on `split` (filled for `a` and
+/// `p`'s blocks), from `c`; `rhs` is zero off the active set, `norm` = ‖rhs‖ > 0.
+pub fn solve(
+    a: &impl ActiveGram,
+    split: &Split,
+    rhs: &[Real],
+    c: &mut [Real],
+    norm: Real,
+    p: GsParams,
+) -> GsReport {
+    let lines = match p.blocks {
+        Blocks::Line => a.lines(),
+        Blocks::Point => None,
+    };
+    let m = split.len();
+    let b: Vec<Real> = split.basis.iter().map(|&i| rhs[i]).collect();
+    let mut x: Vec<Real> = split.basis.iter().map(|&i| c[i]).collect();
+    let mut r = vec![0.0; m];
+    split.product(Part::All, &x, &mut r);
+    r.par_iter_mut()
+        .zip(b.par_iter())
+        .for_each(|(ri, bi)| *ri = bi - *ri);
+    let mut residuals = vec![sum_fixed(m, |k| r[k] * r[k]).sqrt() / norm];
+    let mut stop = Stop::MaxSweeps;
+    if !residuals[0].is_finite() {
+        stop = Stop::NotFinite;
+    } else if residuals[0] <= p.tol {
+        stop = Stop::Converged;
+    }
+    // r̂ = (D + L)⁻¹ r; z = D r̂ (the preconditioner of Â); d = z.
+    let mut rh = vec![0.0; m];
+    split.triangular(lines, &r, &mut rh, false);
+    let mut z = vec![0.0; m];
+    split.product(Part::Diag, &rh, &mut z);
+    let mut rz = sum_fixed(m, |k| rh[k] * z[k]);
+    let mut d = z.clone();
+    let (mut t, mut w, mut q) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+    let mut its = 0;
+    let mut reported = 0;
+    let true_residual = |rh: &[Real], z: &[Real], r: &mut [Real]| -> Real {
+        // b − A c = (D + L) r̂ = z + L r̂.
+        split.product(Part::Lower, rh, r);
+        r.par_iter_mut()
+            .zip(z.par_iter())
+            .for_each(|(ri, zi)| *ri += zi);
+        sum_fixed(m, |k| r[k] * r[k]).sqrt() / norm
+    };
+    while stop == Stop::MaxSweeps && its < p.max_sweeps {
+        // q = Â d via t = (D + Lᵀ)⁻¹ d, w = d − D t, q = t + (D + L)⁻¹ w.
+        split.triangular(lines, &d, &mut t, true);
+        split.product(Part::Diag, &t, &mut w);
+        w.par_iter_mut()
+            .zip(d.par_iter())
+            .for_each(|(wi, di)| *wi = di - *wi);
+        split.triangular(lines, &w, &mut q, false);
+        q.par_iter_mut()
+            .zip(t.par_iter())
+            .for_each(|(qi, ti)| *qi += ti);
+        let dq = sum_fixed(m, |k| d[k] * q[k]);
+        if !(dq.is_finite() && rz.is_finite()) {
+            stop = Stop::NotFinite;
+            break;
+        }
+        if dq <= 0.0 || rz <= 0.0 {
+            stop = Stop::Converged;
+            break;
+        }
+        let alpha = rz / dq;
+        x.par_iter_mut()
+            .zip(rh.par_iter_mut())
+            .zip(t.par_iter().zip(q.par_iter()))
+            .for_each(|((xi, ri), (ti, qi))| {
+                *xi += alpha * ti;
+                *ri -= alpha * qi;
+            });
+        its += 1;
+        split.product(Part::Diag, &rh, &mut z);
+        if p.check_after(its) {
+            let res = true_residual(&rh, &z, &mut r);
+            residuals.push(res);
+            reported = its;
+            if !res.is_finite() {
+                stop = Stop::NotFinite;
+                break;
+            } else if res <= p.tol {
+                stop = Stop::Converged;
+                break;
+            }
+        }
+        if its == p.max_sweeps {
+            break;
+        }
+        let rz_new = sum_fixed(m, |k| rh[k] * z[k]);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        d.par_iter_mut()
+            .zip(z.par_iter())
+            .for_each(|(di, zi)| *di = zi + beta * *di);
+    }
+    if reported < its {
+        residuals.push(true_residual(&rh, &z, &mut r));
+    }
+    for (&i, &v) in split.basis.iter().zip(&x) {
+        c[i] = v;
+    }
+    GsReport {
+        residuals,
+        sweeps: its,
+        stop,
+    }
+}
