@@ -487,6 +487,8 @@ pub fn solver_study(
     for (start, c0) in [("cold", vec![0.0; n]), ("warm", warm.to_vec())] {
         for &(solver, b, s) in &runs {
             let ((c, rep), seconds) = timed(plan.repeats, || {
+                // Timed as the time loop pays it after an active-set change: rows copied.
+                model.forget_rows();
                 let mut c = c0.clone();
                 let rep = model.project(rhs, &mut c, fixed(solver, b, s));
                 (c, rep)

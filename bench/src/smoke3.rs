@@ -351,12 +351,20 @@ pub fn settings(quick: bool) -> Vec<(String, Knobs)> {
             ..k()
         },
     ));
-    // Line blocks: the sweeps of the default, and block-Jacobi CG at about their cost.
+    // Line blocks: the sweeps of the default, and the two CGs that reach ≤ 1 % on the
+    // projection study's state.
     v.push((
         "line sweeps 10".into(),
         Knobs {
             blocks: Some(Blocks::Line),
             ..k()
+        },
+    ));
+    v.push((
+        "cg line 20".into(),
+        Knobs {
+            blocks: Some(Blocks::Line),
+            ..solver(Solver::Cg, 20)
         },
     ));
     v.push((
@@ -407,7 +415,7 @@ fn run_in_pool(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         cg_iterations: if quick {
             vec![4, 40]
         } else {
-            vec![4, 8, 12, 20, 40]
+            vec![4, 8, 12, 16, 20, 40]
         },
         converged_tol: 1e-9,
         converged_max_iterations: if quick { 2000 } else { 3000 },

@@ -120,6 +120,10 @@ pub trait Model: Send + Sync {
     /// Solve BᵀB c = rhs on the active bases by multicolour Gauss–Seidel (§3.5.1),
     /// warm-started from `c`.
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport;
+    /// Drops what the projection keeps from solve to solve for an unchanged active set
+    /// (copied rows; memory stays allocated), so the next solve pays for the copy as one
+    /// after an active-set change does. For benchmarks; no effect on results.
+    fn forget_rows(&self) {}
     /// Rigid transport by Δt (Eqs. 3.21, 3.23) and, in 3D, rotation (Eq. 3.24), both with
     /// L¹-normalised redistribution over active bases: the coefficients `c` move in the
     /// flow of their own field.

@@ -332,6 +332,10 @@ pub struct Assembled {
     /// The rows in sweep order, split at the diagonal blocks, for [`Solver::Cg`]
     /// ([`crate::smoke::model::split_cg`]).
     split: Split,
+    /// What the rows were filled for: the model's active-set generation, the blocks,
+    /// whether they are the split rows, and the entry budget (`None`: refill at the next
+    /// solve).
+    filled: Option<(u64, Blocks, bool, usize)>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -407,6 +411,11 @@ impl Assembled {
     /// Entries of the split rows of [`Solver::Cg`].
     pub fn split_entries(&self) -> usize {
         self.split.entries()
+    }
+    /// Makes the next [`solve_in`] copy the rows again even for an unchanged active set
+    /// (the memory is kept).
+    pub fn forget(&mut self) {
+        self.filled = None;
     }
     /// (BᵀB c)_i over the active columns.
     #[inline]
@@ -671,16 +680,20 @@ impl GsReport {
 /// sides are ignored). A wrong-length `rhs` or `c` gives an empty report with
 /// [`Stop::NotFinite`].
 pub fn solve(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], params: GsParams) -> GsReport {
-    solve_in(a, rhs, c, params, &mut Assembled::default())
+    solve_in(a, rhs, c, params, &mut Assembled::default(), None)
 }
 
-/// [`solve`] with the rows assembled into `rows` (its memory reused from solve to solve).
+/// [`solve`] with the rows copied into `rows`, its memory reused from solve to solve. With
+/// `generation` (the model's count of active-set changes), rows filled for the same
+/// generation and the same kind of solve are used again without copying: the active block
+/// of BᵀB depends on the active set only.
 pub fn solve_in(
     a: &impl ActiveGram,
     rhs: &[Real],
     c: &mut [Real],
     params: GsParams,
     rows: &mut Assembled,
+    generation: Option<u64>,
 ) -> GsReport {
     let n = a.bases();
     if rhs.len() != n || c.len() != n {
@@ -707,16 +720,24 @@ pub fn solve_in(
         };
     }
     let max = params.assemble_mb.saturating_mul(1 << 20) / ASSEMBLED_ENTRY_BYTES;
-    if split_cg::applies(&params) && rows.split.fill(a, lines_of(a, params), max) {
-        rows.chunks = Vec::new();
-        return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
+    let tag = |split: bool| generation.map(|g| (g, params.blocks, split, max));
+    let kept = |split: bool| generation.is_some() && rows.filled == tag(split);
+    if split_cg::applies(&params) {
+        if kept(true) || rows.split.fill(a, lines_of(a, params), max) {
+            rows.chunks = Vec::new();
+            rows.filled = tag(true);
+            return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
+        }
     }
     rows.split = Split::default();
-    if params.assemble_mb > 0 && a.rows_are_computed() && rows.fill(a, max) {
+    let wanted = params.assemble_mb > 0 && a.rows_are_computed();
+    if wanted && (kept(false) || rows.fill(a, max)) {
+        rows.filled = tag(false);
         run(&WithAssembled { model: a, rows }, &rhs, c, norm, params)
     } else {
         // `rows` holds what the last solve read: nothing (`fill` empties it too).
         rows.chunks.clear();
+        rows.filled = None;
         run(a, &rhs, c, norm, params)
     }
 }

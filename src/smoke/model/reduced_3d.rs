@@ -127,6 +127,8 @@ pub struct Model3 {
     warps: Warps,
     /// Memory of the projection's assembled rows, kept from solve to solve.
     rows: RowScratch,
+    /// Changes of the active set so far: rows copied for one generation are used again.
+    generation: u64,
 }
 
 /// The projection's assembled rows, reused by every solve of one model (a clone starts
@@ -290,6 +292,7 @@ impl Model3 {
             lines: Lines::default(),
             warps,
             rows: RowScratch::default(),
+            generation: 0,
         };
         m.band = m.line_band();
         m.lines = line_blocks(&m.lat, &m.band, &m.active);
@@ -612,7 +615,11 @@ impl Model for Model3 {
                 self.lat.len()
             )));
         }
+        if active == self.active {
+            return Ok(());
+        }
         self.active = active;
+        self.generation += 1;
         let a = &self.active;
         self.groups = self.lat.colour_groups(|i| a[i]);
         self.lines = line_blocks(&self.lat, &self.band, &self.active);
@@ -674,7 +681,15 @@ impl Model for Model3 {
 
     fn project(&self, rhs: &[Real], c: &mut [Real], gs: GsParams) -> GsReport {
         let mut rows = self.rows.0.lock().unwrap_or_else(|e| e.into_inner());
-        crate::smoke::model::projection::solve_in(self, rhs, c, gs, &mut rows)
+        let generation = Some(self.generation);
+        crate::smoke::model::projection::solve_in(self, rhs, c, gs, &mut rows, generation)
+    }
+    fn forget_rows(&self) {
+        self.rows
+            .0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .forget();
     }
 
     fn transport_by(
@@ -1526,6 +1541,51 @@ mod tests {
         let (explicit, _) = run(Blocks::Point, &warm, 4, 0, 0.0);
         assert_eq!(m.rows.0.lock().unwrap().split_entries(), 0);
         assert!(tight == explicit);
+    }
+
+    /// Rows copied for one active set are used again while it is unchanged (same bits as
+    /// copying them afresh, for the split rows of `cg` and the model-order rows of
+    /// Gauss–Seidel), and copied again after a change of the active set, so a solve never
+    /// reads the rows of another active set.
+    #[test]
+    fn smoke3_kept_rows_follow_the_active_set() {
+        use crate::smoke::model::projection::{Blocks, Solver};
+        let mut m = fixture().clone();
+        let n = m.len();
+        let a1: Vec<bool> = (0..n).map(|i| i % 3 != 0).collect();
+        let a2: Vec<bool> = (0..n).map(|i| i % 3 != 0 && i % 7 != 2).collect();
+        let rhs: Vec<Real> = coeffs(n).iter().map(|v| v + 0.2).collect();
+        let solve = |m: &Model3, solver| {
+            let mut c = vec![0.0; n];
+            let p = GsParams {
+                solver,
+                blocks: Blocks::Line,
+                max_sweeps: 6,
+                tol: 0.0,
+                ..GsParams::default()
+            };
+            let rep = m.project(&rhs, &mut c, p);
+            (c, rep)
+        };
+        for solver in [Solver::Cg, Solver::GaussSeidel] {
+            m.set_active(a1.clone()).unwrap();
+            let first = solve(&m, solver);
+            let generation = m.generation;
+            m.set_active(a1.clone()).unwrap();
+            assert_eq!(m.generation, generation, "an unchanged set is no change");
+            assert!(solve(&m, solver) == first, "{solver:?}: kept rows");
+            m.forget_rows();
+            assert!(solve(&m, solver) == first, "{solver:?}: rows copied again");
+            m.set_active(a2.clone()).unwrap();
+            let second = solve(&m, solver);
+            let mut fresh = fixture().clone();
+            fresh.set_active(a2.clone()).unwrap();
+            assert!(
+                second == solve(&fresh, solver),
+                "{solver:?}: stale rows after a change"
+            );
+            assert!((0..n).filter(|&i| !a2[i]).all(|i| second.0[i] == 0.0));
+        }
     }
 
     #[test]

@@ -232,9 +232,10 @@ impl Split {
         self.chunks.iter().map(|c| c.vals.len()).sum()
     }
 
-    /// Σ over the entries of `part` of row p of G_pq v_q.
+    /// Σ over the entries of `part` of row p of G_pq v_{q − off} (`v` starts at position
+    /// `off`).
     #[inline]
-    fn dot(&self, p: usize, part: Part, v: &[Real]) -> Real {
+    fn dot(&self, p: usize, part: Part, v: &[Real], off: usize) -> Real {
         let ch = &self.chunks[p / CHUNK];
         let r = 3 * (p % CHUNK);
         let (s, e) = match part {
@@ -246,7 +247,7 @@ impl Split {
         let (s, e) = (s as usize, e as usize);
         let mut acc = 0.0;
         for (&q, &g) in ch.cols[s..e].iter().zip(&ch.vals[s..e]) {
-            acc += g * v[q as usize];
+            acc += g * v[q as usize - off];
         }
         acc
     }
@@ -256,7 +257,7 @@ impl Split {
         out.par_iter_mut()
             .with_min_len(PARALLEL_MIN)
             .enumerate()
-            .for_each(|(p, o)| *o = self.dot(p, part, v));
+            .for_each(|(p, o)| *o = self.dot(p, part, v, 0));
     }
 
     /// Solves (D + L) y = v (forward) or (D + Lᵀ) y = v (backward) group by group.
@@ -276,19 +277,7 @@ impl Split {
             };
             // Columns index the whole vector: offset the known side back.
             let off = if backward { e } else { 0 };
-            let rhs = |p: usize| -> Real {
-                let ch = &self.chunks[p / CHUNK];
-                let r = 3 * (p % CHUNK);
-                let (a, b) = match part {
-                    Part::Lower => (ch.seg[r] as usize, ch.seg[r + 1] as usize),
-                    _ => (ch.seg[r + 2] as usize, ch.seg[r + 3] as usize),
-                };
-                let mut acc = v[p];
-                for (&q, &gv) in ch.cols[a..b].iter().zip(&ch.vals[a..b]) {
-                    acc -= gv * known[q as usize - off];
-                }
-                acc
-            };
+            let rhs = |p: usize| -> Real { v[p] - self.dot(p, part, known, off) };
             let (b0, b1) = (self.group_blocks[g], self.group_blocks[g + 1]);
             match (self.lines, lines) {
                 (true, Some(l)) => {

@@ -243,10 +243,12 @@ pub struct GaussSeidel {
     /// exact banded solve; the Gauss–Seidel sweeps, the `cg` preconditioner's sweeps and
     /// the `cg-jacobi` diagonal all become line blocks).
     pub blocks: crate::smoke::model::projection::Blocks,
-    /// Most memory in MiB for the projection's assembled rows (3D; default 4096, 0:
-    /// never): each solve assembles the active block once and its products then read
-    /// stored rows instead of recomputing them from stencils (same results, ≈ 4× faster
-    /// products on the 3D bench plume, 12 bytes per entry).
+    /// Most memory in MiB for the projection's copied rows (default 4096, 0: never, 12
+    /// bytes per entry): in 3D each solve copies the active block once and its products
+    /// then read stored rows instead of recomputing them from stencils (same results, ≈ 4×
+    /// faster products on the 3D bench plume); `cg` (2D and 3D) reads a sweep-ordered copy
+    /// in Eisenstat's form instead (one product per iteration instead of three, the same
+    /// iterates up to rounding).
     pub assemble_mb: usize,
     /// Most sweeps (CG: iterations) per projection (default 10).
     pub sweeps: usize,
