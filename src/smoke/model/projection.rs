@@ -722,12 +722,10 @@ pub fn solve_in(
     let max = params.assemble_mb.saturating_mul(1 << 20) / ASSEMBLED_ENTRY_BYTES;
     let tag = |split: bool| generation.map(|g| (g, params.blocks, split, max));
     let kept = |split: bool| generation.is_some() && rows.filled == tag(split);
-    if split_cg::applies(&params) {
-        if kept(true) || rows.split.fill(a, lines_of(a, params), max) {
-            rows.chunks = Vec::new();
-            rows.filled = tag(true);
-            return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
-        }
+    if split_cg::applies(&params) && (kept(true) || rows.split.fill(a, lines_of(a, params), max)) {
+        rows.chunks = Vec::new();
+        rows.filled = tag(true);
+        return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
     }
     rows.split = Split::default();
     let wanted = params.assemble_mb > 0 && a.rows_are_computed();
