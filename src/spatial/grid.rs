@@ -148,6 +148,61 @@ impl Grid {
         self.visit_sorted(p, r, |k, d2| f(self.order[k] as usize, d2))
     }
 
+    /// Whether some point p has |p_a − c_a| ≤ half_a on every axis a < `axes` (the others
+    /// are ignored): a closed-box query. A non-empty cell that lies inside the box with a
+    /// margin answers at once (all its points pass); the other cells of the box, one more
+    /// on each side against rounding of the bucketing, test their points.
+    pub fn any_in_box(&self, c: V3, half: V3, axes: usize) -> bool {
+        if self.order.is_empty() || !c.is_finite() || !half.is_finite() {
+            return false;
+        }
+        let inv = 1.0 / self.cell;
+        // Per axis: the cells to test, and the cells inside the box ((1, 0): none).
+        let mut range = [(0usize, 0usize); 3];
+        let mut inside = [(1usize, 0usize); 3];
+        for a in 0..3 {
+            let max = self.dims[a] - 1;
+            if a >= axes {
+                range[a] = (0, max);
+                inside[a] = (0, max);
+                continue;
+            }
+            let (lo, hi) = (c[a] - half[a], c[a] + half[a]);
+            let (l, h) = ((lo - self.origin[a]) * inv, (hi - self.origin[a]) * inv);
+            if h < -1.0 || l >= (max + 2) as Real {
+                return false;
+            }
+            let first = if l < 1.0 { 0 } else { l as usize - 1 };
+            let last = if h < 0.0 {
+                0
+            } else {
+                (h as usize + 1).min(max)
+            };
+            range[a] = (first.min(max), last);
+            // Edge cells also hold points clamped into them: never inside.
+            let eps = 1e-9 * (self.cell + c[a].abs() + half[a] + self.origin[a].abs());
+            let cell_lo = |k: usize| self.origin[a] + k as Real * self.cell;
+            let ks = (range[a].0.max(1)..=range[a].1.min(max.saturating_sub(1)))
+                .filter(|&k| cell_lo(k) - eps >= lo && cell_lo(k + 1) + eps <= hi);
+            let (mut i0, mut i1) = (usize::MAX, 0);
+            for k in ks {
+                i0 = i0.min(k);
+                i1 = i1.max(k);
+            }
+            if i0 <= i1 {
+                inside[a] = (i0, i1);
+            }
+        }
+        if inside.iter().all(|&(a, b)| a <= b) && self.for_spans(inside, |a, b| b > a) {
+            return true;
+        }
+        self.for_spans(range, |a, b| {
+            self.sorted[a..b]
+                .iter()
+                .any(|p| (0..axes).all(|k| (p[k] - c[k]).abs() <= half[k]))
+        })
+    }
+
     /// Appends to `out` the positions in the grid's internal (cell, index) order of the
     /// points within `r` of `p`, in increasing order: a candidate list for
     /// [`Grid::for_each_listed`] at any `q` with `|q − p| + r' ≤ r`.
@@ -451,6 +506,66 @@ fn outward(c0: usize, n: usize, mut f: impl FnMut(usize) -> bool) {
 mod tests {
     use super::*;
     use crate::math::SplitMix64;
+
+    /// The closed-box query is the brute-force test: points exactly on the faces count,
+    /// dense cells answer by the inside shortcut, 2D queries ignore z, and far boxes miss.
+    #[test]
+    fn any_in_box_is_the_closed_box_test() {
+        let mut rng = SplitMix64::new(41);
+        // A lattice of spacing 1/16 (exact) plus a dense random cluster.
+        let mut pts: Vec<V3> = Vec::new();
+        for i in 0..12 {
+            for j in 0..12 {
+                for k in 0..6 {
+                    pts.push(V3::new(i as Real, j as Real, k as Real) * 0.0625);
+                }
+            }
+        }
+        for _ in 0..3000 {
+            pts.push(V3::new(
+                rng.range(0.3, 0.4),
+                rng.range(0.3, 0.4),
+                rng.range(0.1, 0.2),
+            ));
+        }
+        for cell in [0.0625, 0.03, 0.2] {
+            let grid = Grid::build(&pts, cell);
+            for axes in [2, 3] {
+                let mut hits = 0;
+                for t in 0..4000 {
+                    // Half the boxes on the lattice, so that points sit on their faces.
+                    let (c, half) = if t % 2 == 0 {
+                        let mut q = |n: u64| (rng.next_u64() % n) as Real * 0.0625;
+                        (V3::new(q(14), q(14), q(8)), V3::new(q(3), q(3), q(2)))
+                    } else {
+                        (
+                            V3::new(
+                                rng.range(-0.1, 0.8),
+                                rng.range(-0.1, 0.8),
+                                rng.range(-0.1, 0.4),
+                            ),
+                            V3::new(
+                                rng.range(0.0, 0.1),
+                                rng.range(0.0, 0.1),
+                                rng.range(0.0, 0.1),
+                            ),
+                        )
+                    };
+                    let want = pts
+                        .iter()
+                        .any(|p| (0..axes).all(|a| (p[a] - c[a]).abs() <= half[a]));
+                    assert_eq!(
+                        grid.any_in_box(c, half, axes),
+                        want,
+                        "cell {cell} axes {axes} c {c:?} half {half:?}"
+                    );
+                    hits += want as usize;
+                }
+                assert!(hits > 1000 && hits < 3900, "{hits}");
+            }
+            assert!(!grid.any_in_box(V3::new(5.0, 5.0, 5.0), V3::new(0.5, 0.5, 0.5), 3));
+        }
+    }
 
     fn random_points(n: usize, seed: u64, scale: Real) -> Vec<V3> {
         let mut rng = SplitMix64::new(seed);

@@ -112,22 +112,9 @@ fn particle_grid(pts: &[V3], model: &dyn Model, margin: Real, dim: usize) -> Gri
     }
 }
 
-/// Whether any point of `grid` lies in the closed box centre ± half (first `dim` axes): the
-/// points within the box's half-diagonal (a hair more, against rounding), tested exactly.
+/// Whether any point of `grid` lies in the closed box centre ± half (first `dim` axes).
 fn any_in_box(grid: &Grid, c: V3, half: V3, dim: usize) -> bool {
-    let mut q = c;
-    let mut r2 = 0.0;
-    for a in 0..3 {
-        if a < dim {
-            r2 += half[a] * half[a];
-        } else {
-            q.0[a] = 0.0;
-        }
-    }
-    let pts = grid.points();
-    grid.any_within(q, r2.sqrt() * (1.0 + 1e-9), |j, _| {
-        (0..dim).all(|a| (pts[j][a] - c[a]).abs() <= half[a])
-    })
+    grid.any_in_box(c, half, dim)
 }
 
 #[cfg(test)]
