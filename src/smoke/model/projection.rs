@@ -822,21 +822,30 @@ pub(crate) fn precondition_for_test(a: &impl ActiveGram, p: GsParams, r: &[Real]
     precondition(a, p, r)
 }
 
-/// Preconditioned conjugate gradients on the active block; stops at `tol` (checked as
-/// [`GsParams::check_after`] says), at `max_sweeps` iterations, or when the search
-/// direction has no energy left (p ᵀ BᵀB p ≤ 0: the rest of the residual lies in the null
-/// space, which changes no velocity).
-fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParams) -> GsReport {
-    let n = a.bases();
-    let apply = |v: &[Real]| -> Vec<Real> {
-        (0..n)
-            .into_par_iter()
-            .map(|i| if a.is_active(i) { a.row_dot(i, v) } else { 0.0 })
-            .collect()
-    };
-    let ac = apply(c);
-    let mut r: Vec<Real> = (0..n).map(|i| rhs[i] - ac[i]).collect();
-    let mut residuals = vec![sum_fixed(n, |i| r[i] * r[i]).sqrt() / norm];
+/// The operations of one preconditioned CG, in the variables it runs in ([`pcg`]: the
+/// coefficients; [`split_cg`]: Eisenstat's transformed ones), for [`cg_loop`].
+pub(crate) trait CgOps {
+    /// q = (the operator) d, and in `step` the direction the solution moves along for d.
+    fn apply(&mut self, d: &[Real], q: &mut [Real], step: &mut [Real]);
+    /// z = M⁻¹ r.
+    fn precondition(&mut self, r: &[Real], z: &mut [Real]);
+    /// ‖f − BᵀB c‖ / ‖f‖ for the CG residual r.
+    fn residual(&mut self, r: &[Real]) -> Real;
+}
+
+/// Preconditioned conjugate gradients from `x` with residual `r` (both in the variables of
+/// `ops`) and relative residual `initial`; stops at `tol` (checked as [`GsParams::check_after`] says), at `max_sweeps`
+/// iterations, or when the search direction has no energy left (dᵀ A d ≤ 0: the rest of
+/// the residual lies in the null space, which changes no velocity).
+pub(crate) fn cg_loop(
+    ops: &mut impl CgOps,
+    x: &mut [Real],
+    r: &mut [Real],
+    initial: Real,
+    p: GsParams,
+) -> GsReport {
+    let n = x.len();
+    let mut residuals = vec![initial];
     let mut stop = Stop::MaxSweeps;
     let mut its = 0;
     if !residuals[0].is_finite() {
@@ -844,33 +853,35 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
     } else if residuals[0] <= p.tol {
         stop = Stop::Converged;
     }
-    let mut z = precondition(a, p, &r);
+    let mut z = vec![0.0; n];
+    ops.precondition(r, &mut z);
     let mut rz = sum_fixed(n, |i| r[i] * z[i]);
     let mut dir = z.clone();
+    let (mut q, mut step) = (vec![0.0; n], vec![0.0; n]);
     // Iterations whose residual is in `residuals` (0: the initial one).
     let mut reported = 0;
     while stop == Stop::MaxSweeps && its < p.max_sweeps {
-        let q = apply(&dir);
-        let pq = sum_fixed(n, |i| dir[i] * q[i]);
-        if !(pq.is_finite() && rz.is_finite()) {
+        ops.apply(&dir, &mut q, &mut step);
+        let dq = sum_fixed(n, |i| dir[i] * q[i]);
+        if !(dq.is_finite() && rz.is_finite()) {
             stop = Stop::NotFinite;
             break;
         }
-        if pq <= 0.0 || rz <= 0.0 {
+        if dq <= 0.0 || rz <= 0.0 {
             stop = Stop::Converged;
             break;
         }
-        let alpha = rz / pq;
-        c.par_iter_mut()
+        let alpha = rz / dq;
+        x.par_iter_mut()
             .zip(r.par_iter_mut())
-            .zip(dir.par_iter().zip(q.par_iter()))
-            .for_each(|((ci, ri), (di, qi))| {
-                *ci += alpha * di;
+            .zip(step.par_iter().zip(q.par_iter()))
+            .for_each(|((xi, ri), (si, qi))| {
+                *xi += alpha * si;
                 *ri -= alpha * qi;
             });
         its += 1;
         if p.check_after(its) {
-            let res = sum_fixed(n, |i| r[i] * r[i]).sqrt() / norm;
+            let res = ops.residual(r);
             residuals.push(res);
             reported = its;
             if !res.is_finite() {
@@ -884,7 +895,7 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
         if its == p.max_sweeps {
             break;
         }
-        z = precondition(a, p, &r);
+        ops.precondition(r, &mut z);
         let rz_new = sum_fixed(n, |i| r[i] * z[i]);
         let beta = rz_new / rz;
         rz = rz_new;
@@ -895,13 +906,55 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
     // An early stop (no energy left in the search direction) after unchecked iterations
     // still reports where it stopped.
     if reported < its {
-        residuals.push(sum_fixed(n, |i| r[i] * r[i]).sqrt() / norm);
+        residuals.push(ops.residual(r));
     }
     GsReport {
         residuals,
         sweeps: its,
         stop,
     }
+}
+
+/// CG on the coefficients themselves: products over the model's rows, the preconditioner
+/// of `p` applied explicitly.
+struct Explicit<'a, A: ActiveGram> {
+    a: &'a A,
+    p: GsParams,
+    norm: Real,
+}
+
+impl<A: ActiveGram> CgOps for Explicit<'_, A> {
+    fn apply(&mut self, d: &[Real], q: &mut [Real], step: &mut [Real]) {
+        let a = self.a;
+        q.par_iter_mut().enumerate().for_each(|(i, qi)| {
+            *qi = if a.is_active(i) { a.row_dot(i, d) } else { 0.0 };
+        });
+        step.copy_from_slice(d);
+    }
+    fn precondition(&mut self, r: &[Real], z: &mut [Real]) {
+        z.copy_from_slice(&precondition(self.a, self.p, r));
+    }
+    fn residual(&mut self, r: &[Real]) -> Real {
+        sum_fixed(r.len(), |i| r[i] * r[i]).sqrt() / self.norm
+    }
+}
+
+/// Preconditioned conjugate gradients on the active block in the coefficients ([`cg_loop`]).
+fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParams) -> GsReport {
+    let n = a.bases();
+    let mut r: Vec<Real> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            if a.is_active(i) {
+                rhs[i] - a.row_dot(i, c)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut ops = Explicit { a, p, norm };
+    let initial = ops.residual(&r);
+    cg_loop(&mut ops, c, &mut r, initial, p)
 }
 
 #[cfg(test)]

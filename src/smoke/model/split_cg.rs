@@ -26,7 +26,7 @@
 
 use crate::math::Real;
 use crate::smoke::model::projection::{
-    sum_fixed, ActiveGram, Blocks, GsParams, GsReport, Line, Lines, Stop,
+    cg_loop, sum_fixed, ActiveGram, Blocks, CgOps, GsParams, GsReport, Line, Lines,
 };
 use rayon::prelude::*;
 
@@ -71,6 +71,8 @@ enum Part {
     Lower,
     Diag,
     Upper,
+    /// Lower and Diag (adjacent in a row).
+    LowerDiag,
     All,
 }
 
@@ -242,6 +244,7 @@ impl Split {
             Part::Lower => (ch.seg[r], ch.seg[r + 1]),
             Part::Diag => (ch.seg[r + 1], ch.seg[r + 2]),
             Part::Upper => (ch.seg[r + 2], ch.seg[r + 3]),
+            Part::LowerDiag => (ch.seg[r], ch.seg[r + 2]),
             Part::All => (ch.seg[r], ch.seg[r + 3]),
         };
         let (s, e) = (s as usize, e as usize);
@@ -277,7 +280,21 @@ impl Split {
             };
             // Columns index the whole vector: offset the known side back.
             let off = if backward { e } else { 0 };
-            let rhs = |p: usize| -> Real { v[p] - self.dot(p, part, known, off) };
+            // The loop of `dot`, written out: calling `dot` here measured 1.2–1.5× slower
+            // on the 2D bench (the closure is not inlined into it).
+            let rhs = |p: usize| -> Real {
+                let ch = &self.chunks[p / CHUNK];
+                let r = 3 * (p % CHUNK);
+                let (a, b) = match part {
+                    Part::Lower => (ch.seg[r] as usize, ch.seg[r + 1] as usize),
+                    _ => (ch.seg[r + 2] as usize, ch.seg[r + 3] as usize),
+                };
+                let mut acc = v[p];
+                for (&q, &g) in ch.cols[a..b].iter().zip(&ch.vals[a..b]) {
+                    acc -= g * known[q as usize - off];
+                }
+                acc
+            };
             let (b0, b1) = (self.group_blocks[g], self.group_blocks[g + 1]);
             match (self.lines, lines) {
                 (true, Some(l)) => {
@@ -340,6 +357,41 @@ pub fn applies(p: &GsParams) -> bool {
     p.solver == crate::smoke::model::projection::Solver::Cg && p.assemble_mb > 0
 }
 
+/// The CG of [`cg_loop`] on Â = (D + L)⁻¹ A (D + Lᵀ)⁻¹ with the preconditioner D, in
+/// position space: x is the coefficients themselves (moved along t = (D + Lᵀ)⁻¹ d), r the
+/// transformed residual r̂ = (D + L)⁻¹ (b − A x).
+struct Eisenstat<'a> {
+    split: &'a Split,
+    lines: Option<&'a Lines>,
+    norm: Real,
+    w: Vec<Real>,
+}
+
+impl CgOps for Eisenstat<'_> {
+    fn apply(&mut self, d: &[Real], q: &mut [Real], t: &mut [Real]) {
+        // q = Â d: t = (D + Lᵀ)⁻¹ d, w = d − D t, q = t + (D + L)⁻¹ w.
+        let (split, w) = (self.split, &mut self.w);
+        split.triangular(self.lines, d, t, true);
+        split.product(Part::Diag, t, w);
+        w.par_iter_mut()
+            .zip(d.par_iter())
+            .for_each(|(wi, di)| *wi = di - *wi);
+        split.triangular(self.lines, w, q, false);
+        q.par_iter_mut()
+            .zip(t.par_iter())
+            .for_each(|(qi, ti)| *qi += ti);
+    }
+    fn precondition(&mut self, r: &[Real], z: &mut [Real]) {
+        self.split.product(Part::Diag, r, z);
+    }
+    fn residual(&mut self, r: &[Real]) -> Real {
+        // b − A x = (D + L) r̂.
+        let w = &mut self.w;
+        self.split.product(Part::LowerDiag, r, w);
+        sum_fixed(w.len(), |k| w[k] * w[k]).sqrt() / self.norm
+    }
+}
+
 /// CG with the symmetric sweep of `p` in Eisenstat's form on `split` (filled for `a` and
 /// `p`'s blocks), from `c`; `rhs` is zero off the active set, `norm` = ‖rhs‖ > 0.
 pub fn solve(
@@ -355,99 +407,25 @@ pub fn solve(
         Blocks::Point => None,
     };
     let m = split.len();
-    let b: Vec<Real> = split.basis.iter().map(|&i| rhs[i]).collect();
     let mut x: Vec<Real> = split.basis.iter().map(|&i| c[i]).collect();
+    // r = b − A x, then r̂ = (D + L)⁻¹ r.
     let mut r = vec![0.0; m];
     split.product(Part::All, &x, &mut r);
-    r.par_iter_mut()
-        .zip(b.par_iter())
-        .for_each(|(ri, bi)| *ri = bi - *ri);
-    let mut residuals = vec![sum_fixed(m, |k| r[k] * r[k]).sqrt() / norm];
-    let mut stop = Stop::MaxSweeps;
-    if !residuals[0].is_finite() {
-        stop = Stop::NotFinite;
-    } else if residuals[0] <= p.tol {
-        stop = Stop::Converged;
-    }
-    // r̂ = (D + L)⁻¹ r; z = D r̂ (the preconditioner of Â); d = z.
+    (r.par_iter_mut())
+        .zip(split.basis.par_iter())
+        .for_each(|(ri, &i)| *ri = rhs[i] - *ri);
+    let initial = sum_fixed(m, |k| r[k] * r[k]).sqrt() / norm;
     let mut rh = vec![0.0; m];
     split.triangular(lines, &r, &mut rh, false);
-    let mut z = vec![0.0; m];
-    split.product(Part::Diag, &rh, &mut z);
-    let mut rz = sum_fixed(m, |k| rh[k] * z[k]);
-    let mut d = z.clone();
-    let (mut t, mut w, mut q) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
-    let mut its = 0;
-    let mut reported = 0;
-    let true_residual = |rh: &[Real], z: &[Real], r: &mut [Real]| -> Real {
-        // b − A c = (D + L) r̂ = z + L r̂.
-        split.product(Part::Lower, rh, r);
-        r.par_iter_mut()
-            .zip(z.par_iter())
-            .for_each(|(ri, zi)| *ri += zi);
-        sum_fixed(m, |k| r[k] * r[k]).sqrt() / norm
+    let mut ops = Eisenstat {
+        split,
+        lines,
+        norm,
+        w: r,
     };
-    while stop == Stop::MaxSweeps && its < p.max_sweeps {
-        // q = Â d via t = (D + Lᵀ)⁻¹ d, w = d − D t, q = t + (D + L)⁻¹ w.
-        split.triangular(lines, &d, &mut t, true);
-        split.product(Part::Diag, &t, &mut w);
-        w.par_iter_mut()
-            .zip(d.par_iter())
-            .for_each(|(wi, di)| *wi = di - *wi);
-        split.triangular(lines, &w, &mut q, false);
-        q.par_iter_mut()
-            .zip(t.par_iter())
-            .for_each(|(qi, ti)| *qi += ti);
-        let dq = sum_fixed(m, |k| d[k] * q[k]);
-        if !(dq.is_finite() && rz.is_finite()) {
-            stop = Stop::NotFinite;
-            break;
-        }
-        if dq <= 0.0 || rz <= 0.0 {
-            stop = Stop::Converged;
-            break;
-        }
-        let alpha = rz / dq;
-        x.par_iter_mut()
-            .zip(rh.par_iter_mut())
-            .zip(t.par_iter().zip(q.par_iter()))
-            .for_each(|((xi, ri), (ti, qi))| {
-                *xi += alpha * ti;
-                *ri -= alpha * qi;
-            });
-        its += 1;
-        split.product(Part::Diag, &rh, &mut z);
-        if p.check_after(its) {
-            let res = true_residual(&rh, &z, &mut r);
-            residuals.push(res);
-            reported = its;
-            if !res.is_finite() {
-                stop = Stop::NotFinite;
-                break;
-            } else if res <= p.tol {
-                stop = Stop::Converged;
-                break;
-            }
-        }
-        if its == p.max_sweeps {
-            break;
-        }
-        let rz_new = sum_fixed(m, |k| rh[k] * z[k]);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        d.par_iter_mut()
-            .zip(z.par_iter())
-            .for_each(|(di, zi)| *di = zi + beta * *di);
-    }
-    if reported < its {
-        residuals.push(true_residual(&rh, &z, &mut r));
-    }
+    let report = cg_loop(&mut ops, &mut x, &mut rh, initial, p);
     for (&i, &v) in split.basis.iter().zip(&x) {
         c[i] = v;
     }
-    GsReport {
-        residuals,
-        sweeps: its,
-        stop,
-    }
+    report
 }
