@@ -361,23 +361,17 @@ impl Assembled {
     /// touches no fresh pages); false (and `self` emptied) when it does not fit.
     pub fn fill(&mut self, a: &impl ActiveGram, max_entries: usize) -> bool {
         let n = a.bases();
-        let bounds: Vec<usize> = (0..n.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|k| {
-                (k * CHUNK..((k + 1) * CHUNK).min(n))
-                    .filter(|&i| a.is_active(i))
-                    .map(|i| a.row_len_bound(i))
-                    .sum()
-            })
-            .collect();
-        let bound = bounds.iter().fold(0usize, |s, &b| s.saturating_add(b));
-        if n > u32::MAX as usize
-            || bound > max_entries
-            || bounds.iter().any(|&b| b > u32::MAX as usize)
-        {
+        let bound = |i: usize| {
+            if a.is_active(i) {
+                a.row_len_bound(i)
+            } else {
+                0
+            }
+        };
+        let Some(bounds) = chunk_bounds(n, bound, max_entries) else {
             self.chunks.clear();
             return false;
-        }
+        };
         self.chunks.resize_with(bounds.len(), RowChunk::default);
         self.chunks
             .par_iter_mut()
@@ -412,6 +406,10 @@ impl Assembled {
     pub fn split_entries(&self) -> usize {
         self.split.entries()
     }
+    /// The active-set generation the kept rows were copied for (`None`: none kept).
+    pub fn kept_generation(&self) -> Option<u64> {
+        self.filled.map(|f| f.0)
+    }
     /// Makes the next [`solve_in`] copy the rows again even for an unchanged active set
     /// (the memory is kept).
     pub fn forget(&mut self) {
@@ -429,6 +427,29 @@ impl Assembled {
         }
         s
     }
+}
+
+/// Entries per chunk of [`CHUNK`] rows, `bound(r)` for row r of `0..rows`, or `None` when
+/// they exceed `max_entries` in all, a chunk exceeds u32 offsets, or the rows u32 columns:
+/// the check both row copies ([`Assembled`], [`Split`]) make before allocating.
+pub(crate) fn chunk_bounds(
+    rows: usize,
+    bound: impl Fn(usize) -> usize + Sync,
+    max_entries: usize,
+) -> Option<Vec<usize>> {
+    if rows > u32::MAX as usize {
+        return None;
+    }
+    let bounds: Vec<usize> = (0..rows.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|k| {
+            (k * CHUNK..((k + 1) * CHUNK).min(rows))
+                .map(&bound)
+                .fold(0usize, |s, b| s.saturating_add(b))
+        })
+        .collect();
+    let total = bounds.iter().fold(0usize, |s, &b| s.saturating_add(b));
+    (total <= max_entries && bounds.iter().all(|&b| b <= u32::MAX as usize)).then_some(bounds)
 }
 
 /// A model's active block with its rows read from an [`Assembled`] copy.
@@ -510,7 +531,7 @@ impl ActiveGram for Active2<'_> {
 }
 
 /// Chunk length of the deterministic dot products.
-const CHUNK: usize = 1024;
+pub(crate) const CHUNK: usize = 1024;
 
 /// Σ f(i) over `0..n`, in fixed chunks summed in order (the same bits on any thread count).
 pub(crate) fn sum_fixed(n: usize, f: impl Fn(usize) -> Real + Sync) -> Real {

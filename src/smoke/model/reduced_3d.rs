@@ -1573,11 +1573,23 @@ mod tests {
             let generation = m.generation;
             m.set_active(a1.clone()).unwrap();
             assert_eq!(m.generation, generation, "an unchanged set is no change");
+            let kept = || m.rows.0.lock().unwrap().kept_generation();
+            assert_eq!(
+                kept(),
+                Some(generation),
+                "{solver:?}: rows kept for the set"
+            );
             assert!(solve(&m, solver) == first, "{solver:?}: kept rows");
             m.forget_rows();
+            assert_eq!(kept(), None);
             assert!(solve(&m, solver) == first, "{solver:?}: rows copied again");
             m.set_active(a2.clone()).unwrap();
+            assert_eq!(m.generation, generation + 1);
             let second = solve(&m, solver);
+            assert_eq!(
+                m.rows.0.lock().unwrap().kept_generation(),
+                Some(generation + 1)
+            );
             let mut fresh = fixture().clone();
             fresh.set_active(a2.clone()).unwrap();
             assert!(

@@ -26,12 +26,12 @@
 
 use crate::math::Real;
 use crate::smoke::model::projection::{
-    cg_loop, sum_fixed, ActiveGram, Blocks, CgOps, GsParams, GsReport, Line, Lines,
+    cg_loop, chunk_bounds, sum_fixed, ActiveGram, Blocks, CgOps, GsParams, GsReport, Line, Lines,
 };
 use rayon::prelude::*;
 
-/// Positions per chunk of stored rows (built in parallel).
-const CHUNK: usize = 1024;
+// Positions per chunk of stored rows (built in parallel): the chunks of `chunk_bounds`.
+use crate::smoke::model::projection::CHUNK;
 /// Groups with fewer positions are solved sequentially (the same bits; no fork cost).
 const PARALLEL_MIN: usize = 256;
 
@@ -157,18 +157,10 @@ impl Split {
             }
         }
         let m = self.basis.len();
-        let bounds: Vec<usize> = (0..m.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|k| {
-                (k * CHUNK..((k + 1) * CHUNK).min(m))
-                    .map(|p| a.row_len_bound(self.basis[p]))
-                    .fold(0usize, |s, b| s.saturating_add(b))
-            })
-            .collect();
-        let bound = bounds.iter().fold(0usize, |s, &b| s.saturating_add(b));
-        if bound > max_entries || bounds.iter().any(|&b| b > u32::MAX as usize) {
+        let basis = &self.basis;
+        let Some(bounds) = chunk_bounds(m, |p| a.row_len_bound(basis[p]), max_entries) else {
             return false;
-        }
+        };
         self.diag.clear();
         self.diag.extend(self.basis.iter().map(|&i| a.diag(i)));
         self.chunks.resize_with(bounds.len(), SplitChunk::default);
@@ -234,10 +226,9 @@ impl Split {
         self.chunks.iter().map(|c| c.vals.len()).sum()
     }
 
-    /// Σ over the entries of `part` of row p of G_pq v_{q − off} (`v` starts at position
-    /// `off`).
+    /// Σ over the entries of `part` of row p of G_pq v_q.
     #[inline]
-    fn dot(&self, p: usize, part: Part, v: &[Real], off: usize) -> Real {
+    fn dot(&self, p: usize, part: Part, v: &[Real]) -> Real {
         let ch = &self.chunks[p / CHUNK];
         let r = 3 * (p % CHUNK);
         let (s, e) = match part {
@@ -250,7 +241,7 @@ impl Split {
         let (s, e) = (s as usize, e as usize);
         let mut acc = 0.0;
         for (&q, &g) in ch.cols[s..e].iter().zip(&ch.vals[s..e]) {
-            acc += g * v[q as usize - off];
+            acc += g * v[q as usize];
         }
         acc
     }
@@ -260,7 +251,7 @@ impl Split {
         out.par_iter_mut()
             .with_min_len(PARALLEL_MIN)
             .enumerate()
-            .for_each(|(p, o)| *o = self.dot(p, part, v, 0));
+            .for_each(|(p, o)| *o = self.dot(p, part, v));
     }
 
     /// Solves (D + L) y = v (forward) or (D + Lᵀ) y = v (backward) group by group.

@@ -84,7 +84,7 @@ pub fn coverage(
                 .into_par_iter()
                 .map(|i| {
                     let h = model.support_half(i) + V3::new(1.0, 1.0, 1.0) * cov.particle_margin;
-                    any_in_box(&grid, model.centre(i), h, dim)
+                    grid.any_in_box(model.centre(i), h, dim)
                 })
                 .collect()
         }
@@ -92,7 +92,7 @@ pub fn coverage(
 }
 
 /// The particles (in 2D projected on z = 0) in a [`Grid`] of cell the smallest dilated
-/// support half-extent, for [`any_in_box`].
+/// support half-extent, for [`Grid::any_in_box`].
 fn particle_grid(pts: &[V3], model: &dyn Model, margin: Real, dim: usize) -> Grid {
     let mut h = Real::INFINITY;
     for i in 0..model.len() {
@@ -110,11 +110,6 @@ fn particle_grid(pts: &[V3], model: &dyn Model, margin: Real, dim: usize) -> Gri
     } else {
         Grid::build(pts, h)
     }
-}
-
-/// Whether any point of `grid` lies in the closed box centre ± half (first `dim` axes).
-fn any_in_box(grid: &Grid, c: V3, half: V3, dim: usize) -> bool {
-    grid.any_in_box(c, half, dim)
 }
 
 #[cfg(test)]
@@ -149,7 +144,7 @@ mod tests {
                     .iter()
                     .any(|p| (0..dim).all(|a| (p[a] - c[a]).abs() <= half[a]));
                 assert_eq!(
-                    any_in_box(&grid, c, half, dim),
+                    grid.any_in_box(c, half, dim),
                     want,
                     "dim {dim} c {c:?} half {half:?}"
                 );
