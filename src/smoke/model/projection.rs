@@ -421,11 +421,7 @@ impl Assembled {
         let ch = &self.chunks[i / CHUNK];
         let r = i % CHUNK;
         let (a, b) = (ch.offsets[r] as usize, ch.offsets[r + 1] as usize);
-        let mut s = 0.0;
-        for (&j, &g) in ch.cols[a..b].iter().zip(&ch.vals[a..b]) {
-            s += g * c[j as usize];
-        }
-        s
+        dot4(&ch.cols[a..b], &ch.vals[a..b], c)
     }
 }
 
@@ -511,11 +507,7 @@ impl ActiveGram for Active2<'_> {
         self.inter.gram_diag(i)
     }
     fn row_dot(&self, i: usize, c: &[Real]) -> Real {
-        let mut s = 0.0;
-        for e in &self.inter.rows[i] {
-            s += e.c.gram * c[e.j];
-        }
-        s
+        sum4(&self.inter.rows[i], |e| e.c.gram * c[e.j])
     }
     fn row_entries(&self, i: usize, mut f: impl FnMut(usize, Real)) {
         for e in &self.inter.rows[i] {
@@ -527,6 +519,66 @@ impl ActiveGram for Active2<'_> {
     }
     fn groups(&self) -> &[Vec<usize>] {
         &self.groups
+    }
+}
+
+/// Σ f(x) over `items` in four lanes: item k goes to lane k mod 4, and the lanes are summed
+/// as (0 + 1) + (2 + 3). Four independent chains of additions instead of one: a row product
+/// with a single accumulator waits on the add latency at every entry (1.4× slower on the 3D
+/// bench's rows). Every Gram row product sums this way ([`Lanes`] for visited rows), so the
+/// stored rows and the stencils give the same bits.
+#[inline(always)]
+pub fn sum4<T>(items: &[T], f: impl Fn(&T) -> Real) -> Real {
+    let mut s = [0.0; 4];
+    let mut it = items.chunks_exact(4);
+    for q in &mut it {
+        s[0] += f(&q[0]);
+        s[1] += f(&q[1]);
+        s[2] += f(&q[2]);
+        s[3] += f(&q[3]);
+    }
+    for (t, x) in it.remainder().iter().enumerate() {
+        s[t] += f(x);
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// Σ vals_k x[cols_k] in the lanes of [`sum4`].
+#[inline(always)]
+pub fn dot4(cols: &[u32], vals: &[Real], x: &[Real]) -> Real {
+    let n = cols.len().min(vals.len());
+    let (cols, vals) = (&cols[..n], &vals[..n]);
+    let mut s = [0.0; 4];
+    let mut c = cols.chunks_exact(4);
+    let mut v = vals.chunks_exact(4);
+    for (q, g) in (&mut c).zip(&mut v) {
+        s[0] += g[0] * x[q[0] as usize];
+        s[1] += g[1] * x[q[1] as usize];
+        s[2] += g[2] * x[q[2] as usize];
+        s[3] += g[3] * x[q[3] as usize];
+    }
+    for (t, (&q, &g)) in c.remainder().iter().zip(v.remainder()).enumerate() {
+        s[t] += g * x[q as usize];
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// The lanes of [`sum4`] for terms that arrive one at a time (a row visited by a closure).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Lanes {
+    s: [Real; 4],
+    k: usize,
+}
+
+impl Lanes {
+    #[inline(always)]
+    pub fn add(&mut self, v: Real) {
+        self.s[self.k & 3] += v;
+        self.k += 1;
+    }
+    #[inline(always)]
+    pub fn sum(&self) -> Real {
+        (self.s[0] + self.s[1]) + (self.s[2] + self.s[3])
     }
 }
 
@@ -982,6 +1034,37 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
 mod tests {
     use super::*;
     use crate::smoke::model::interactions_2d::fixture;
+
+    /// The three forms of the four-lane sum (slices, column/value rows, terms one at a
+    /// time) give the same bits at every length, remainders included; the lanes are the
+    /// residues mod 4 (checked against a sum that is exact in that order and not in the
+    /// sequential one).
+    #[test]
+    fn four_lane_sums_agree_bit_for_bit() {
+        let x: Vec<Real> = (0..40).map(|k| 1.0 + 0.37 * k as Real).collect();
+        for n in 0..=13 {
+            let cols: Vec<u32> = (0..n).map(|k| ((7 * k + 3) % 40) as u32).collect();
+            let vals: Vec<Real> = (0..n).map(|k| (k as Real - 4.5) / 3.0).collect();
+            let a = dot4(&cols, &vals, &x);
+            let pairs: Vec<(u32, Real)> = cols.iter().copied().zip(vals.iter().copied()).collect();
+            let b = sum4(&pairs, |&(q, g)| g * x[q as usize]);
+            let mut l = Lanes::default();
+            pairs.iter().for_each(|&(q, g)| l.add(g * x[q as usize]));
+            assert_eq!(a.to_bits(), b.to_bits(), "n = {n}");
+            assert_eq!(a.to_bits(), l.sum().to_bits(), "n = {n}");
+            let seq: Real = pairs.iter().map(|&(q, g)| g * x[q as usize]).sum();
+            assert!((a - seq).abs() <= 1e-12 * (1.0 + seq.abs()), "n = {n}");
+        }
+        // 1e16 + 1 − 1e16 − 1 in lanes 0, 1, 2, 3: (1e16 + 1) + (−1e16 − 1) = 0 exactly
+        // in lane order, while the sequential sum loses the first 1 (gives −1).
+        let t = [1e16, 1.0, -1e16, -1.0];
+        assert_eq!(sum4(&t, |&v| v), 0.0);
+        assert_eq!(t.iter().sum::<Real>(), -1.0);
+        // A fifth term goes to lane 0, where 1e16 absorbs it: still 0 (added last, it
+        // would give 0.5).
+        let t5 = [1e16, 1.0, -1e16, -1.0, 0.5];
+        assert_eq!(sum4(&t5, |&v| v), 0.0);
+    }
 
     /// A line block's factors solve its block exactly, gaps in the line included, and a
     /// block that is not positive definite is refused.

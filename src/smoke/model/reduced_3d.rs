@@ -347,16 +347,19 @@ impl Model3 {
         &self.groups
     }
 
-    /// (BᵀB c)_i over the stored entries.
+    /// (BᵀB c)_i over the stored entries of active columns, summed in the lanes of
+    /// [`crate::smoke::model::projection::sum4`] (the bits of the assembled rows).
     #[inline(always)]
     pub fn gram_dot(&self, i: usize, c: &[Real]) -> Real {
         let (li, idx, ai) = self.lat.locate(i);
-        let mut s = 0.0;
+        let mut s = crate::smoke::model::projection::Lanes::default();
         self.st
             .gram_row(&self.lat, li, idx, ai, 0..self.st.layers, |j, g| {
-                s += g * c[j]
+                if self.active[j] {
+                    s.add(g * c[j])
+                }
             });
-        s
+        s.sum()
     }
     /// G_ij from the stencils (0 when not overlapping or structurally zero).
     pub fn gram(&self, i: usize, j: usize) -> Real {

@@ -26,7 +26,8 @@
 
 use crate::math::Real;
 use crate::smoke::model::projection::{
-    cg_loop, chunk_bounds, sum_fixed, ActiveGram, Blocks, CgOps, GsParams, GsReport, Line, Lines,
+    cg_loop, chunk_bounds, dot4, sum_fixed, ActiveGram, Blocks, CgOps, GsParams, GsReport, Line,
+    Lines,
 };
 use rayon::prelude::*;
 
@@ -239,11 +240,7 @@ impl Split {
             Part::All => (ch.seg[r], ch.seg[r + 3]),
         };
         let (s, e) = (s as usize, e as usize);
-        let mut acc = 0.0;
-        for (&q, &g) in ch.cols[s..e].iter().zip(&ch.vals[s..e]) {
-            acc += g * v[q as usize];
-        }
-        acc
+        dot4(&ch.cols[s..e], &ch.vals[s..e], v)
     }
 
     /// out_p = Σ_part G_pq v_q for every position.
@@ -280,11 +277,20 @@ impl Split {
                     Part::Lower => (ch.seg[r] as usize, ch.seg[r + 1] as usize),
                     _ => (ch.seg[r + 2] as usize, ch.seg[r + 3] as usize),
                 };
-                let mut acc = v[p];
-                for (&q, &g) in ch.cols[a..b].iter().zip(&ch.vals[a..b]) {
-                    acc -= g * known[q as usize - off];
+                let (cols, vals) = (&ch.cols[a..b], &ch.vals[a..b]);
+                let mut s = [0.0; 4];
+                let mut cq = cols.chunks_exact(4);
+                let mut vq = vals.chunks_exact(4);
+                for (q, g) in (&mut cq).zip(&mut vq) {
+                    s[0] += g[0] * known[q[0] as usize - off];
+                    s[1] += g[1] * known[q[1] as usize - off];
+                    s[2] += g[2] * known[q[2] as usize - off];
+                    s[3] += g[3] * known[q[3] as usize - off];
                 }
-                acc
+                for (t, (&q, &g)) in cq.remainder().iter().zip(vq.remainder()).enumerate() {
+                    s[t] += g * known[q as usize - off];
+                }
+                v[p] - ((s[0] + s[1]) + (s[2] + s[3]))
             };
             let (b0, b1) = (self.group_blocks[g], self.group_blocks[g + 1]);
             match (self.lines, lines) {
