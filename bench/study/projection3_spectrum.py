@@ -83,7 +83,7 @@ def sweep(a, block, group):
     fl = sla.splu((d + lo).tocsc(), **opts)
     fu = sla.splu((d + lo.T).tocsc(), **opts)
     dr = d.tocsr()
-    return (lambda x: fu.solve(dr @ fl.solve(x))), (d + lo).toarray()
+    return lambda x: fu.solve(dr @ fl.solve(x))
 
 
 def bnn(ad, msolve, z):
@@ -139,8 +139,12 @@ def main():
     w, v = np.linalg.eigh(ad)
     xs = v @ ((v.T @ b) / np.where(w > 1e-14 * w[-1], w, np.inf))
     print(f"kappa(A) = {w[-1] / w[0]:.3g}")
-    msolve, dl = sweep(ap, line, group)
-    mm = dl @ np.linalg.solve(np.where(line[:, None] == line[None, :], ad, 0.0), dl.T)
+    msolve = sweep(ap, line, group)
+    # M = (D + L) D⁻¹ (D + Lᵀ), dense, for the generalised eigenproblem A v = λ M v.
+    same = line[:, None] == line[None, :]
+    d = np.where(same, ad, 0.0)
+    dl = d + np.where(~same & (group[None, :] < group[:, None]), ad, 0.0)
+    mm = dl @ np.linalg.solve(d, dl.T)
     lam, vm = sl.eigh(ad, mm)
     print(f"kappa(M^-1 A) = {lam[-1] / lam[0]:.3g}; eigenvalues below 0.01, 0.02, 0.05: "
           + ", ".join(str(int(np.sum(lam < t))) for t in (0.01, 0.02, 0.05)))
@@ -152,7 +156,7 @@ def main():
         row(f"{start} line sweep (the cg solver)", pcg_errors(ad, b, x, msolve, xs))
         blk = np.where(layer == 0, -1, line)
         grp = np.where(layer == 0, -1, group)
-        row(f"{start} + layer 0 as one block", pcg_errors(ad, b, x, sweep(ap, blk, grp)[0], xs))
+        row(f"{start} + layer 0 as one block", pcg_errors(ad, b, x, sweep(ap, blk, grp), xs))
     c0, c1 = np.where(layer == 0)[0], np.where(layer == 1)[0]
     a11d = np.diag(ad)[c1]
     a10 = ad[np.ix_(c1, c0)]

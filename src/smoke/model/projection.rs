@@ -546,19 +546,26 @@ pub fn sum4<T>(items: &[T], f: impl Fn(&T) -> Real) -> Real {
 /// Σ vals_k x[cols_k] in the lanes of [`sum4`].
 #[inline(always)]
 pub fn dot4(cols: &[u32], vals: &[Real], x: &[Real]) -> Real {
+    dot4_from(cols, vals, x, 0)
+}
+
+/// Σ vals_k x[cols_k − off] in the lanes of [`sum4`]: `x` holds the vector from index
+/// `off` on (every column is ≥ `off`).
+#[inline(always)]
+pub fn dot4_from(cols: &[u32], vals: &[Real], x: &[Real], off: usize) -> Real {
     let n = cols.len().min(vals.len());
     let (cols, vals) = (&cols[..n], &vals[..n]);
     let mut s = [0.0; 4];
     let mut c = cols.chunks_exact(4);
     let mut v = vals.chunks_exact(4);
     for (q, g) in (&mut c).zip(&mut v) {
-        s[0] += g[0] * x[q[0] as usize];
-        s[1] += g[1] * x[q[1] as usize];
-        s[2] += g[2] * x[q[2] as usize];
-        s[3] += g[3] * x[q[3] as usize];
+        s[0] += g[0] * x[q[0] as usize - off];
+        s[1] += g[1] * x[q[1] as usize - off];
+        s[2] += g[2] * x[q[2] as usize - off];
+        s[3] += g[3] * x[q[3] as usize - off];
     }
     for (t, (&q, &g)) in c.remainder().iter().zip(v.remainder()).enumerate() {
-        s[t] += g * x[q as usize];
+        s[t] += g * x[q as usize - off];
     }
     (s[0] + s[1]) + (s[2] + s[3])
 }
@@ -1046,6 +1053,14 @@ mod tests {
             let cols: Vec<u32> = (0..n).map(|k| ((7 * k + 3) % 40) as u32).collect();
             let vals: Vec<Real> = (0..n).map(|k| (k as Real - 4.5) / 3.0).collect();
             let a = dot4(&cols, &vals, &x);
+            // The same sum with the vector given from index 3 on (columns shifted by 3).
+            let shifted: Vec<u32> = cols.iter().map(|&q| q + 3).collect();
+            let mut wide = vec![Real::NAN; 3];
+            wide.extend_from_slice(&x);
+            assert_eq!(
+                dot4_from(&shifted, &vals, &wide[3..], 3).to_bits(),
+                a.to_bits()
+            );
             let pairs: Vec<(u32, Real)> = cols.iter().copied().zip(vals.iter().copied()).collect();
             let b = sum4(&pairs, |&(q, g)| g * x[q as usize]);
             let mut l = Lanes::default();

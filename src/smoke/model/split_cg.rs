@@ -25,14 +25,13 @@
 //! same bits on any thread count.
 
 use crate::math::Real;
+// CHUNK: positions per chunk of stored rows (built in parallel), those of `chunk_bounds`.
 use crate::smoke::model::projection::{
-    cg_loop, chunk_bounds, dot4, sum_fixed, ActiveGram, Blocks, CgOps, GsParams, GsReport, Line,
-    Lines,
+    cg_loop, chunk_bounds, dot4, dot4_from, sum_fixed, ActiveGram, Blocks, CgOps, GsParams,
+    GsReport, Line, Lines, CHUNK,
 };
 use rayon::prelude::*;
 
-// Positions per chunk of stored rows (built in parallel): the chunks of `chunk_bounds`.
-use crate::smoke::model::projection::CHUNK;
 /// Groups with fewer positions are solved sequentially (the same bits; no fork cost).
 const PARALLEL_MIN: usize = 256;
 
@@ -268,8 +267,9 @@ impl Split {
             };
             // Columns index the whole vector: offset the known side back.
             let off = if backward { e } else { 0 };
-            // The loop of `dot`, written out: calling `dot` here measured 1.2–1.5× slower
-            // on the 2D bench (the closure is not inlined into it).
+            // The segment lookup of `dot`, written out around the always-inlined
+            // `dot4_from`: calling `dot` here measured 1.2–1.5× slower on the 2D bench
+            // (it was not inlined into the closure).
             let rhs = |p: usize| -> Real {
                 let ch = &self.chunks[p / CHUNK];
                 let r = 3 * (p % CHUNK);
@@ -277,20 +277,7 @@ impl Split {
                     Part::Lower => (ch.seg[r] as usize, ch.seg[r + 1] as usize),
                     _ => (ch.seg[r + 2] as usize, ch.seg[r + 3] as usize),
                 };
-                let (cols, vals) = (&ch.cols[a..b], &ch.vals[a..b]);
-                let mut s = [0.0; 4];
-                let mut cq = cols.chunks_exact(4);
-                let mut vq = vals.chunks_exact(4);
-                for (q, g) in (&mut cq).zip(&mut vq) {
-                    s[0] += g[0] * known[q[0] as usize - off];
-                    s[1] += g[1] * known[q[1] as usize - off];
-                    s[2] += g[2] * known[q[2] as usize - off];
-                    s[3] += g[3] * known[q[3] as usize - off];
-                }
-                for (t, (&q, &g)) in cq.remainder().iter().zip(vq.remainder()).enumerate() {
-                    s[t] += g * known[q as usize - off];
-                }
-                v[p] - ((s[0] + s[1]) + (s[2] + s[3]))
+                v[p] - dot4_from(&ch.cols[a..b], &ch.vals[a..b], known, off)
             };
             let (b0, b1) = (self.group_blocks[g], self.group_blocks[g + 1]);
             match (self.lines, lines) {
