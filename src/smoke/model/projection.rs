@@ -553,9 +553,26 @@ pub fn dot4(cols: &[u32], vals: &[Real], x: &[Real]) -> Real {
 /// `off` on (every column is ≥ `off`).
 #[inline(always)]
 pub fn dot4_from(cols: &[u32], vals: &[Real], x: &[Real], off: usize) -> Real {
+    let mut s = [0.0; 4];
+    dot4_lanes(cols, vals, x, off, &mut s, 0);
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// Adds vals_k x[cols_k − off] to lane (first + k) mod 4 of `s`: a row stored in several
+/// slices, each continued from the lane where the last one stopped, sums with the bits of
+/// [`dot4_from`] on the whole row.
+#[inline(always)]
+pub fn dot4_lanes(
+    cols: &[u32],
+    vals: &[Real],
+    x: &[Real],
+    off: usize,
+    s: &mut [Real; 4],
+    first: usize,
+) {
     let n = cols.len().min(vals.len());
     let (cols, vals) = (&cols[..n], &vals[..n]);
-    let mut s = [0.0; 4];
+    s.rotate_left(first % 4);
     let mut c = cols.chunks_exact(4);
     let mut v = vals.chunks_exact(4);
     for (q, g) in (&mut c).zip(&mut v) {
@@ -567,7 +584,7 @@ pub fn dot4_from(cols: &[u32], vals: &[Real], x: &[Real], off: usize) -> Real {
     for (t, (&q, &g)) in c.remainder().iter().zip(v.remainder()).enumerate() {
         s[t] += g * x[q as usize - off];
     }
-    (s[0] + s[1]) + (s[2] + s[3])
+    s.rotate_right(first % 4);
 }
 
 /// The lanes of [`sum4`] for terms that arrive one at a time (a row visited by a closure).
@@ -1069,6 +1086,18 @@ mod tests {
             assert_eq!(a.to_bits(), l.sum().to_bits(), "n = {n}");
             let seq: Real = pairs.iter().map(|&(q, g)| g * x[q as usize]).sum();
             assert!((a - seq).abs() <= 1e-12 * (1.0 + seq.abs()), "n = {n}");
+            // The row cut into three slices at every pair of places (the split rows' L, D
+            // and Lᵀ), each continued from the lane where the last stopped: dot4's bits.
+            for i in 0..=n {
+                for j in i..=n {
+                    let mut s = [0.0; 4];
+                    for (lo, hi) in [(0, i), (i, j), (j, n)] {
+                        dot4_lanes(&cols[lo..hi], &vals[lo..hi], &x, 0, &mut s, lo);
+                    }
+                    let cut = (s[0] + s[1]) + (s[2] + s[3]);
+                    assert_eq!(cut.to_bits(), a.to_bits(), "n = {n}, cuts {i} {j}");
+                }
+            }
         }
         // 1e16 + 1 − 1e16 − 1 in lanes 0, 1, 2, 3: (1e16 + 1) + (−1e16 − 1) = 0 exactly
         // in lane order, while the sequential sum loses the first 1 (gives −1).
@@ -1079,6 +1108,17 @@ mod tests {
         // would give 0.5).
         let t5 = [1e16, 1.0, -1e16, -1.0, 0.5];
         assert_eq!(sum4(&t5, |&v| v), 0.0);
+        // Cut after the first term: continued from lane 1 the sum stays 0; restarted at
+        // lane 0 the 1 would join 1e16 and be lost (−1).
+        let (ones, cols) = ([1.0; 4], [0u32, 1, 2, 3]);
+        let mut s = [0.0; 4];
+        dot4_lanes(&cols[..1], &ones[..1], &t, 0, &mut s, 0);
+        dot4_lanes(&cols[1..], &ones[1..], &t, 0, &mut s, 1);
+        assert_eq!((s[0] + s[1]) + (s[2] + s[3]), 0.0);
+        let mut s = [0.0; 4];
+        dot4_lanes(&cols[..1], &ones[..1], &t, 0, &mut s, 0);
+        dot4_lanes(&cols[1..], &ones[1..], &t, 0, &mut s, 0);
+        assert_eq!((s[0] + s[1]) + (s[2] + s[3]), -1.0);
     }
 
     /// A line block's factors solve its block exactly, gaps in the line included, and a

@@ -27,8 +27,8 @@
 use crate::math::Real;
 // CHUNK: positions per chunk of stored rows (built in parallel), those of `chunk_bounds`.
 use crate::smoke::model::projection::{
-    cg_loop, chunk_bounds, dot4, dot4_from, sum_fixed, ActiveGram, Blocks, CgOps, GsParams,
-    GsReport, Line, Lines, CHUNK,
+    cg_loop, chunk_bounds, dot4_from, dot4_lanes, sum_fixed, ActiveGram, Blocks, CgOps, GsParams,
+    GsReport, Line, Lines, BAND, CHUNK,
 };
 use rayon::prelude::*;
 
@@ -55,23 +55,48 @@ pub struct Split {
     chunks: Vec<SplitChunk>,
 }
 
+/// One part (L, D or Lᵀ) of the rows of a chunk: row r's entries at
+/// `start[r]..start[r + 1]`. The three parts live in separate arrays so that a triangular
+/// solve, which reads one part, streams through that part alone: with the parts of a row
+/// side by side it ran at the speed of a whole product (the prefetcher fetched the part it
+/// skipped), 4.1–4.4 ms against 4.0 ms for every entry on the 3D bench.
 #[derive(Clone, Debug, Default, PartialEq)]
-struct SplitChunk {
-    /// Row r of the chunk: L entries at `seg[3r]..seg[3r + 1]`, D entries (the diagonal
-    /// included) up to `seg[3r + 2]`, Lᵀ entries up to `seg[3r + 3]`.
-    seg: Vec<u32>,
+struct RowPart {
+    start: Vec<u32>,
     /// Column positions.
     cols: Vec<u32>,
     vals: Vec<Real>,
 }
 
-/// Which part of a row a product reads.
+impl RowPart {
+    fn clear(&mut self) {
+        self.start.clear();
+        self.cols.clear();
+        self.vals.clear();
+        self.start.push(0);
+    }
+    #[inline(always)]
+    fn row(&self, r: usize) -> (&[u32], &[Real]) {
+        let (s, e) = (self.start[r] as usize, self.start[r + 1] as usize);
+        (&self.cols[s..e], &self.vals[s..e])
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+struct SplitChunk {
+    /// L (entries to earlier groups), D (the row's own block, its diagonal included) and
+    /// Lᵀ (entries to later groups), each in column order.
+    parts: [RowPart; 3],
+}
+
+const LOWER: usize = 0;
+const DIAG: usize = 1;
+const UPPER: usize = 2;
+
+/// Which parts of a row a product reads.
 #[derive(Clone, Copy)]
 enum Part {
-    Lower,
     Diag,
-    Upper,
-    /// Lower and Diag (adjacent in a row).
     LowerDiag,
     All,
 }
@@ -171,41 +196,43 @@ impl Split {
             .zip(bounds.par_iter())
             .enumerate()
             .map(|(k, (ch, &b))| {
-                ch.seg.clear();
-                ch.cols.clear();
-                ch.vals.clear();
-                ch.cols.reserve(b);
-                ch.vals.reserve(b);
-                ch.seg.push(0);
+                // L and U are each reserved for the whole bound: memory is touched only
+                // where written, and no part is moved as it grows.
+                for part in &mut ch.parts {
+                    part.clear();
+                }
+                // A row's own block is a line: its entries lie within BAND of the diagonal.
+                let rows = ((k + 1) * CHUNK).min(m) - k * CHUNK;
+                for (part, cap) in [(LOWER, b), (DIAG, b.min(rows * (2 * BAND + 1))), (UPPER, b)] {
+                    ch.parts[part].cols.reserve(cap);
+                    ch.parts[part].vals.reserve(cap);
+                }
                 let mut ok = true;
-                let mut parts: [Vec<(u32, Real)>; 3] = Default::default();
                 for p in k * CHUNK..((k + 1) * CHUNK).min(m) {
-                    parts.iter_mut().for_each(Vec::clear);
+                    let (gp, bp) = (group[p], block[p]);
                     a.row_entries(basis[p], |j, v| {
                         let q = pos[j];
                         if q == NONE {
                             return;
                         }
-                        let (gp, gq) = (group[p], group[q as usize]);
+                        let gq = group[q as usize];
                         let part = if gq < gp {
-                            0
+                            LOWER
                         } else if gq > gp {
-                            2
-                        } else if block[q as usize] == block[p] {
-                            1
+                            UPPER
+                        } else if block[q as usize] == bp {
+                            DIAG
                         } else {
                             // Two blocks of one group must not interact.
                             ok &= v == 0.0;
                             return;
                         };
-                        parts[part].push((q, v));
+                        ch.parts[part].cols.push(q);
+                        ch.parts[part].vals.push(v);
                     });
-                    for part in &parts {
-                        for &(q, v) in part {
-                            ch.cols.push(q);
-                            ch.vals.push(v);
-                        }
-                        ch.seg.push(ch.cols.len() as u32);
+                    // Each part in the order the row was visited.
+                    for part in &mut ch.parts {
+                        part.start.push(part.cols.len() as u32);
                     }
                 }
                 ok
@@ -223,23 +250,31 @@ impl Split {
     }
     /// Stored entries.
     pub fn entries(&self) -> usize {
-        self.chunks.iter().map(|c| c.vals.len()).sum()
+        (self.chunks.iter())
+            .flat_map(|c| c.parts.iter())
+            .map(|p| p.vals.len())
+            .sum()
     }
 
-    /// Σ over the entries of `part` of row p of G_pq v_q.
+    /// Σ over the entries of `part` of row p of G_pq v_q. The parts of a row are summed
+    /// in one run of lanes (L, D, Lᵀ in order), as if they were stored side by side.
     #[inline]
     fn dot(&self, p: usize, part: Part, v: &[Real]) -> Real {
         let ch = &self.chunks[p / CHUNK];
-        let r = 3 * (p % CHUNK);
-        let (s, e) = match part {
-            Part::Lower => (ch.seg[r], ch.seg[r + 1]),
-            Part::Diag => (ch.seg[r + 1], ch.seg[r + 2]),
-            Part::Upper => (ch.seg[r + 2], ch.seg[r + 3]),
-            Part::LowerDiag => (ch.seg[r], ch.seg[r + 2]),
-            Part::All => (ch.seg[r], ch.seg[r + 3]),
+        let r = p % CHUNK;
+        let parts: &[usize] = match part {
+            Part::Diag => &[DIAG],
+            Part::LowerDiag => &[LOWER, DIAG],
+            Part::All => &[LOWER, DIAG, UPPER],
         };
-        let (s, e) = (s as usize, e as usize);
-        dot4(&ch.cols[s..e], &ch.vals[s..e], v)
+        let mut s = [0.0; 4];
+        let mut lane = 0;
+        for &k in parts {
+            let (cols, vals) = ch.parts[k].row(r);
+            dot4_lanes(cols, vals, v, 0, &mut s, lane);
+            lane += cols.len();
+        }
+        (s[0] + s[1]) + (s[2] + s[3])
     }
 
     /// out_p = Σ_part G_pq v_q for every position.
@@ -260,24 +295,13 @@ impl Split {
             // groups (positions ≥ e).
             let (before, rest) = y.split_at_mut(s);
             let (cur, after) = rest.split_at_mut(e - s);
-            let (known, part): (&[Real], Part) = if backward {
-                (after, Part::Upper)
-            } else {
-                (before, Part::Lower)
-            };
+            let known: &[Real] = if backward { after } else { before };
             // Columns index the whole vector: offset the known side back.
             let off = if backward { e } else { 0 };
-            // The segment lookup of `dot`, written out around the always-inlined
-            // `dot4_from`: calling `dot` here measured 1.2–1.5× slower on the 2D bench
-            // (it was not inlined into the closure).
+            let k = if backward { UPPER } else { LOWER };
             let rhs = |p: usize| -> Real {
-                let ch = &self.chunks[p / CHUNK];
-                let r = 3 * (p % CHUNK);
-                let (a, b) = match part {
-                    Part::Lower => (ch.seg[r] as usize, ch.seg[r + 1] as usize),
-                    _ => (ch.seg[r + 2] as usize, ch.seg[r + 3] as usize),
-                };
-                v[p] - dot4_from(&ch.cols[a..b], &ch.vals[a..b], known, off)
+                let (cols, vals) = self.chunks[p / CHUNK].parts[k].row(p % CHUNK);
+                v[p] - dot4_from(cols, vals, known, off)
             };
             let (b0, b1) = (self.group_blocks[g], self.group_blocks[g + 1]);
             match (self.lines, lines) {
