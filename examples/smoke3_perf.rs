@@ -82,6 +82,7 @@ fn main() {
             tol: 0.0,
             parallel: true,
             residual_every: 1,
+            relaxation: 1.0,
         },
     );
     let pt = t.elapsed().as_secs_f64();
@@ -109,6 +110,7 @@ fn main() {
                 tol,
                 parallel: true,
                 residual_every: if solver == Solver::GaussSeidel { 0 } else { 1 },
+                relaxation: 1.0,
             },
         );
         (c, rep, t.elapsed().as_secs_f64())

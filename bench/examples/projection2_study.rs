@@ -27,6 +27,7 @@ fn main() -> anyhow::Result<()> {
             tol: 1e-10,
             max_iterations: 20000,
             lines: false,
+            relaxed_lines: None,
         };
         let pts = sample_grid(&scene, 128);
         let (conv, rows) = solver_study(model, &rhs, &sim.c_force, &pts, &plan);

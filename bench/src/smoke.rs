@@ -270,6 +270,7 @@ fn fixed(solver: Solver, blocks: Blocks, sweeps: usize) -> GsParams {
         tol: 0.0,
         parallel: true,
         residual_every: 0,
+        relaxation: 1.0,
     }
 }
 
@@ -294,6 +295,7 @@ fn converged(tol: Real, max: usize) -> GsParams {
         tol,
         parallel: true,
         residual_every: 1,
+        relaxation: 1.0,
     }
 }
 
@@ -441,6 +443,8 @@ pub struct StudyPlan<'a> {
     pub max_iterations: usize,
     /// Also every solver with line blocks (3D models; named `…-line`).
     pub lines: bool,
+    /// With `lines`: also `cg` with line blocks and this relaxation ω (named `cg-line-ω…`).
+    pub relaxed_lines: Option<Real>,
 }
 
 /// Projects `rhs` onto `model`'s active set with every solver and count of `plan`, from zero
@@ -469,33 +473,49 @@ pub fn solver_study(
     } else {
         &[Blocks::Point]
     };
-    let runs: Vec<(Solver, Blocks, usize)> = (blocks.iter())
+    let runs: Vec<(Solver, Blocks, usize, Real)> = (blocks.iter())
         .flat_map(|&b| {
             (plan
                 .sweeps
                 .iter()
-                .map(move |&s| (Solver::GaussSeidel, b, s)))
-            .chain(plan.cg_iterations.iter().map(move |&s| (Solver::Cg, b, s)))
+                .map(move |&s| (Solver::GaussSeidel, b, s, 1.0)))
             .chain(
                 plan.cg_iterations
                     .iter()
-                    .map(move |&s| (Solver::CgJacobi, b, s)),
+                    .map(move |&s| (Solver::Cg, b, s, 1.0)),
+            )
+            .chain(
+                plan.cg_iterations
+                    .iter()
+                    .map(move |&s| (Solver::CgJacobi, b, s, 1.0)),
             )
         })
+        .chain(
+            (plan.relaxed_lines.filter(|_| plan.lines).into_iter()).flat_map(|w| {
+                plan.cg_iterations
+                    .iter()
+                    .map(move |&s| (Solver::Cg, Blocks::Line, s, w))
+            }),
+        )
         .collect();
     let mut rows = Vec::new();
     for (start, c0) in [("cold", vec![0.0; n]), ("warm", warm.to_vec())] {
-        for &(solver, b, s) in &runs {
+        for &(solver, b, s, omega) in &runs {
             let ((c, rep), seconds) = timed(plan.repeats, || {
                 // Timed as the time loop pays it after an active-set change: rows copied.
                 model.forget_rows();
                 let mut c = c0.clone();
-                let rep = model.project(rhs, &mut c, fixed(solver, b, s));
+                let p = GsParams {
+                    relaxation: omega,
+                    ..fixed(solver, b, s)
+                };
+                let rep = model.project(rhs, &mut c, p);
                 (c, rep)
             });
-            let name = match b {
-                Blocks::Point => solver_name(solver).to_string(),
-                Blocks::Line => format!("{}-line", solver_name(solver)),
+            let name = match (b, omega == 1.0) {
+                (Blocks::Point, _) => solver_name(solver).to_string(),
+                (Blocks::Line, true) => format!("{}-line", solver_name(solver)),
+                (Blocks::Line, false) => format!("{}-line-ω{omega}", solver_name(solver)),
             };
             rows.push(SolverTrial {
                 start: start.to_string(),
@@ -530,6 +550,7 @@ fn sweep_study(
         tol: cfg.converged_tol,
         max_iterations: cfg.converged_max_sweeps,
         lines: false,
+        relaxed_lines: None,
     };
     let (conv, trials) = solver_study(model, &rhs, &sim.c_force, pts, &plan);
     let conv = ConvergedSolve {

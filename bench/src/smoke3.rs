@@ -58,6 +58,7 @@ pub struct Knobs {
     pub coverage: Option<String>,
     pub substeps: Option<usize>,
     pub rk: Option<String>,
+    pub relaxation: Option<Real>,
 }
 
 /// The settings the benchmark used.
@@ -182,6 +183,9 @@ pub fn scene_with(base: &Scene, k: &Knobs) -> anyhow::Result<Scene> {
     if let Some(m) = &k.rk {
         set(&mut v, &["advection", "method"], m.as_str().into());
     }
+    if let Some(w) = k.relaxation {
+        set(&mut v, &["gauss_seidel", "relaxation"], w.into());
+    }
     Scene::parse(&v.to_string(), "bench3").map_err(|e| anyhow!("bench scene: {e}"))
 }
 
@@ -265,6 +269,7 @@ pub fn sweep_study(cfg: &BenchConfig, sim: &Sim, pts: &[V3]) -> (ConvergedSolve,
         tol: cfg.converged_tol,
         max_iterations: cfg.converged_max_iterations,
         lines: true,
+        relaxed_lines: Some(RELAXED_LINES),
     };
     let (conv, rows) = solver_study(model, &model.rhs(&samples), &sim.c_force, pts, &plan);
     let conv = ConvergedSolve {
@@ -276,6 +281,11 @@ pub fn sweep_study(cfg: &BenchConfig, sim: &Sim, pts: &[V3]) -> (ConvergedSolve,
     };
     (conv, rows)
 }
+
+/// The relaxation ω of the study's `cg-line-ω` rows and of the `cg line … ω` run: under-
+/// relaxed SSOR with line blocks, measured best near 0.6–0.7 on this plume's states (frames
+/// 4, 8 and 12: 1 % in ≈ 3 fewer iterations than ω = 1; point blocks gain nothing).
+pub const RELAXED_LINES: Real = 0.7;
 
 /// The rows of part 2: (setting, knobs), the default first.
 pub fn settings(quick: bool) -> Vec<(String, Knobs)> {
@@ -365,6 +375,14 @@ pub fn settings(quick: bool) -> Vec<(String, Knobs)> {
         Knobs {
             blocks: Some(Blocks::Line),
             ..solver(Solver::Cg, 20)
+        },
+    ));
+    v.push((
+        format!("cg line 16 ω {RELAXED_LINES}"),
+        Knobs {
+            blocks: Some(Blocks::Line),
+            relaxation: Some(RELAXED_LINES),
+            ..solver(Solver::Cg, 16)
         },
     ));
     v.push((

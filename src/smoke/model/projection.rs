@@ -81,6 +81,10 @@ pub struct GsParams {
     /// Sweeps between residual checks (default 1: after every sweep). A check costs about
     /// as much as a sweep; 0 checks only after the last sweep, so `tol` cannot stop early.
     pub residual_every: usize,
+    /// ω of the sweeps, in (0, 2) (default 1: Gauss–Seidel). Each update adds ω times its
+    /// correction: successive over- (ω > 1) or under-relaxation (ω < 1); `cg`'s symmetric
+    /// sweep becomes SSOR(ω). `cg-jacobi` does not sweep and ignores it.
+    pub relaxation: Real,
 }
 
 impl GsParams {
@@ -100,6 +104,7 @@ impl Default for GsParams {
             tol: 1e-10,
             parallel: true,
             residual_every: 1,
+            relaxation: 1.0,
         }
     }
 }
@@ -620,8 +625,8 @@ pub(crate) fn sum_fixed(n: usize, f: impl Fn(usize) -> Real + Sync) -> Real {
 
 /// The Gauss–Seidel update of `c_i` for `A c = rhs`.
 #[inline]
-fn update(a: &impl ActiveGram, rhs: &[Real], c: &[Real], i: usize) -> Real {
-    c[i] + (rhs[i] - a.row_dot(i, c)) / a.diag(i)
+fn update(a: &impl ActiveGram, rhs: &[Real], c: &[Real], i: usize, omega: Real) -> Real {
+    c[i] + omega * ((rhs[i] - a.row_dot(i, c)) / a.diag(i))
 }
 
 /// One Gauss–Seidel pass over `groups` (in the given order) for `A c = rhs`.
@@ -631,17 +636,20 @@ fn sweep<'g>(
     rhs: &[Real],
     c: &mut [Real],
     parallel: bool,
+    omega: Real,
 ) {
     for g in groups {
         if parallel {
             let snapshot: &[Real] = c;
-            let new: Vec<Real> = g.par_iter().map(|&i| update(a, rhs, snapshot, i)).collect();
+            let new: Vec<Real> = (g.par_iter())
+                .map(|&i| update(a, rhs, snapshot, i, omega))
+                .collect();
             for (&i, v) in g.iter().zip(new) {
                 c[i] = v;
             }
         } else {
             for &i in g {
-                c[i] = update(a, rhs, c, i);
+                c[i] = update(a, rhs, c, i, omega);
             }
         }
     }
@@ -665,6 +673,7 @@ fn sweep_lines<'g>(
     rhs: &[Real],
     c: &mut [Real],
     parallel: bool,
+    omega: Real,
 ) {
     for g in groups {
         if parallel {
@@ -675,14 +684,14 @@ fn sweep_lines<'g>(
                 .collect();
             for (line, dz) in g.iter().zip(dz) {
                 for (&i, v) in line.bases.iter().zip(dz) {
-                    c[i] += v;
+                    c[i] += omega * v;
                 }
             }
         } else {
             for line in g {
                 let dz = line_correction(a, line, rhs, c);
                 for (&i, v) in line.bases.iter().zip(dz) {
-                    c[i] += v;
+                    c[i] += omega * v;
                 }
             }
         }
@@ -699,11 +708,12 @@ fn lines_of(a: &impl ActiveGram, p: GsParams) -> Option<&Lines> {
 
 /// One forward (or backward) pass of the sweep `p` asks for.
 fn pass(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], p: GsParams, backward: bool) {
+    let (par, w) = (p.parallel, p.relaxation);
     match (lines_of(a, p), backward) {
-        (Some(l), false) => sweep_lines(a, l.groups.iter(), rhs, c, p.parallel),
-        (Some(l), true) => sweep_lines(a, l.groups.iter().rev(), rhs, c, p.parallel),
-        (None, false) => sweep(a, a.groups().iter(), rhs, c, p.parallel),
-        (None, true) => sweep(a, a.groups().iter().rev(), rhs, c, p.parallel),
+        (Some(l), false) => sweep_lines(a, l.groups.iter(), rhs, c, par, w),
+        (Some(l), true) => sweep_lines(a, l.groups.iter().rev(), rhs, c, par, w),
+        (None, false) => sweep(a, a.groups().iter(), rhs, c, par, w),
+        (None, true) => sweep(a, a.groups().iter().rev(), rhs, c, par, w),
     }
 }
 
@@ -1210,6 +1220,7 @@ mod tests {
             tol: 1e-12,
             parallel: true,
             residual_every: 1,
+            relaxation: 1.0,
         };
         let mut c_par = vec![0.0; lat.len()];
         let rep = gauss_seidel(lat, inter, &rhs, &mut c_par, params);
@@ -1347,6 +1358,65 @@ mod tests {
             tol,
             parallel: true,
             residual_every: 1,
+            relaxation: 1.0,
+        }
+    }
+
+    /// Relaxation ω: one Gauss–Seidel sweep updates each basis, in colour order, by ω times
+    /// its correction (a dense sequential SOR sweep written out here), and SOR converges
+    /// to the same solution for ω in (0, 2).
+    #[test]
+    fn relaxation_scales_each_update() {
+        let (lat, _, inter) = fixture();
+        let n = lat.len();
+        let active: Vec<bool> = (0..n).map(|i| i % 5 != 2).collect();
+        let want: Vec<Real> = (target(n).iter().zip(&active))
+            .map(|(w, &a)| if a { *w } else { 0.0 })
+            .collect();
+        let rhs = gram_apply(inter, &want);
+        let g = |i: usize, j: usize| {
+            (inter.rows[i].iter())
+                .find(|e| e.j == j)
+                .map_or(0.0, |e| e.c.gram)
+        };
+        let gs = |sweeps: usize, omega: Real, start: &[Real]| {
+            let mut c = start.to_vec();
+            let p = GsParams {
+                relaxation: omega,
+                ..cg(Solver::GaussSeidel, sweeps, 0.0)
+            };
+            gauss_seidel_active(lat, inter, &rhs, &mut c, p, Some(&active));
+            c
+        };
+        let start: Vec<Real> = (0..n)
+            .map(|i| if active[i] { 0.3 * want[i] - 0.1 } else { 0.0 })
+            .collect();
+        for omega in [0.6, 1.0, 1.5] {
+            let mut dense = start.clone();
+            for group in lat.colour_groups() {
+                for i in group.into_iter().filter(|&i| active[i]) {
+                    let ax: Real = (0..n)
+                        .filter(|&j| active[j])
+                        .map(|j| g(i, j) * dense[j])
+                        .sum();
+                    dense[i] += omega * (rhs[i] - ax) / g(i, i);
+                }
+            }
+            let one = gs(1, omega, &start);
+            for i in 0..n {
+                assert!(
+                    (one[i] - dense[i]).abs() <= 1e-12 * (1.0 + dense[i].abs()),
+                    "ω {omega}, basis {i}: {} vs {}",
+                    one[i],
+                    dense[i]
+                );
+            }
+            let c = gs(3000, omega, &start);
+            let e0 = energy_error(inter, &start, &want).sqrt();
+            assert!(
+                energy_error(inter, &c, &want).sqrt() < 1e-6 * e0,
+                "ω {omega}"
+            );
         }
     }
 
@@ -1547,12 +1617,15 @@ mod tests {
             .map(|i| inter.rows[i].len())
             .sum();
         assert!(!split.fill(&a, None, all - 1) && split.is_empty());
-        for start in [0.0, 0.7] {
+        // ω = 1: the symmetric Gauss–Seidel sweep; otherwise SSOR(ω), explicit as a
+        // forward and a backward SOR pass, split as Eisenstat's form with D/ω.
+        for (start, omega) in [(0.0, 1.0), (0.7, 1.0), (0.0, 0.6), (0.7, 0.6), (0.7, 1.5)] {
             for its in [1, 3, 8, 20] {
                 let run = |assemble_mb| {
                     let mut c: Vec<Real> = want.iter().map(|w| start * w).collect();
                     let p = GsParams {
                         assemble_mb,
+                        relaxation: omega,
                         ..cg(Solver::Cg, its, 0.0)
                     };
                     let rep = gauss_seidel_active(lat, inter, &rhs, &mut c, p, Some(&active));
@@ -1565,7 +1638,7 @@ mod tests {
                 let floor = 1e-12 * energy_error(inter, &vec![0.0; n], &want).sqrt();
                 assert!(
                     diff <= 1e-9 * err + floor,
-                    "start {start}, {its}: {diff:e} vs {err:e}"
+                    "start {start}, ω {omega}, {its}: {diff:e} vs {err:e}"
                 );
                 assert_eq!(er.residuals.len(), sr.residuals.len());
                 for (x, y) in er.residuals.iter().zip(&sr.residuals) {

@@ -337,6 +337,7 @@ mod tests {
                 tol: 1e-12,
                 parallel: true,
                 residual_every: 1,
+                relaxation: 1.0,
             },
         );
         let err = want

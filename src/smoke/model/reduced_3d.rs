@@ -1125,6 +1125,7 @@ mod tests {
             tol: 1e-12,
             parallel: true,
             residual_every: 1,
+            relaxation: 1.0,
         };
         let mut c_par = vec![0.0; m.len()];
         let rep = m.project(&rhs, &mut c_par, params);
@@ -1305,6 +1306,7 @@ mod tests {
                 tol: 0.0,
                 parallel,
                 residual_every: 1,
+                relaxation: 1.0,
             };
             let rep = m.project(&rhs, &mut c, p);
             (c, rep.residuals)
@@ -1370,6 +1372,7 @@ mod tests {
                 tol: 1e-8,
                 parallel: true,
                 residual_every: 1,
+                relaxation: 1.0,
             };
             m.project(&rhs, &mut c, p).sweeps
         };
@@ -1432,6 +1435,7 @@ mod tests {
                         tol: 0.0,
                         parallel: true,
                         residual_every: 1,
+                        relaxation: 1.0,
                     };
                     let rep = m.project(&rhs, &mut c, p);
                     (c, rep.residuals)
@@ -1491,7 +1495,7 @@ mod tests {
             let ae = m.gram_apply(&e);
             e.iter().zip(&ae).map(|(a, b)| a * b).sum::<Real>().sqrt()
         };
-        let run = |blocks, start: &[Real], its, assemble_mb, tol| {
+        let run_w = |blocks, start: &[Real], its, assemble_mb, tol, omega| {
             let mut c = start.to_vec();
             let p = GsParams {
                 solver: Solver::Cg,
@@ -1501,22 +1505,37 @@ mod tests {
                 tol,
                 parallel: true,
                 residual_every: 1,
+                relaxation: omega,
             };
             let rep = m.project(&rhs, &mut c, p);
             (c, rep)
         };
+        let run = |blocks, start: &[Real], its, assemble_mb, tol| {
+            run_w(blocks, start, its, assemble_mb, tol, 1.0)
+        };
         let norm = rhs.iter().map(|v| v * v).sum::<Real>().sqrt();
-        for blocks in [Blocks::Point, Blocks::Line] {
+        // ω = 1: symmetric Gauss–Seidel; 0.7 (under-relaxed, the line blocks' better
+        // preconditioner) and 1.4: SSOR(ω), explicit as two SOR passes.
+        let cases = [
+            (Blocks::Point, 1.0),
+            (Blocks::Line, 1.0),
+            (Blocks::Line, 0.7),
+            (Blocks::Point, 1.4),
+        ];
+        for (blocks, omega) in cases {
             for start in [vec![0.0; n], warm.clone()] {
                 for its in [1, 4, 15] {
-                    let (explicit, er) = run(blocks, &start, its, 0, 0.0);
-                    let (split, sr) = run(blocks, &start, its, 64, 0.0);
+                    let (explicit, er) = run_w(blocks, &start, its, 0, 0.0, omega);
+                    let (split, sr) = run_w(blocks, &start, its, 64, 0.0, omega);
                     assert!(m.rows.0.lock().unwrap().split_entries() > 0);
                     assert_eq!((er.sweeps, sr.sweeps), (its, its));
                     // The same iterate: the difference is rounding, far below the error.
                     let diff = energy(&split, &explicit);
                     let err = energy(&explicit, &want);
-                    assert!(diff <= 1e-9 * err, "{blocks:?} {its}: {diff:e} vs {err:e}");
+                    assert!(
+                        diff <= 1e-9 * err,
+                        "{blocks:?} ω {omega} {its}: {diff:e} vs {err:e}"
+                    );
                     for (a, b) in er.residuals.iter().zip(&sr.residuals) {
                         assert!((a - b).abs() <= 1e-7 * a, "{blocks:?} {its}: {a} vs {b}");
                     }
@@ -1532,10 +1551,13 @@ mod tests {
                     assert!((res - last).abs() <= 1e-8 * res, "{res} vs {last}");
                 }
             }
-            let one = pool(1, || run(blocks, &warm, 15, 64, 0.0));
-            let two = pool(2, || run(blocks, &warm, 15, 64, 0.0));
-            assert!(one == two, "{blocks:?}: thread count changed the bits");
-            let (c, rep) = run(blocks, &warm, 400, 64, 1e-9);
+            let one = pool(1, || run_w(blocks, &warm, 15, 64, 0.0, omega));
+            let two = pool(2, || run_w(blocks, &warm, 15, 64, 0.0, omega));
+            assert!(
+                one == two,
+                "{blocks:?} ω {omega}: thread count changed the bits"
+            );
+            let (c, rep) = run_w(blocks, &warm, 400, 64, 1e-9, omega);
             assert_eq!(rep.stop, crate::smoke::model::projection::Stop::Converged);
             assert!(energy(&c, &want) < 1e-6 * energy(&vec![0.0; n], &want));
         }

@@ -96,6 +96,7 @@ const UPPER: usize = 2;
 /// Which parts of a row a product reads.
 #[derive(Clone, Copy)]
 enum Part {
+    Lower,
     Diag,
     LowerDiag,
     All,
@@ -263,6 +264,7 @@ impl Split {
         let ch = &self.chunks[p / CHUNK];
         let r = p % CHUNK;
         let parts: &[usize] = match part {
+            Part::Lower => &[LOWER],
             Part::Diag => &[DIAG],
             Part::LowerDiag => &[LOWER, DIAG],
             Part::All => &[LOWER, DIAG, UPPER],
@@ -285,8 +287,16 @@ impl Split {
             .for_each(|(p, o)| *o = self.dot(p, part, v));
     }
 
-    /// Solves (D + L) y = v (forward) or (D + Lᵀ) y = v (backward) group by group.
-    fn triangular(&self, lines: Option<&Lines>, v: &[Real], y: &mut [Real], backward: bool) {
+    /// Solves (D/ω + L) y = v (forward) or (D/ω + Lᵀ) y = v (backward) group by group
+    /// (ω = `omega`, the relaxation; 1: Gauss–Seidel's D + L).
+    fn triangular(
+        &self,
+        lines: Option<&Lines>,
+        v: &[Real],
+        y: &mut [Real],
+        backward: bool,
+        omega: Real,
+    ) {
         let groups = self.group_start.len() - 1;
         for k in 0..groups {
             let g = if backward { groups - 1 - k } else { k };
@@ -314,6 +324,7 @@ impl Split {
                             *o = rhs(p0 + t);
                         }
                         group[b - b0].solve(out);
+                        out.iter_mut().for_each(|o| *o *= omega);
                     };
                     if e - s >= PARALLEL_MIN {
                         let mut slices: Vec<(usize, &mut [Real])> = Vec::with_capacity(b1 - b0);
@@ -338,7 +349,8 @@ impl Split {
                     }
                 }
                 _ => {
-                    let point = |t: usize, o: &mut Real| *o = rhs(s + t) / self.diag[s + t];
+                    let point =
+                        |t: usize, o: &mut Real| *o = omega * (rhs(s + t) / self.diag[s + t]);
                     if e - s >= PARALLEL_MIN {
                         cur.par_iter_mut()
                             .enumerate()
@@ -365,26 +377,30 @@ pub fn applies(p: &GsParams) -> bool {
     p.solver == crate::smoke::model::projection::Solver::Cg && p.assemble_mb > 0
 }
 
-/// The CG of [`cg_loop`] on Â = (D + L)⁻¹ A (D + Lᵀ)⁻¹ with the preconditioner D, in
-/// position space: x is the coefficients themselves (moved along t = (D + Lᵀ)⁻¹ d), r the
-/// transformed residual r̂ = (D + L)⁻¹ (b − A x).
+/// The CG of [`cg_loop`] on Â = P⁻¹ A P⁻ᵀ with the preconditioner D, P = D/ω + L (ω the
+/// relaxation; SSOR(ω), Gauss–Seidel's D + L at ω = 1), in position space: x is the
+/// coefficients themselves (moved along t = P⁻ᵀ d), r the transformed residual
+/// r̂ = P⁻¹ (b − A x). With K = (2/ω − 1) D, A = P + Pᵀ − K, so Â d = t + P⁻¹ (d − K t).
+/// (The middle factor of SSOR is D/ω; CG does not see the constant 1/ω.)
 struct Eisenstat<'a> {
     split: &'a Split,
     lines: Option<&'a Lines>,
     norm: Real,
+    omega: Real,
     w: Vec<Real>,
 }
 
 impl CgOps for Eisenstat<'_> {
     fn apply(&mut self, d: &[Real], q: &mut [Real], t: &mut [Real]) {
-        // q = Â d: t = (D + Lᵀ)⁻¹ d, w = d − D t, q = t + (D + L)⁻¹ w.
-        let (split, w) = (self.split, &mut self.w);
-        split.triangular(self.lines, d, t, true);
+        // q = Â d: t = P⁻ᵀ d, w = d − K t, q = t + P⁻¹ w (K = D at ω = 1, exactly).
+        let (split, w, omega) = (self.split, &mut self.w, self.omega);
+        let k = 2.0 / omega - 1.0;
+        split.triangular(self.lines, d, t, true, omega);
         split.product(Part::Diag, t, w);
         w.par_iter_mut()
             .zip(d.par_iter())
-            .for_each(|(wi, di)| *wi = di - *wi);
-        split.triangular(self.lines, w, q, false);
+            .for_each(|(wi, di)| *wi = di - k * *wi);
+        split.triangular(self.lines, w, q, false, omega);
         q.par_iter_mut()
             .zip(t.par_iter())
             .for_each(|(qi, ti)| *qi += ti);
@@ -393,9 +409,19 @@ impl CgOps for Eisenstat<'_> {
         self.split.product(Part::Diag, r, z);
     }
     fn residual(&mut self, r: &[Real]) -> Real {
-        // b − A x = (D + L) r̂.
+        // b − A x = P r̂ = L r̂ + D r̂ / ω.
         let w = &mut self.w;
-        self.split.product(Part::LowerDiag, r, w);
+        if self.omega == 1.0 {
+            self.split.product(Part::LowerDiag, r, w);
+        } else {
+            let (split, omega) = (self.split, self.omega);
+            w.par_iter_mut()
+                .with_min_len(PARALLEL_MIN)
+                .enumerate()
+                .for_each(|(p, o)| {
+                    *o = split.dot(p, Part::Lower, r) + split.dot(p, Part::Diag, r) / omega
+                });
+        }
         sum_fixed(w.len(), |k| w[k] * w[k]).sqrt() / self.norm
     }
 }
@@ -416,7 +442,7 @@ pub fn solve(
     };
     let m = split.len();
     let mut x: Vec<Real> = split.basis.iter().map(|&i| c[i]).collect();
-    // r = b − A x, then r̂ = (D + L)⁻¹ r.
+    // r = b − A x, then r̂ = P⁻¹ r.
     let mut r = vec![0.0; m];
     split.product(Part::All, &x, &mut r);
     (r.par_iter_mut())
@@ -424,11 +450,12 @@ pub fn solve(
         .for_each(|(ri, &i)| *ri = rhs[i] - *ri);
     let initial = sum_fixed(m, |k| r[k] * r[k]).sqrt() / norm;
     let mut rh = vec![0.0; m];
-    split.triangular(lines, &r, &mut rh, false);
+    split.triangular(lines, &r, &mut rh, false, p.relaxation);
     let mut ops = Eisenstat {
         split,
         lines,
         norm,
+        omega: p.relaxation,
         w: r,
     };
     let report = cg_loop(&mut ops, &mut x, &mut rh, initial, p);

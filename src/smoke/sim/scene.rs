@@ -258,6 +258,11 @@ pub struct GaussSeidel {
     /// Sweeps between residual checks (default 0: only after the last sweep). A check costs
     /// about one sweep; `tol` can stop the sweeps only at a check.
     pub residual_every: usize,
+    /// ω in (0, 2) (default 1: plain Gauss–Seidel, the thesis): each update adds ω times
+    /// its correction (SOR), and `cg`'s symmetric sweep becomes SSOR(ω). With line blocks
+    /// ω = 0.7 reaches 1 % velocity error in ≈ 3 fewer `cg` iterations on the 3D bench
+    /// (docs/BENCHMARKS.md); `cg-jacobi` does not sweep and refuses ω ≠ 1.
+    pub relaxation: Real,
 }
 
 /// The scene key `transport`.
@@ -387,6 +392,7 @@ impl GaussSeidel {
             tol: self.tol,
             parallel: true,
             residual_every: self.residual_every,
+            relaxation: self.relaxation,
         }
     }
 }
@@ -400,6 +406,7 @@ impl Default for GaussSeidel {
             sweeps: 10,
             tol: 0.0,
             residual_every: 0,
+            relaxation: 1.0,
         }
     }
 }
@@ -605,6 +612,18 @@ impl Scene {
             && self.gauss_seidel.blocks == crate::smoke::model::projection::Blocks::Line
         {
             p.push("gauss_seidel.blocks \"line\" needs a 3D scene (2D bases have no line blocks); use \"point\"".into());
+        }
+        let omega = self.gauss_seidel.relaxation;
+        if !(omega > 0.0 && omega < 2.0) {
+            p.push(format!(
+                "gauss_seidel.relaxation must be in (0, 2) (SOR diverges outside), got {omega}"
+            ));
+        } else if omega != 1.0
+            && self.gauss_seidel.solver == crate::smoke::model::projection::Solver::CgJacobi
+        {
+            p.push(format!(
+                "gauss_seidel.relaxation {omega} has no effect with solver \"cg-jacobi\" (it does not sweep); use \"cg\" or \"gauss-seidel\", or leave it at 1"
+            ));
         }
         if !nonneg(self.gauss_seidel.tol) {
             p.push(format!(
@@ -1126,6 +1145,40 @@ mod tests {
             e.contains("gauss_seidel.blocks") && e.contains("expected `point` or `line`"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn relaxation_is_checked_and_reaches_the_solver() {
+        let s = Scene::parse(
+            r#"{"gauss_seidel": {"solver": "cg", "blocks": "line", "relaxation": 0.7}}"#,
+            "s",
+        )
+        .unwrap();
+        assert!(s.problems().is_empty(), "{:?}", s.problems());
+        assert_eq!(s.gauss_seidel.params().relaxation, 0.7);
+        assert_eq!(Scene::default().gauss_seidel.params().relaxation, 1.0);
+        for bad in ["0", "2", "-0.5", "2.5"] {
+            let text = format!(r#"{{"gauss_seidel": {{"relaxation": {bad}}}}}"#);
+            let p = Scene::parse(&text, "s").unwrap().problems();
+            assert!(
+                p.iter()
+                    .any(|m| m.contains("gauss_seidel.relaxation") && m.contains("(0, 2)")),
+                "{bad}: {p:?}"
+            );
+        }
+        let p = Scene::parse(
+            r#"{"gauss_seidel": {"solver": "cg-jacobi", "relaxation": 0.7}}"#,
+            "s",
+        )
+        .unwrap()
+        .problems();
+        assert!(
+            p.iter()
+                .any(|m| m.contains("gauss_seidel.relaxation") && m.contains("cg-jacobi")),
+            "{p:?}"
+        );
+        let e = Scene::parse(r#"{"gauss_seidel": {"relaxation": "0.7"}}"#, "s.json").unwrap_err();
+        assert!(e.contains("gauss_seidel.relaxation"), "{e}");
     }
 
     #[test]
