@@ -1,0 +1,106 @@
+//! Warm starts and relaxation on the smoke3 bench plume: runs FR frames (env, default 7) and 3
+//! substeps, then projects the current buoyancy from zero, from the last force coefficients
+//! ("warm") and from their linear and quadratic extrapolations, with `cg` for 4–20 iterations
+//! (env PT: point blocks, else line; IFX_OMEGA: the relaxation), and prints the velocity error
+//! against a converged solve on 16 × 32 × 16 samples. One thread.
+use iterfx::smoke::model::projection::{Blocks, GsParams, Solver};
+use iterfx_bench::smoke::{relative_l2, run_frames, sample};
+use iterfx_bench::smoke3::{bench_scene, sample_grid3};
+
+fn main() -> anyhow::Result<()> {
+    iterfx_bench::common::pool(1)?.install(|| {
+        let scene = bench_scene(2);
+        let model =
+            iterfx::smoke::model::factory::build_model(&scene).map_err(anyhow::Error::msg)?;
+        let mut sim =
+            iterfx::smoke::sim::Sim::new(&scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
+        run_frames(
+            &mut sim,
+            std::env::var("FR")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(7),
+        )?;
+        let mut st = Default::default();
+        let mut hist = vec![];
+        for _ in 0..3 {
+            sim.substep(&mut st).map_err(|e| anyhow::anyhow!("{e}"))?;
+            hist.push(sim.c_force.clone());
+        }
+        let samples = iterfx_bench::smoke::buoyancy_samples(&sim.scene, &sim.particles.pos);
+        let model = sim.model.as_ref();
+        let rhs = model.rhs(&samples);
+        let n = model.len();
+        let pts = sample_grid3(&scene, 16);
+        let omega: f64 = std::env::var("IFX_OMEGA")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(1.0);
+        let p = |solver, blocks, k, tol| GsParams {
+            solver,
+            blocks,
+            assemble_mb: 4096,
+            max_sweeps: k,
+            tol,
+            parallel: true,
+            residual_every: 0,
+            relaxation: omega,
+        };
+        let mut cstar = vec![0.0; n];
+        model.project(
+            &rhs,
+            &mut cstar,
+            GsParams {
+                residual_every: 1,
+                ..p(Solver::Cg, Blocks::Point, 3000, 1e-10)
+            },
+        );
+        let ustar = sample(model, &cstar, &pts);
+        let act = model.active();
+        let mask = |c: &Vec<f64>| -> Vec<f64> {
+            c.iter()
+                .zip(act)
+                .map(|(v, &a)| if a { *v } else { 0.0 })
+                .collect()
+        };
+        let c2 = mask(&hist[2]);
+        let c1 = mask(&hist[1]);
+        let c0 = mask(&hist[0]);
+        let lin: Vec<f64> = (0..n).map(|i| 2.0 * c2[i] - c1[i]).collect();
+        let quad: Vec<f64> = (0..n).map(|i| 3.0 * c2[i] - 3.0 * c1[i] + c0[i]).collect();
+        for (name, c0) in [
+            ("zero", vec![0.0; n]),
+            ("warm", c2.clone()),
+            ("lin", lin),
+            ("quad", quad),
+        ] {
+            print!(
+                "{name:5} e0 {:6.2} %",
+                100.0 * relative_l2(&sample(model, &c0, &pts), &ustar)
+            );
+            for k in [4, 8, 12, 16, 20] {
+                let mut c = c0.clone();
+                model.project(
+                    &rhs,
+                    &mut c,
+                    p(
+                        Solver::Cg,
+                        if std::env::var_os("PT").is_some() {
+                            Blocks::Point
+                        } else {
+                            Blocks::Line
+                        },
+                        k,
+                        0.0,
+                    ),
+                );
+                print!(
+                    "  {k}: {:5.2}",
+                    100.0 * relative_l2(&sample(model, &c, &pts), &ustar)
+                );
+            }
+            println!();
+        }
+        Ok(())
+    })
+}
