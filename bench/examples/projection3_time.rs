@@ -5,8 +5,7 @@
 //! the relaxation). Prints median, min and max ms of REPEATS projections from the warm start.
 //! One thread.
 use iterfx::smoke::model::projection::{Blocks, GsParams, Solver};
-use iterfx_bench::smoke::run_frames;
-use iterfx_bench::smoke3::bench_scene;
+use iterfx_bench::smoke3::bench_sim;
 use std::time::Instant;
 
 fn main() -> anyhow::Result<()> {
@@ -14,12 +13,7 @@ fn main() -> anyhow::Result<()> {
     let reps: usize = args.get(1).map_or(9, |s| s.parse().unwrap());
     let spec: Vec<String> = args[2..].to_vec();
     iterfx_bench::common::pool(1)?.install(|| {
-        let scene = bench_scene(2);
-        let model =
-            iterfx::smoke::model::factory::build_model(&scene).map_err(anyhow::Error::msg)?;
-        let mut sim =
-            iterfx::smoke::sim::Sim::new(&scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
-        run_frames(&mut sim, 8)?;
+        let sim = bench_sim(8)?;
         let samples = iterfx_bench::smoke::buoyancy_samples(&sim.scene, &sim.particles.pos);
         let model = sim.model.as_ref();
         let rhs = model.rhs(&samples);

@@ -4,23 +4,18 @@
 //! (env PT: point blocks, else line; IFX_OMEGA: the relaxation), and prints the velocity error
 //! against a converged solve on 16 × 32 × 16 samples. One thread.
 use iterfx::smoke::model::projection::{Blocks, GsParams, Solver};
-use iterfx_bench::smoke::{relative_l2, run_frames, sample};
-use iterfx_bench::smoke3::{bench_scene, sample_grid3};
+use iterfx_bench::smoke::{relative_l2, sample};
+use iterfx_bench::smoke3::{bench_sim, sample_grid3};
 
 fn main() -> anyhow::Result<()> {
     iterfx_bench::common::pool(1)?.install(|| {
-        let scene = bench_scene(2);
-        let model =
-            iterfx::smoke::model::factory::build_model(&scene).map_err(anyhow::Error::msg)?;
-        let mut sim =
-            iterfx::smoke::sim::Sim::new(&scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
-        run_frames(
-            &mut sim,
+        let mut sim = bench_sim(
             std::env::var("FR")
                 .ok()
                 .and_then(|v| v.parse().ok())
                 .unwrap_or(7),
         )?;
+        let scene = sim.scene.clone();
         let mut st = Default::default();
         let mut hist = vec![];
         for _ in 0..3 {

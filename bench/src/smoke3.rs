@@ -141,6 +141,16 @@ pub fn bench_scene(levels: u32) -> Scene {
     Scene::parse(&text, "bench3").expect("the 3D bench scene parses")
 }
 
+/// A simulation of [`bench_scene`] (2 levels) after `frames` frames: the state the projection
+/// studies and examples start from.
+pub fn bench_sim(frames: usize) -> anyhow::Result<Sim> {
+    let scene = bench_scene(2);
+    let model = build_model(&scene).map_err(anyhow::Error::msg)?;
+    let mut sim = Sim::new(&scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
+    crate::smoke::run_frames(&mut sim, frames)?;
+    Ok(sim)
+}
+
 /// The default scene with `k` applied.
 pub fn scene_with(base: &Scene, k: &Knobs) -> anyhow::Result<Scene> {
     let mut v = serde_json::to_value(base).context("the bench scene as JSON")?;
