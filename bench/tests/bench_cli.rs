@@ -287,7 +287,9 @@ fn bench_smoke3_quick_orders_solvers_and_compares_runs_with_the_reference() {
     let r = run(bin().args(["smoke3", "--quick", "-o"]).arg(&out));
     assert_eq!(r.code, 0, "stderr: {}", r.stderr);
     assert!(r.stdout.contains("Projection solvers on the default run"));
-    for (name, rows) in [("smoke3_sweeps.csv", 28), ("smoke3_runs.csv", 5)] {
+    // Sweep rows: 2 starts × (3 sweeps + 2 × 2 CG counts) × 2 block kinds, + 2 starts × 2
+    // relaxed line CG counts.
+    for (name, rows) in [("smoke3_sweeps.csv", 32), ("smoke3_runs.csv", 5)] {
         let text = std::fs::read_to_string(out.join(name)).unwrap();
         assert!(text.lines().next().unwrap().contains("velocity_error"));
         assert_eq!(text.lines().count() - 1, rows, "{name}");
