@@ -11,7 +11,11 @@ the velocity (BtB) norm against the exact solution:
    block, and with a two-level (balancing, BNN) correction over the coarse space
    Z = [I; -w diag(A11)^-1 A10] (layer-0 bases minus their Jacobi-smoothed
    shadow in layer 1), with Z truncated per column;
-3. the oracle: the same correction with the 300 lowest eigenvectors of M^-1 A.
+3. the oracle: the same correction with the 300 lowest eigenvectors of M^-1 A;
+4. deflated PCG (Saad, Yeung, Erhel, Guyomarc'h 2000: search directions kept
+   A-orthogonal to W) with W the k lowest eigenvectors of M^-1 A, and with W the k
+   lowest Ritz vectors of a 30-iteration solve of the same matrix for another
+   right-hand side (what recycling from the previous substep could harvest).
 
 Dense eigensolves: about 2 minutes and 3 GB for 7000 active bases.
 Usage: python3 projection3_spectrum.py OUT.bin   (numpy, scipy)
@@ -121,6 +125,51 @@ def pcg_errors(ad, b, x, prec, xs, its=30):
     return out
 
 
+def dpcg_errors(ad, b, x, prec, xs, w, its=30):
+    """Deflated PCG: a Galerkin start on span W, directions A-orthogonal to W."""
+    def anorm(v):
+        return np.sqrt(v @ (ad @ v))
+
+    e0 = anorm(xs)
+    aw = ad @ w
+    cf = sl.cho_factor(w.T @ aw)
+    x = x + w @ sl.cho_solve(cf, w.T @ (b - ad @ x))
+    r = b - ad @ x
+    z = prec(r)
+    p = z - w @ sl.cho_solve(cf, aw.T @ z)
+    rz = r @ z
+    out = [anorm(x - xs) / e0]
+    for _ in range(its):
+        q = ad @ p
+        al = rz / (p @ q)
+        x = x + al * p
+        r = r - al * q
+        z = prec(r)
+        rz2 = r @ z
+        p = z + (rz2 / rz) * p - w @ sl.cho_solve(cf, aw.T @ z)
+        rz = rz2
+        out.append(anorm(x - xs) / e0)
+    return out
+
+
+def ritz_from_solve(ad, mm, b, prec, its=30):
+    """Ritz vectors of the pencil (A, M) on the directions of an `its`-step PCG solve."""
+    x, r = np.zeros_like(b), b.copy()
+    z = prec(r)
+    p, rz, ps = z.copy(), r @ z, []
+    for _ in range(its):
+        q = ad @ p
+        ps.append(p.copy())
+        al = rz / (p @ q)
+        x, r = x + al * p, r - al * q
+        z = prec(r)
+        rz2 = r @ z
+        p, rz = z + (rz2 / rz) * p, rz2
+    pm = np.array(ps).T
+    _, y = sl.eigh(pm.T @ ad @ pm, pm.T @ mm @ pm)
+    return pm @ y
+
+
 def row(name, errs):
     k1 = next((k for k, e in enumerate(errs) if e <= 0.01), None)
     cells = " ".join(f"{k}:{100 * errs[k]:.2f}%" for k in (0, 8, 12, 16, 20))
@@ -173,6 +222,13 @@ def main():
         row(f"warm BNN, Z keep {keep:.0%} (AZ: {nz / a.nnz:.0%} of A)",
             pcg_errors(ad, b, x0, bnn(ad, msolve, z), xs))
     row("warm BNN, 300 lowest eigenvectors (oracle)", pcg_errors(ad, b, x0, bnn(ad, msolve, vm[:, :300]), xs))
+    for k in (5, 10, 20, 40, 80, 160):
+        row(f"warm deflated, {k} lowest eigenvectors", dpcg_errors(ad, b, x0, msolve, xs, vm[:, :k]))
+    rng = np.random.default_rng(1)
+    b2 = b + 0.4 * np.linalg.norm(b) / np.sqrt(len(b)) * rng.standard_normal(len(b))
+    ritz = ritz_from_solve(ad, mm, b2, msolve)
+    for k in (5, 10, 20):
+        row(f"warm deflated, {k} Ritz vectors of a 30-its solve", dpcg_errors(ad, b, x0, msolve, xs, ritz[:, :k]))
 
 
 if __name__ == "__main__":
