@@ -102,14 +102,23 @@ def bnn(ad, msolve, z):
     return apply
 
 
-def pcg_errors(ad, b, x, prec, xs, its=30):
+def pcg_errors(ad, b, x, prec, xs, its=30, w=None):
+    """PCG errors per iteration in the A-norm. With `w`, deflated PCG (Saad, Yeung, Erhel,
+    Guyomarc'h 2000): a Galerkin start on span W and directions kept A-orthogonal to W."""
     def anorm(v):
         return np.sqrt(v @ (ad @ v))
 
+    def deflate(v):
+        return v if w is None else v - w @ sl.cho_solve(cf, aw.T @ v)
+
+    if w is not None:
+        aw = ad @ w
+        cf = sl.cho_factor(w.T @ aw)
+        x = x + w @ sl.cho_solve(cf, w.T @ (b - ad @ x))
     e0 = anorm(xs)
     r = b - ad @ x
     z = prec(r)
-    p = z.copy()
+    p = deflate(z)
     rz = r @ z
     out = [anorm(x - xs) / e0]
     for _ in range(its):
@@ -119,34 +128,7 @@ def pcg_errors(ad, b, x, prec, xs, its=30):
         r = r - al * q
         z = prec(r)
         rz2 = r @ z
-        p = z + (rz2 / rz) * p
-        rz = rz2
-        out.append(anorm(x - xs) / e0)
-    return out
-
-
-def dpcg_errors(ad, b, x, prec, xs, w, its=30):
-    """Deflated PCG: a Galerkin start on span W, directions A-orthogonal to W."""
-    def anorm(v):
-        return np.sqrt(v @ (ad @ v))
-
-    e0 = anorm(xs)
-    aw = ad @ w
-    cf = sl.cho_factor(w.T @ aw)
-    x = x + w @ sl.cho_solve(cf, w.T @ (b - ad @ x))
-    r = b - ad @ x
-    z = prec(r)
-    p = z - w @ sl.cho_solve(cf, aw.T @ z)
-    rz = r @ z
-    out = [anorm(x - xs) / e0]
-    for _ in range(its):
-        q = ad @ p
-        al = rz / (p @ q)
-        x = x + al * p
-        r = r - al * q
-        z = prec(r)
-        rz2 = r @ z
-        p = z + (rz2 / rz) * p - w @ sl.cho_solve(cf, aw.T @ z)
+        p = deflate(z) + (rz2 / rz) * p
         rz = rz2
         out.append(anorm(x - xs) / e0)
     return out
@@ -223,12 +205,12 @@ def main():
             pcg_errors(ad, b, x0, bnn(ad, msolve, z), xs))
     row("warm BNN, 300 lowest eigenvectors (oracle)", pcg_errors(ad, b, x0, bnn(ad, msolve, vm[:, :300]), xs))
     for k in (5, 10, 20, 40, 80, 160):
-        row(f"warm deflated, {k} lowest eigenvectors", dpcg_errors(ad, b, x0, msolve, xs, vm[:, :k]))
+        row(f"warm deflated, {k} lowest eigenvectors", pcg_errors(ad, b, x0, msolve, xs, w=vm[:, :k]))
     rng = np.random.default_rng(1)
     b2 = b + 0.4 * np.linalg.norm(b) / np.sqrt(len(b)) * rng.standard_normal(len(b))
     ritz = ritz_from_solve(ad, mm, b2, msolve)
     for k in (5, 10, 20):
-        row(f"warm deflated, {k} Ritz vectors of a 30-its solve", dpcg_errors(ad, b, x0, msolve, xs, ritz[:, :k]))
+        row(f"warm deflated, {k} Ritz vectors of a 30-its solve", pcg_errors(ad, b, x0, msolve, xs, w=ritz[:, :k]))
 
 
 if __name__ == "__main__":
