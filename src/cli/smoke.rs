@@ -686,11 +686,18 @@ impl pipeline::Job for Job {
         self.sim.restore(ck).map_err(|e| e.to_string())
     }
     fn finish(&mut self) -> Vec<String> {
-        let s = &self.sim.scene;
+        use crate::smoke::model::projection::Solver;
+        let gs = &self.sim.scene.gauss_seidel;
+        // The cap in the solver's own unit: `sweeps` counts CG iterations for the CG solvers.
+        let unit = match gs.solver {
+            Solver::GaussSeidel => "Gauss–Seidel sweeps",
+            Solver::Cg => "`cg` iterations",
+            Solver::CgJacobi => "`cg-jacobi` iterations",
+        };
         match self.gs_capped {
             (n, r, Some(first)) => vec![format!(
-                "{n} frame(s) from frame {first} on: force projections stopped at {} Gauss–Seidel sweeps above tol {:.1e} (largest final residual {r:.2e}; per-frame values in the report)",
-                s.gauss_seidel.sweeps, s.gauss_seidel.tol
+                "{n} frame(s) from frame {first} on: force projections stopped at {} {unit} above tol {:.1e} (largest final residual {r:.2e}; per-frame values in the report)",
+                gs.sweeps, gs.tol
             )],
             _ => Vec::new(),
         }

@@ -319,3 +319,44 @@ fn a_2d_scene_runs_with_the_real_model_resumes_exactly_and_ignores_thread_count(
         assert_eq!(a, fs::read(part.join(f)).unwrap(), "{f}: resumed run");
     }
 }
+
+#[test]
+fn a_projection_capped_above_its_tolerance_warns_once_in_its_solvers_unit() {
+    // tol 1e-14 is out of reach in 3 sweeps or iterations: each solver's run ends with one
+    // warning that counts the capped frames, names the cap in the solver's unit and gives the
+    // largest final residual; the run itself succeeds.
+    let d = tempfile::tempdir().unwrap();
+    for (solver, unit) in [
+        ("gauss-seidel", "3 Gauss–Seidel sweeps"),
+        ("cg", "3 `cg` iterations"),
+        ("cg-jacobi", "3 `cg-jacobi` iterations"),
+    ] {
+        let s = write(
+            d.path(),
+            &format!("capped_{solver}.json"),
+            &format!(
+                r#"{{"dimension": 2, "domain": {{"min": [0, 0], "max": [1, 1]}}, "frames": 3,
+                    "layers": {{"levels": 2}}, "coverage": {{"strategy": "regular"}},
+                    "sources": [{{"shape": "sphere", "center": [0.5, 0.2], "radius": 0.1, "rate": 400}}],
+                    "gauss_seidel": {{"solver": "{solver}", "sweeps": 3, "tol": 1e-14}}}}"#
+            ),
+        );
+        let out = d.path().join(format!("out_{solver}"));
+        let r = run(bin()
+            .args(["smoke", "-q", "--scene"])
+            .arg(&s)
+            .arg("--output")
+            .arg(&out));
+        assert_eq!(r.code, 0, "{solver}: {}", r.stderr);
+        let warned: Vec<&str> = (r.stderr.lines())
+            .filter(|l| l.contains("force projections stopped at"))
+            .collect();
+        assert_eq!(warned.len(), 1, "{solver}: one warning: {}", r.stderr);
+        assert!(
+            warned[0].contains(&format!("stopped at {unit} above tol 1.0e-14"))
+                && warned[0].contains("largest final residual"),
+            "{solver}: {}",
+            warned[0]
+        );
+    }
+}
