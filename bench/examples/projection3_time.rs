@@ -9,13 +9,15 @@
 //! 2): that scene's state after FR frames instead of the bench plume's. Env `REF=N`: also the
 //! velocity error of each setting against `cg` with line blocks run to a relative residual of
 //! 1e-9 (at most N iterations), on 16 × 32 × 16 samples.
-use iterfx::smoke::model::factory::build_model;
 use iterfx::smoke::model::projection::{Blocks, GsParams, Solver};
 use iterfx::smoke::sim::scene::Scene;
 use iterfx::smoke::sim::Sim;
-use iterfx_bench::smoke::{relative_l2, run_frames, sample};
-use iterfx_bench::smoke3::{bench_sim, sample_grid3};
+use iterfx_bench::smoke::{converged, fixed, relative_l2, sample};
+use iterfx_bench::smoke3::{bench_sim, sample_grid3, sim_after};
 use std::time::Instant;
+
+/// Rows for the Table 3.3 plume (153k bases) fit where the default 4 GiB might not.
+const ASSEMBLE_MB: usize = 1 << 16;
 
 fn state() -> anyhow::Result<Sim> {
     let Some(path) = std::env::var_os("SCENE") else {
@@ -23,11 +25,7 @@ fn state() -> anyhow::Result<Sim> {
     };
     let text = std::fs::read_to_string(&path)?;
     let scene = Scene::parse(&text, &path.to_string_lossy()).map_err(anyhow::Error::msg)?;
-    let frames = std::env::var("FR").map_or(Ok(2), |v| v.parse())?;
-    let model = build_model(&scene).map_err(anyhow::Error::msg)?;
-    let mut sim = Sim::new(&scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
-    run_frames(&mut sim, frames)?;
-    Ok(sim)
+    sim_after(&scene, std::env::var("FR").map_or(Ok(2), |v| v.parse())?)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -51,14 +49,9 @@ fn main() -> anyhow::Result<()> {
                     &rhs,
                     &mut c,
                     GsParams {
-                        solver: Solver::Cg,
                         blocks: Blocks::Line,
-                        assemble_mb: 1 << 16,
-                        max_sweeps: cap.parse()?,
-                        tol: 1e-9,
-                        parallel: true,
-                        residual_every: 1,
-                        relaxation: 1.0,
+                        assemble_mb: ASSEMBLE_MB,
+                        ..converged(1e-9, cap.parse()?)
                     },
                 );
                 println!(
@@ -85,31 +78,26 @@ fn main() -> anyhow::Result<()> {
                 _ => panic!(),
             };
             let p = GsParams {
-                solver,
-                blocks,
-                assemble_mb: 1 << 16,
-                max_sweeps: k,
-                tol: 0.0,
-                parallel: true,
-                residual_every: 0,
+                assemble_mb: ASSEMBLE_MB,
                 relaxation: omega,
+                ..fixed(solver, blocks, k)
             };
             let mut times = vec![];
+            let mut c = vec![];
             let mut res = 0.0;
-            let mut err = None;
             for _ in 0..reps {
                 if forget {
                     model.forget_rows();
                 }
-                let mut c = sim.c_force.clone();
+                c = sim.c_force.clone();
                 let t = Instant::now();
                 let rep = model.project(&rhs, &mut c, p);
                 times.push(t.elapsed().as_secs_f64() * 1e3);
                 res = *rep.residuals.last().unwrap();
-                if let Some(u) = &reference {
-                    err = Some(100.0 * relative_l2(&sample(model, &c, &pts), u));
-                }
             }
+            // Every repeat gives the same bits: the error of the last.
+            let err =
+                (reference.as_ref()).map(|u| 100.0 * relative_l2(&sample(model, &c, &pts), u));
             times.sort_by(|a, b| a.partial_cmp(b).unwrap());
             println!(
                 "{s:12} med {:.1} ms  min {:.1} max {:.1}  res {res:.3e}{}",

@@ -4,7 +4,7 @@
 //! (env PT: point blocks, else line; IFX_OMEGA: the relaxation), and prints the velocity error
 //! against a converged solve on 16 × 32 × 16 samples. One thread.
 use iterfx::smoke::model::projection::{Blocks, GsParams, Solver};
-use iterfx_bench::smoke::{relative_l2, sample};
+use iterfx_bench::smoke::{converged, fixed, relative_l2, sample};
 use iterfx_bench::smoke3::{bench_sim, sample_grid3};
 
 fn main() -> anyhow::Result<()> {
@@ -31,25 +31,13 @@ fn main() -> anyhow::Result<()> {
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or(1.0);
-        let p = |solver, blocks, k, tol| GsParams {
-            solver,
-            blocks,
-            assemble_mb: 4096,
-            max_sweeps: k,
-            tol,
-            parallel: true,
-            residual_every: 0,
-            relaxation: omega,
+        let blocks = if std::env::var_os("PT").is_some() {
+            Blocks::Point
+        } else {
+            Blocks::Line
         };
         let mut cstar = vec![0.0; n];
-        model.project(
-            &rhs,
-            &mut cstar,
-            GsParams {
-                residual_every: 1,
-                ..p(Solver::Cg, Blocks::Point, 3000, 1e-10)
-            },
-        );
+        model.project(&rhs, &mut cstar, converged(1e-10, 3000));
         let ustar = sample(model, &cstar, &pts);
         let act = model.active();
         let mask = |c: &Vec<f64>| -> Vec<f64> {
@@ -78,16 +66,10 @@ fn main() -> anyhow::Result<()> {
                 model.project(
                     &rhs,
                     &mut c,
-                    p(
-                        Solver::Cg,
-                        if std::env::var_os("PT").is_some() {
-                            Blocks::Point
-                        } else {
-                            Blocks::Line
-                        },
-                        k,
-                        0.0,
-                    ),
+                    GsParams {
+                        relaxation: omega,
+                        ..fixed(Solver::Cg, blocks, k)
+                    },
                 );
                 print!(
                     "  {k}: {:5.2}",

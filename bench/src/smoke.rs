@@ -261,7 +261,9 @@ pub fn buoyancy_samples(scene: &Scene, pos: &[V3]) -> Vec<ForceSample> {
     pos.iter().map(|&x| ForceSample { x, f, w: 1.0 }).collect()
 }
 
-fn fixed(solver: Solver, blocks: Blocks, sweeps: usize) -> GsParams {
+/// `sweeps` sweeps or iterations of `solver`, no tolerance, the residual checked after the
+/// last only: a fixed-cost projection, as the studies time it.
+pub fn fixed(solver: Solver, blocks: Blocks, sweeps: usize) -> GsParams {
     GsParams {
         solver,
         blocks,
@@ -286,7 +288,7 @@ pub fn solver_name(s: Solver) -> &'static str {
 /// The converged solve: CG with the symmetric Gauss–Seidel preconditioner (its recurrence
 /// residual is free, so it is checked after every iteration); Gauss–Seidel itself stalls
 /// near 1e-4 at φ = 1/4.
-fn converged(tol: Real, max: usize) -> GsParams {
+pub fn converged(tol: Real, max: usize) -> GsParams {
     GsParams {
         solver: Solver::Cg,
         blocks: Blocks::Point,

@@ -144,9 +144,13 @@ pub fn bench_scene(levels: u32) -> Scene {
 /// A simulation of [`bench_scene`] (2 levels) after `frames` frames: the state the projection
 /// studies and examples start from.
 pub fn bench_sim(frames: usize) -> anyhow::Result<Sim> {
-    let scene = bench_scene(2);
-    let model = build_model(&scene).map_err(anyhow::Error::msg)?;
-    let mut sim = Sim::new(&scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
+    sim_after(&bench_scene(2), frames)
+}
+
+/// A simulation of `scene` after `frames` frames.
+pub fn sim_after(scene: &Scene, frames: usize) -> anyhow::Result<Sim> {
+    let model = build_model(scene).map_err(anyhow::Error::msg)?;
+    let mut sim = Sim::new(scene, model, Vec::new()).map_err(anyhow::Error::msg)?;
     crate::smoke::run_frames(&mut sim, frames)?;
     Ok(sim)
 }
