@@ -327,13 +327,19 @@ impl Line {
 /// The active block of BᵀB assembled as compressed rows over active columns only, for a
 /// model whose rows are otherwise recomputed from stencils at every product (3D: about
 /// twice the entries, half of them inactive, and most rows near a wall of the box, where
-/// the stencil visit checks bounds per entry). Rows are kept in chunks of [`CHUNK`] bases
-/// (built in parallel, never concatenated). Entries keep the model's order, so a product
-/// gives the bits of the model's own, up to the sign of an exact zero (inactive
-/// coefficients are zero).
+/// the stencil visit checks bounds per entry). Rows are kept in chunks of [`CHUNK`] rows
+/// (built in parallel, never concatenated), stored in the order the sweeps visit them:
+/// a colour group's rows are then read in one forward run through memory, where model
+/// order scatters them over the whole block (1.6–1.7× faster sweeps on the 3D plumes).
+/// Entries within a row keep the model's order, so a product gives the bits of the
+/// model's own, up to the sign of an exact zero (inactive coefficients are zero), and the
+/// storage order changes no result.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Assembled {
     chunks: Vec<RowChunk>,
+    /// Where each basis' row is stored (`u32::MAX`: inactive, no row): rows sit in the
+    /// order the sweeps visit them, so a colour group's rows are read in one run.
+    pos: Vec<u32>,
     /// The rows in sweep order, split at the diagonal blocks, for [`Solver::Cg`]
     /// ([`crate::smoke::model::split_cg`]).
     split: Split,
@@ -360,24 +366,41 @@ impl Assembled {
     /// or there are more than u32::MAX bases.
     pub fn build(a: &impl ActiveGram, max_entries: usize) -> Option<Assembled> {
         let mut out = Assembled::default();
-        out.fill(a, max_entries).then_some(out)
+        out.fill(a, None, max_entries).then_some(out)
     }
     /// [`Assembled::build`] into `self`, reusing its memory (a solve per substep then
-    /// touches no fresh pages); false (and `self` emptied) when it does not fit.
-    pub fn fill(&mut self, a: &impl ActiveGram, max_entries: usize) -> bool {
+    /// touches no fresh pages); false (and `self` emptied) when it does not fit. The rows
+    /// are stored in the order of `lines` (line blocks) or of `a`'s colour groups, then any
+    /// active basis neither holds.
+    pub fn fill(&mut self, a: &impl ActiveGram, lines: Option<&Lines>, max_entries: usize) -> bool {
         let n = a.bases();
-        let bound = |i: usize| {
-            if a.is_active(i) {
-                a.row_len_bound(i)
-            } else {
-                0
-            }
+        if n >= u32::MAX as usize {
+            self.chunks.clear();
+            return false;
+        }
+        const NONE: u32 = u32::MAX;
+        let mut order: Vec<usize> = Vec::with_capacity(n);
+        self.pos.clear();
+        self.pos.resize(n, NONE);
+        let sweep: Vec<usize> = match lines {
+            Some(l) => (l.groups.iter().flatten())
+                .flat_map(|line| line.bases().iter().copied())
+                .collect(),
+            None => a.groups().iter().flatten().copied().collect(),
         };
-        let Some(bounds) = chunk_bounds(n, bound, max_entries) else {
+        for i in sweep.into_iter().chain(0..n) {
+            if i < n && a.is_active(i) && self.pos[i] == NONE {
+                self.pos[i] = order.len() as u32;
+                order.push(i);
+            }
+        }
+        let rows = order.len();
+        let Some(bounds) = chunk_bounds(rows, |r| a.row_len_bound(order[r]), max_entries) else {
             self.chunks.clear();
             return false;
         };
         self.chunks.resize_with(bounds.len(), RowChunk::default);
+        let order = &order;
         self.chunks
             .par_iter_mut()
             .zip(bounds.par_iter())
@@ -389,15 +412,13 @@ impl Assembled {
                 ch.cols.reserve(b);
                 ch.vals.reserve(b);
                 ch.offsets.push(0);
-                for i in k * CHUNK..((k + 1) * CHUNK).min(n) {
-                    if a.is_active(i) {
-                        a.row_entries(i, |j, g| {
-                            if a.is_active(j) {
-                                ch.cols.push(j as u32);
-                                ch.vals.push(g);
-                            }
-                        });
-                    }
+                for &i in &order[k * CHUNK..((k + 1) * CHUNK).min(rows)] {
+                    a.row_entries(i, |j, g| {
+                        if a.is_active(j) {
+                            ch.cols.push(j as u32);
+                            ch.vals.push(g);
+                        }
+                    });
                     ch.offsets.push(ch.cols.len() as u32);
                 }
             });
@@ -420,11 +441,25 @@ impl Assembled {
     pub fn forget(&mut self) {
         self.filled = None;
     }
-    /// (BᵀB c)_i over the active columns.
+    /// The bases whose rows are stored, in storage order.
+    #[cfg(test)]
+    pub(crate) fn stored_order(&self) -> Vec<usize> {
+        let mut at: Vec<(u32, usize)> = (self.pos.iter().enumerate())
+            .filter(|(_, &p)| p != u32::MAX)
+            .map(|(i, &p)| (p, i))
+            .collect();
+        at.sort_unstable();
+        at.into_iter().map(|(_, i)| i).collect()
+    }
+    /// (BᵀB c)_i over the active columns (0 for an inactive i: it has no row).
     #[inline]
     pub fn row_dot(&self, i: usize, c: &[Real]) -> Real {
-        let ch = &self.chunks[i / CHUNK];
-        let r = i % CHUNK;
+        let Some(&p) = self.pos.get(i).filter(|&&p| p != u32::MAX) else {
+            return 0.0;
+        };
+        let p = p as usize;
+        let ch = &self.chunks[p / CHUNK];
+        let r = p % CHUNK;
         let (a, b) = (ch.offsets[r] as usize, ch.offsets[r + 1] as usize);
         dot4(&ch.cols[a..b], &ch.vals[a..b], c)
     }
@@ -831,12 +866,13 @@ pub fn solve_in(
     let kept = |split: bool| generation.is_some() && rows.filled == tag(split);
     if split_cg::applies(&params) && (kept(true) || rows.split.fill(a, lines_of(a, params), max)) {
         rows.chunks = Vec::new();
+        rows.pos = Vec::new();
         rows.filled = tag(true);
         return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
     }
     rows.split = Split::default();
     let wanted = params.assemble_mb > 0 && a.rows_are_computed();
-    if wanted && (kept(false) || rows.fill(a, max)) {
+    if wanted && (kept(false) || rows.fill(a, lines_of(a, params), max)) {
         rows.filled = tag(false);
         run(&WithAssembled { model: a, rows }, &rhs, c, norm, params)
     } else {

@@ -1417,10 +1417,25 @@ mod tests {
         }
         assert_eq!(rows.entries(), stored);
         assert!(Assembled::build(&m, stored - 1).is_none());
+        // Stored in sweep order: colour group by colour group, or line by line.
+        let groups: Vec<usize> = m.groups().iter().flatten().copied().collect();
+        assert_eq!(rows.stored_order(), groups);
+        let mut by_line = Assembled::default();
+        assert!(by_line.fill(&m, m.lines(), usize::MAX));
+        let lines = m.lines().unwrap().groups.iter().flatten();
+        let line_order: Vec<usize> = lines.flat_map(|l| l.bases().to_vec()).collect();
+        assert_eq!(by_line.stored_order(), line_order);
+        assert_ne!(line_order, groups);
         let c = coeffs(n);
         let masked: Vec<Real> = (0..n).map(|i| if active[i] { c[i] } else { 0.0 }).collect();
-        for i in (0..n).filter(|&i| active[i]) {
-            assert_eq!(rows.row_dot(i, &masked), m.row_dot(i, &masked));
+        for i in 0..n {
+            let model = if active[i] {
+                m.row_dot(i, &masked)
+            } else {
+                0.0
+            };
+            assert_eq!(rows.row_dot(i, &masked), model);
+            assert_eq!(by_line.row_dot(i, &masked), model);
         }
         let rhs: Vec<Real> = m.gram_apply(&masked).iter().map(|v| v + 0.01).collect();
         for solver in [Solver::GaussSeidel, Solver::Cg, Solver::CgJacobi] {
