@@ -211,6 +211,18 @@ pub trait ActiveGram: Sync {
     fn diag(&self, i: usize) -> Real;
     /// (BᵀB c)_i over every j (the solvers keep inactive coefficients at zero).
     fn row_dot(&self, i: usize, c: &[Real]) -> Real;
+    /// out_i = [`ActiveGram::row_dot`]`(i, v)` on the active rows, 0 on the others: the
+    /// bits of `row_dot` row by row, with the rows visited in whatever order reads them
+    /// fastest.
+    fn apply_rows(&self, v: &[Real], out: &mut [Real]) {
+        out.par_iter_mut().enumerate().for_each(|(i, o)| {
+            *o = if self.is_active(i) {
+                self.row_dot(i, v)
+            } else {
+                0.0
+            };
+        });
+    }
     /// Calls `f(j, G_ij)` for every stored entry of row i, in the order `row_dot` sums.
     fn row_entries(&self, i: usize, f: impl FnMut(usize, Real));
     /// Whether rows are recomputed at every product (so that [`Assembled`] pays).
@@ -340,6 +352,8 @@ pub struct Assembled {
     /// Where each basis' row is stored (`u32::MAX`: inactive, no row): rows sit in the
     /// order the sweeps visit them, so a colour group's rows are read in one run.
     pos: Vec<u32>,
+    /// The basis of each stored row, in storage order.
+    order: Vec<u32>,
     /// The rows in sweep order, split at the diagonal blocks, for [`Solver::Cg`]
     /// ([`crate::smoke::model::split_cg`]).
     split: Split,
@@ -394,6 +408,8 @@ impl Assembled {
                 order.push(i);
             }
         }
+        self.order.clear();
+        self.order.extend(order.iter().map(|&i| i as u32));
         let rows = order.len();
         let Some(bounds) = chunk_bounds(rows, |r| a.row_len_bound(order[r]), max_entries) else {
             self.chunks.clear();
@@ -463,6 +479,27 @@ impl Assembled {
         let (a, b) = (ch.offsets[r] as usize, ch.offsets[r + 1] as usize);
         dot4(&ch.cols[a..b], &ch.vals[a..b], c)
     }
+    /// out_i = [`Assembled::row_dot`]`(i, v)` for every basis (0 for inactive ones), the
+    /// rows read in storage order.
+    pub fn apply(&self, v: &[Real], out: &mut [Real]) {
+        let dots: Vec<Vec<Real>> = (self.chunks.par_iter())
+            .map(|ch| {
+                (ch.offsets.windows(2))
+                    .map(|w| {
+                        dot4(
+                            &ch.cols[w[0] as usize..w[1] as usize],
+                            &ch.vals[w[0] as usize..w[1] as usize],
+                            v,
+                        )
+                    })
+                    .collect()
+            })
+            .collect();
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for (&i, d) in self.order.iter().zip(dots.iter().flatten()) {
+            out[i as usize] = *d;
+        }
+    }
 }
 
 /// Entries per chunk of [`CHUNK`] rows, `bound(r)` for row r of `0..rows`, or `None` when
@@ -507,6 +544,9 @@ impl<A: ActiveGram> ActiveGram for WithAssembled<'_, A> {
     #[inline]
     fn row_dot(&self, i: usize, c: &[Real]) -> Real {
         self.rows.row_dot(i, c)
+    }
+    fn apply_rows(&self, v: &[Real], out: &mut [Real]) {
+        self.rows.apply(v, out)
     }
     fn row_entries(&self, i: usize, f: impl FnMut(usize, Real)) {
         self.model.row_entries(i, f)
@@ -754,9 +794,11 @@ fn pass(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], p: GsParams, backward
 
 /// ‖rhs − A c‖ over the active rows.
 fn residual_norm(a: &impl ActiveGram, rhs: &[Real], c: &[Real]) -> Real {
+    let mut q = vec![0.0; a.bases()];
+    a.apply_rows(c, &mut q);
     sum_fixed(a.bases(), |i| {
         if a.is_active(i) {
-            let r = rhs[i] - a.row_dot(i, c);
+            let r = rhs[i] - q[i];
             r * r
         } else {
             0.0
@@ -867,6 +909,7 @@ pub fn solve_in(
     if split_cg::applies(&params) && (kept(true) || rows.split.fill(a, lines_of(a, params), max)) {
         rows.chunks = Vec::new();
         rows.pos = Vec::new();
+        rows.order = Vec::new();
         rows.filled = tag(true);
         return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
     }
@@ -1068,10 +1111,7 @@ struct Explicit<'a, A: ActiveGram> {
 
 impl<A: ActiveGram> CgOps for Explicit<'_, A> {
     fn apply(&mut self, d: &[Real], q: &mut [Real], step: &mut [Real]) {
-        let a = self.a;
-        q.par_iter_mut().enumerate().for_each(|(i, qi)| {
-            *qi = if a.is_active(i) { a.row_dot(i, d) } else { 0.0 };
-        });
+        self.a.apply_rows(d, q);
         step.copy_from_slice(d);
     }
     fn precondition(&mut self, r: &[Real], z: &mut [Real]) {
@@ -1084,17 +1124,11 @@ impl<A: ActiveGram> CgOps for Explicit<'_, A> {
 
 /// Preconditioned conjugate gradients on the active block in the coefficients ([`cg_loop`]).
 fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParams) -> GsReport {
-    let n = a.bases();
-    let mut r: Vec<Real> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            if a.is_active(i) {
-                rhs[i] - a.row_dot(i, c)
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    let mut r = vec![0.0; a.bases()];
+    a.apply_rows(c, &mut r);
+    (r.par_iter_mut().enumerate()).for_each(|(i, ri)| {
+        *ri = if a.is_active(i) { rhs[i] - *ri } else { 0.0 };
+    });
     let mut ops = Explicit { a, p, norm };
     let initial = ops.residual(&r);
     cg_loop(&mut ops, c, &mut r, initial, p)

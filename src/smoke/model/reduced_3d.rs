@@ -1428,7 +1428,12 @@ mod tests {
         assert_ne!(line_order, groups);
         let c = coeffs(n);
         let masked: Vec<Real> = (0..n).map(|i| if active[i] { c[i] } else { 0.0 }).collect();
+        let (mut q, mut q_line, mut q_model) = (vec![1.0; n], vec![1.0; n], vec![1.0; n]);
+        rows.apply(&masked, &mut q);
+        by_line.apply(&masked, &mut q_line);
+        m.apply_rows(&masked, &mut q_model);
         for i in 0..n {
+            assert_eq!((q[i], q_line[i]), (q_model[i], q_model[i]));
             let model = if active[i] {
                 m.row_dot(i, &masked)
             } else {
