@@ -72,7 +72,7 @@ pub struct IdMatch {
     pub only_a: usize,
     pub only_b: usize,
     /// `(attribute, RMS of |x_A − x_B| over matched ids)`: `position` (λ units with
-    /// `--lambda`) and, when both frames have them, `velocity`. Empty when ids repeat within
+    /// `--lambda`) and, when both frames have them, `velocity` and `age`. Empty when ids repeat within
     /// a frame (no matching is then possible; see `note`).
     pub rms: Vec<(&'static str, Real)>,
     /// Why no per-id comparison was made, if it was not.
@@ -180,19 +180,24 @@ fn match_ids(a: &ParticleFrame, ia: &[u64], b: &ParticleFrame, ib: &[u64], scale
         .collect();
     let only_a = ia.len() - pairs.len();
     let only_b = ib.iter().filter(|id| !map_a.contains_key(id)).count();
-    let rms_of = |va: &[[Real; 3]], vb: &[[Real; 3]], s: Real| -> Real {
+    // RMS over the matched pairs of the distance whose square `d2(i, j)` gives.
+    let rms_of = |d2: &(dyn Fn(usize, usize) -> Real + Sync)| -> Real {
         if pairs.is_empty() {
             return 0.0;
         }
-        let sum = det_sum(pairs.len(), |k| {
-            let (i, j) = pairs[k];
-            (V3(va[i]) - V3(vb[j])).norm2()
-        });
-        (sum / pairs.len() as Real).sqrt() * s
+        let sum = det_sum(pairs.len(), |k| d2(pairs[k].0, pairs[k].1));
+        (sum / pairs.len() as Real).sqrt()
     };
-    let mut rms = vec![("position", rms_of(&a.positions, &b.positions, scale))];
+    let (pa, pb) = (&a.positions, &b.positions);
+    let mut rms = vec![(
+        "position",
+        rms_of(&|i, j| (V3(pa[i]) - V3(pb[j])).norm2()) * scale,
+    )];
     if let (Some(va), Some(vb)) = (&a.velocities, &b.velocities) {
-        rms.push(("velocity", rms_of(va, vb, 1.0)));
+        rms.push(("velocity", rms_of(&|i, j| (V3(va[i]) - V3(vb[j])).norm2())));
+    }
+    if let (Some(aa), Some(ab)) = (&a.ages, &b.ages) {
+        rms.push(("age", rms_of(&|i, j| (aa[i] - ab[j]).powi(2))));
     }
     IdMatch {
         matched: pairs.len(),
@@ -221,7 +226,39 @@ mod tests {
             ids: Some((0..positions.len() as u64).collect()),
             positions,
             velocities: Some(velocities),
+            ages: None,
         }
+    }
+
+    /// Ages matched by id: their RMS difference is reported (an offset of 0.25 everywhere
+    /// gives 0.25), ages on one side only give no `age` entry.
+    #[test]
+    fn ages_are_compared_by_id() {
+        let mut a = lattice(3, 0.5, 5);
+        let n = a.len();
+        a.ages = Some((0..n).map(|i| 0.5 * i as Real).collect());
+        let mut b = a.clone();
+        b.ages = Some((0..n).map(|i| 0.5 * i as Real + 0.25).collect());
+        let id = compare(&a, &b, None).by_id.unwrap();
+        assert_eq!(
+            id.rms,
+            vec![("position", 0.0), ("velocity", 0.0), ("age", 0.25)]
+        );
+        // One changed age among n: RMS = |Δ| / √n.
+        let mut c = a.clone();
+        c.ages.as_mut().unwrap()[4] += 3.0;
+        let rms = compare(&a, &c, None).by_id.unwrap().rms;
+        assert!(
+            (rms[2].1 - 3.0 / (n as Real).sqrt()).abs() < 1e-12,
+            "{rms:?}"
+        );
+        b.ages = None;
+        let m = compare(&a, &b, None);
+        assert_eq!(
+            m.by_id.unwrap().rms,
+            vec![("position", 0.0), ("velocity", 0.0)]
+        );
+        assert!(m.one_sided.is_empty(), "{:?}", m.one_sided);
     }
 
     #[test]

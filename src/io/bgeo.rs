@@ -502,6 +502,7 @@ fn read_points(
         positions,
         velocities,
         ids,
+        ages: None,
     })
 }
 

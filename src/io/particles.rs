@@ -42,6 +42,9 @@ pub struct ParticleFrame {
     pub velocities: Option<Vec<[Real; 3]>>,
     /// Per-particle id (`id`), if the file has it; matches particles across frames.
     pub ids: Option<Vec<u64>>,
+    /// Per-particle age (`age`, e.g. `iterfx smoke`'s caches), if the file has it and its
+    /// reader keeps it (PLY).
+    pub ages: Option<Vec<Real>>,
 }
 
 impl ParticleFrame {
@@ -251,6 +254,7 @@ fn read_xyz(path: &Path, mut reader: impl BufRead) -> Result<ParticleFrame, IoEr
         positions,
         velocities: has_velocity.then_some(velocities),
         ids: None,
+        ages: None,
     })
 }
 

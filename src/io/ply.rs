@@ -97,6 +97,7 @@ fn read_ply_particles_from<R: BufRead + Seek>(
 struct Layout {
     velocity: bool,
     id: bool,
+    age: bool,
 }
 
 /// Checks that `vertex` exists with float/double `x, y, z` (and well-typed optional
@@ -159,7 +160,15 @@ fn check_vertex_properties(path: &Path, header: &Header) -> Result<Layout, IoErr
             )))
         }
     };
-    Ok(Layout { velocity: v[0], id })
+    Ok(Layout {
+        velocity: v[0],
+        id,
+        // Kept when floating-point (smoke's caches); another type is ignored as before.
+        age: matches!(
+            vertex.properties.get("age").map(|p| &p.data_type),
+            Some(PropertyType::Scalar(ScalarType::Float | ScalarType::Double))
+        ),
+    })
 }
 
 pub(crate) fn describe(t: &PropertyType) -> String {
@@ -277,10 +286,12 @@ fn to_frame(path: &Path, layout: &Layout, vertices: Vec<Vertex>) -> Result<Parti
     } else {
         None
     };
+    let ages = layout.age.then(|| vertices.iter().map(|v| v.age).collect());
     Ok(ParticleFrame {
         positions,
         velocities,
         ids,
+        ages,
     })
 }
 
@@ -303,6 +314,7 @@ struct Vertex {
     vx: Real,
     vy: Real,
     vz: Real,
+    age: Real,
     id: i64,
 }
 
@@ -315,6 +327,7 @@ impl Vertex {
             "vx" => &mut self.vx,
             "vy" => &mut self.vy,
             "vz" => &mut self.vz,
+            "age" => &mut self.age,
             _ => return PropertyAccessResult::Ignored,
         };
         *slot = value;
@@ -526,6 +539,31 @@ pub(crate) mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// `age` (smoke's caches) is kept when floating-point, in every encoding; an integer
+    /// `age` from another tool is ignored as before, not an error.
+    #[test]
+    fn float_age_is_kept_and_integer_age_ignored() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = tmp(&dir, "a.ply");
+        let rows = [vec![0.0, 1.0, 2.0, 0.375], vec![3.0, 4.0, 5.0, 12.5]];
+        for enc in [Enc::Ascii, Enc::Le, Enc::Be] {
+            for ty in ["float", "double"] {
+                let p = [("float", "x"), ("float", "y"), ("float", "z"), (ty, "age")];
+                write_test_ply(&path, enc, &p, &rows, None);
+                assert_eq!(read_particles(&path).unwrap().ages, Some(vec![0.375, 12.5]));
+            }
+            let p = [
+                ("float", "x"),
+                ("float", "y"),
+                ("float", "z"),
+                ("int", "age"),
+            ];
+            write_test_ply(&path, enc, &p, &[vec![0.0, 1.0, 2.0, 7.0]], None);
+            let f = read_particles(&path).unwrap();
+            assert_eq!((f.len(), f.ages), (1, None));
         }
     }
 

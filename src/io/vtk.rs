@@ -247,6 +247,7 @@ pub fn parse_vtk_particles(path: &Path, bytes: &[u8]) -> Result<ParticleFrame, I
         positions,
         velocities: state.velocities,
         ids: state.ids,
+        ages: None,
     })
 }
 

@@ -107,6 +107,7 @@ mod tests {
             positions: pos.to_vec(),
             velocities: vel.map(|v| v.to_vec()),
             ids: ids.map(|i| i.to_vec()),
+            ages: None,
         }
     }
 

@@ -434,6 +434,7 @@ impl Upres {
             positions: tri(p),
             velocities: c.floats.get("prev.vel").map(|v| tri(v)),
             ids: c.ints.get("prev.ids").cloned(),
+            ages: None,
         });
         Ok(())
     }
@@ -471,6 +472,7 @@ mod tests {
             positions: p,
             velocities: None,
             ids: None,
+            ages: None,
         }
     }
 

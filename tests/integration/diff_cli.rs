@@ -519,3 +519,55 @@ fn usage_and_bad_files_exit_2() {
         "{doc}"
     );
 }
+
+/// Smoke caches carry `float age`: `iterfx diff` reports `age_rms` over the particles
+/// matched by id and checks it against `attr_rms`; an age on one side only is a note.
+#[test]
+fn smoke_ages_are_compared_by_id() {
+    let d = tempfile::tempdir().unwrap();
+    let write =
+        |name: &str, ages: Option<&[f64]>| {
+            let pts = lattice(3, 0.25);
+            let mut s =
+                format!(
+            "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\n\
+             property float z\nproperty uint id\n{}end_header\n",
+            pts.len(),
+            if ages.is_some() { "property float age\n" } else { "" }
+        );
+            for (i, p) in pts.iter().enumerate() {
+                write!(s, "{} {} {} {i}", p[0], p[1], p[2]).unwrap();
+                if let Some(a) = ages {
+                    write!(s, " {}", a[i]).unwrap();
+                }
+                s.push('\n');
+            }
+            let path = d.path().join(name);
+            std::fs::write(&path, s).unwrap();
+            path
+        };
+    let young: Vec<f64> = (0..27).map(|i| 0.125 * i as f64).collect();
+    let older: Vec<f64> = young.iter().map(|a| a + 0.5).collect();
+    let a = write("a.ply", Some(&young));
+    let b = write("b.ply", Some(&older));
+    let (code, doc) = diff_json(&[], &a, &b);
+    assert_eq!(code, 1, "{doc}");
+    close(&check(&doc, "age_rms")["value"], 0.5, 1e-12);
+    assert_eq!(check(&doc, "position_rms")["pass"], true);
+    let (code, doc) = diff_json(&["-t", "attr_rms=0.5"], &a, &b);
+    assert_eq!(
+        (code, &check(&doc, "age_rms")["pass"]),
+        (0, &Value::Bool(true))
+    );
+    let (code, doc) = diff_json(&[], &a, &write("same.ply", Some(&young)));
+    assert_eq!(
+        (code, &check(&doc, "age_rms")["value"]),
+        (0, &Value::from(0.0))
+    );
+    let (code, doc) = diff_json(&[], &a, &write("no_age.ply", None));
+    assert_eq!(code, 0, "{doc}");
+    assert_eq!(
+        doc["pairs"][0]["notes"],
+        serde_json::json!(["age only in A: not compared"])
+    );
+}
