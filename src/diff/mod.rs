@@ -425,8 +425,8 @@ fn compare_point_files(a: &Path, b: &Path, opts: &Options) -> Result<Comparison,
     } else if fa.velocities.is_some() && fb.velocities.is_some() {
         notes.push("no ids: velocities not compared".to_string());
     }
-    // Only PLY keeps `age`, so an age on one side only is a note, not a difference: the
-    // same particles in another format have none.
+    // Only PLY and BGEO keep `age`, so an age on one side only is a note, not a
+    // difference: the same particles in another format have none.
     if fa.ages.is_some() != fb.ages.is_some() {
         let side = if fa.ages.is_some() { "A" } else { "B" };
         notes.push(format!("age only in {side}: not compared"));

@@ -28,6 +28,8 @@
 //!   (e.g. size 2, or int) is an error rather than silently dropped velocities.
 //! - **id**: the first point attribute named `id` (case-insensitively), which must be int
 //!   typed with size 1; a negative id is an error naming the point.
+//! - **age**: the first point attribute named `age` (case-insensitively) when it is one
+//!   float (Houdini's particle age); another shape is skipped like any other attribute.
 //!
 //! Every other point attribute is skipped (its size still counts in the per-point record).
 //!
@@ -420,6 +422,7 @@ fn shown(name: &str) -> String {
 struct Layout {
     velocity: Option<usize>,
     id: Option<usize>,
+    age: Option<usize>,
 }
 
 impl Layout {
@@ -451,6 +454,12 @@ impl Layout {
                     )));
                 }
                 layout.id = Some(offset);
+            } else if layout.age.is_none()
+                && lower == "age"
+                && a.size == 1
+                && a.type_code == TYPE_FLOAT
+            {
+                layout.age = Some(offset);
             }
             offset += 4 * a.size as usize;
         }
@@ -484,7 +493,11 @@ fn read_points(
     let mut positions = Vec::with_capacity(n);
     let mut velocities = layout.velocity.map(|_| Vec::with_capacity(n));
     let mut ids = layout.id.map(|_| Vec::with_capacity(n));
+    let mut ages = layout.age.map(|_| Vec::with_capacity(n));
     for (i, r) in data.chunks_exact(record).enumerate() {
+        if let (Some(at), Some(a)) = (layout.age, ages.as_mut()) {
+            a.push(f32::from_bits(word(r, at)) as Real);
+        }
         positions.push(vec3(r, 0));
         if let (Some(at), Some(v)) = (layout.velocity, velocities.as_mut()) {
             v.push(vec3(r, at));
@@ -502,7 +515,7 @@ fn read_points(
         positions,
         velocities,
         ids,
-        ages: None,
+        ages,
     })
 }
 
@@ -804,6 +817,27 @@ mod tests {
                 .collect();
             assert_eq!(f.velocities, Some(vel));
             assert_eq!(f.ids, Some(vec![7, 0, 123_456]));
+        }
+    }
+
+    /// A one-float `age` (any case) is kept, read at its own offset after other attributes;
+    /// an `age` of another shape is skipped like any other attribute.
+    #[test]
+    fn one_float_age_is_kept_other_shapes_skipped() {
+        let (pts, mut attrs) = sample();
+        attrs.insert(1, Attr::floats("density", 1, &[9.0, 8.0, 7.0]));
+        attrs.push(Attr::floats("Age", 1, &[0.5, 1.25, 3.0]));
+        let f = parse(&write_bgeo(&pts, &attrs, None)).unwrap();
+        assert_eq!(f.ages, Some(vec![0.5, 1.25, 3.0]));
+        assert_eq!(f.ids, Some(vec![7, 0, 123_456]));
+        for other in [
+            Attr::floats("age", 2, &[0.0; 6]),
+            Attr::ints("age", 1, &[1, 2, 3]),
+        ] {
+            let (pts, mut attrs) = sample();
+            attrs.push(other);
+            let f = parse(&write_bgeo(&pts, &attrs, None)).unwrap();
+            assert_eq!((f.ages, f.ids), (None, Some(vec![7, 0, 123_456])));
         }
     }
 

@@ -42,8 +42,8 @@ pub struct ParticleFrame {
     pub velocities: Option<Vec<[Real; 3]>>,
     /// Per-particle id (`id`), if the file has it; matches particles across frames.
     pub ids: Option<Vec<u64>>,
-    /// Per-particle age (`age`, e.g. `iterfx smoke`'s caches), if the file has it and its
-    /// reader keeps it (PLY).
+    /// Per-particle age (`age`: `iterfx smoke`'s caches, Houdini particles), if the file has
+    /// it and its reader keeps it (PLY, BGEO).
     pub ages: Option<Vec<Real>>,
 }
 
