@@ -371,6 +371,17 @@ struct RowChunk {
     vals: Vec<Real>,
 }
 
+impl RowChunk {
+    /// Row r of the chunk: its columns and values.
+    fn row(&self, r: usize) -> (&[u32], &[Real]) {
+        let (a, b) = (self.offsets[r] as usize, self.offsets[r + 1] as usize);
+        (&self.cols[a..b], &self.vals[a..b])
+    }
+    fn rows(&self) -> usize {
+        self.offsets.len().saturating_sub(1)
+    }
+}
+
 /// Bytes per stored entry of [`Assembled`] (a u32 column and an f64 value).
 pub const ASSEMBLED_ENTRY_BYTES: usize = 12;
 
@@ -389,7 +400,7 @@ impl Assembled {
     pub fn fill(&mut self, a: &impl ActiveGram, lines: Option<&Lines>, max_entries: usize) -> bool {
         let n = a.bases();
         if n >= u32::MAX as usize {
-            self.chunks.clear();
+            self.clear_rows();
             return false;
         }
         const NONE: u32 = u32::MAX;
@@ -411,7 +422,7 @@ impl Assembled {
         let (order, rows) = (&self.order, self.order.len());
         let Some(bounds) = chunk_bounds(rows, |r| a.row_len_bound(order[r] as usize), max_entries)
         else {
-            self.chunks.clear();
+            self.clear_rows();
             return false;
         };
         self.chunks.resize_with(bounds.len(), RowChunk::default);
@@ -450,6 +461,13 @@ impl Assembled {
     pub fn kept_generation(&self) -> Option<u64> {
         self.filled.map(|f| f.0)
     }
+    /// Empties the model-order rows with their storage maps (the split rows stay): a
+    /// [`Assembled::row_dot`] then gives 0, never a row of another fill.
+    fn clear_rows(&mut self) {
+        self.chunks.clear();
+        self.pos.clear();
+        self.order.clear();
+    }
     /// Makes the next [`solve_in`] copy the rows again even for an unchanged active set
     /// (the memory is kept).
     pub fn forget(&mut self) {
@@ -472,23 +490,18 @@ impl Assembled {
             return 0.0;
         };
         let p = p as usize;
-        let ch = &self.chunks[p / CHUNK];
-        let r = p % CHUNK;
-        let (a, b) = (ch.offsets[r] as usize, ch.offsets[r + 1] as usize);
-        dot4(&ch.cols[a..b], &ch.vals[a..b], c)
+        let (cols, vals) = self.chunks[p / CHUNK].row(p % CHUNK);
+        dot4(cols, vals, c)
     }
     /// out_i = [`Assembled::row_dot`]`(i, v)` for every basis (0 for inactive ones), the
     /// rows read in storage order.
     pub fn apply(&self, v: &[Real], out: &mut [Real]) {
         let dots: Vec<Vec<Real>> = (self.chunks.par_iter())
             .map(|ch| {
-                (ch.offsets.windows(2))
-                    .map(|w| {
-                        dot4(
-                            &ch.cols[w[0] as usize..w[1] as usize],
-                            &ch.vals[w[0] as usize..w[1] as usize],
-                            v,
-                        )
+                (0..ch.rows())
+                    .map(|r| {
+                        let (cols, vals) = ch.row(r);
+                        dot4(cols, vals, v)
                     })
                     .collect()
             })
@@ -905,9 +918,7 @@ pub fn solve_in(
     let tag = |split: bool| generation.map(|g| (g, params.blocks, split, max));
     let kept = |split: bool| generation.is_some() && rows.filled == tag(split);
     if split_cg::applies(&params) && (kept(true) || rows.split.fill(a, lines_of(a, params), max)) {
-        rows.chunks = Vec::new();
-        rows.pos = Vec::new();
-        rows.order = Vec::new();
+        rows.clear_rows();
         rows.filled = tag(true);
         return split_cg::solve(a, &rows.split, &rhs, c, norm, params);
     }
@@ -918,7 +929,7 @@ pub fn solve_in(
         run(&WithAssembled { model: a, rows }, &rhs, c, norm, params)
     } else {
         // `rows` holds what the last solve read: nothing (`fill` empties it too).
-        rows.chunks.clear();
+        rows.clear_rows();
         rows.filled = None;
         run(a, &rhs, c, norm, params)
     }

@@ -1417,6 +1417,12 @@ mod tests {
         }
         assert_eq!(rows.entries(), stored);
         assert!(Assembled::build(&m, stored - 1).is_none());
+        // A refill that does not fit empties the rows: no stale row is read afterwards.
+        let mut refused = rows.clone();
+        assert!(!refused.fill(&m, None, stored - 1));
+        assert_eq!(refused.entries(), 0);
+        let first = (0..n).find(|&i| active[i]).unwrap();
+        assert_eq!(refused.row_dot(first, &vec![1.0; n]), 0.0);
         // Stored in sweep order: colour group by colour group, or line by line.
         let groups: Vec<usize> = m.groups().iter().flatten().copied().collect();
         assert_eq!(rows.stored_order(), groups);
