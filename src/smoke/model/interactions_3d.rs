@@ -324,21 +324,32 @@ pub struct PairStencil {
 }
 
 impl PairStencil {
-    /// (column base J0, residue-linear index) of row index I.
-    #[inline]
+    /// (column base J0, residue-linear index) of row index I. Always inlined: it runs
+    /// between the entry loops of [`visit_fold`]'s callers, and out of line it is a call
+    /// there, across which the loops' sums must leave the registers.
+    #[inline(always)]
     pub fn base(&self, idx: [i64; 3]) -> ([i64; 3], usize) {
-        let r = self.down;
-        let rho = idx.map(|v| v.rem_euclid(r));
-        let q = idx.map(|v| v.div_euclid(r));
+        // Written out, not with array maps ([`Layer3::node_flat`]).
+        let (r, up) = (self.down, self.up);
+        let rho = [
+            idx[0].rem_euclid(r),
+            idx[1].rem_euclid(r),
+            idx[2].rem_euclid(r),
+        ];
+        let q = [
+            idx[0].div_euclid(r),
+            idx[1].div_euclid(r),
+            idx[2].div_euclid(r),
+        ];
         (
-            q.map(|v| v * self.up),
+            [q[0] * up, q[1] * up, q[2] * up],
             (rho[0] + r * (rho[1] + r * rho[2])) as usize,
         )
     }
 }
 
 /// Calls `f(flat_j, entry)` for every entry of `list` whose column node J0 + D exists.
-#[inline]
+#[inline(always)]
 pub fn visit<E>(
     layer: &Layer3,
     list: &List<E>,
@@ -346,26 +357,49 @@ pub fn visit<E>(
     lin: impl Fn(&E) -> (i64, [i64; 3], usize),
     mut f: impl FnMut(usize, &E),
 ) {
+    visit_fold(layer, list, j0, lin, (), |(), j, e| f(j, e))
+}
+
+/// [`visit`] that threads `acc` through the calls (`acc = f(acc, flat_j, entry)`) and
+/// returns it. Sums carried this way stay in registers: captured by a closure, some builds
+/// kept them in memory across the loop (a store and reload per entry), and basis
+/// advection took 1.7× as long (0.6 → 1.0 s a frame on the Table 3.3 plume) after a
+/// change to unrelated code moved the crate's codegen units.
+#[inline(always)]
+pub fn visit_fold<E, A>(
+    layer: &Layer3,
+    list: &List<E>,
+    j0: [i64; 3],
+    lin: impl Fn(&E) -> (i64, [i64; 3], usize),
+    mut acc: A,
+    mut f: impl FnMut(A, usize, &E) -> A,
+) -> A {
     if list.entries.is_empty() {
-        return;
+        return acc;
     }
     let inside = (0..3).all(|a| {
         j0[a] + list.dmin[a] >= layer.lo[a]
             && j0[a] + list.dmax[a] < layer.lo[a] + layer.n[a] as i64
     });
     if inside {
-        let base = layer.first as i64 + 3 * layer.lin([0, 1, 2].map(|a| j0[a] - layer.lo[a]));
+        let rel = [
+            j0[0] - layer.lo[0],
+            j0[1] - layer.lo[1],
+            j0[2] - layer.lo[2],
+        ];
+        let base = layer.first as i64 + 3 * layer.lin(rel);
         for e in &list.entries {
-            f((base + lin(e).0) as usize, e);
+            acc = f(acc, (base + lin(e).0) as usize, e);
         }
     } else {
         for e in &list.entries {
             let (_, d, aj) = lin(e);
             if let Some(n) = layer.node_flat([j0[0] + d[0], j0[1] + d[1], j0[2] + d[2]]) {
-                f(n + aj, e);
+                acc = f(acc, n + aj, e);
             }
         }
     }
+    acc
 }
 
 /// Problems building the stencils.
@@ -795,6 +829,7 @@ impl Stencils {
         })
     }
 
+    #[inline(always)]
     pub fn pair(&self, li: usize, lj: usize) -> &PairStencil {
         &self.pairs[li * self.layers + lj]
     }
@@ -833,6 +868,22 @@ impl Stencils {
         cols: std::ops::Range<usize>,
         mut f: impl FnMut(usize, Real),
     ) {
+        self.gram_fold(lat, (li, idx, ai), cols, (), |(), j, g| f(j, g))
+    }
+
+    /// [`Stencils::gram_row`] for the row (li, idx, ai) = `row` (what
+    /// [`Lattice3::locate`] returns), threading `acc` through the calls
+    /// (`acc = f(acc, j, G_ij)`; [`visit_fold`]: sums that stay in registers).
+    #[inline(always)]
+    pub fn gram_fold<A>(
+        &self,
+        lat: &Lattice3,
+        row: (usize, [i64; 3], usize),
+        cols: std::ops::Range<usize>,
+        mut acc: A,
+        mut f: impl FnMut(A, usize, Real) -> A,
+    ) -> A {
+        let (li, idx, ai) = row;
         for lj in cols {
             let p = self.pair(li, lj);
             let (j0, rl) = p.base(idx);
@@ -847,15 +898,27 @@ impl Stencils {
                     && j0[a] + list.dmax[a] < layer.lo[a] + layer.n[a] as i64
             });
             if inside {
-                let base =
-                    layer.first as i64 + 3 * layer.lin([0, 1, 2].map(|a| j0[a] - layer.lo[a]));
+                let rel = [
+                    j0[0] - layer.lo[0],
+                    j0[1] - layer.lo[1],
+                    j0[2] - layer.lo[2],
+                ];
+                let base = layer.first as i64 + 3 * layer.lin(rel);
                 for &(l, v) in &list.packed {
-                    f((base + l) as usize, v);
+                    acc = f(acc, (base + l) as usize, v);
                 }
                 continue;
             }
-            visit(layer, list, j0, |e| (e.lin, e.d, e.aj), |j, e| f(j, e.v));
+            acc = visit_fold(
+                layer,
+                list,
+                j0,
+                |e| (e.lin, e.d, e.aj),
+                acc,
+                |acc, j, e| f(acc, j, e.v),
+            );
         }
+        acc
     }
 
     /// Most entries [`Stencils::gram_row`] visits for the row (li, idx, ai) over every
@@ -880,16 +943,32 @@ impl Stencils {
         idx: [i64; 3],
         mut f: impl FnMut(usize, &[Real; 3], &[Real; 3]),
     ) {
+        self.tr_fold(lat, li, idx, (), |(), j, t, r| f(j, t, r))
+    }
+
+    /// [`Stencils::tr_row`] threading `acc` through the calls ([`visit_fold`]: sums that
+    /// stay in registers).
+    #[inline(always)]
+    pub fn tr_fold<A>(
+        &self,
+        lat: &Lattice3,
+        li: usize,
+        idx: [i64; 3],
+        mut acc: A,
+        mut f: impl FnMut(A, usize, &[Real; 3], &[Real; 3]) -> A,
+    ) -> A {
         for lj in 0..self.layers {
             let p = self.pair(li, lj);
             let (j0, rl) = p.base(idx);
-            visit(
+            acc = visit_fold(
                 &lat.layers()[lj],
                 &p.tr[rl],
                 j0,
                 |e| (e.lin, e.d, e.aj),
-                |j, e| f(j, &e.t, &e.r),
+                acc,
+                |acc, j, e| f(acc, j, &e.t, &e.r),
             );
         }
+        acc
     }
 }

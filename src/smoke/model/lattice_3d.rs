@@ -117,21 +117,27 @@ impl Layer3 {
         idx.map(|i| self.offset + i as Real * self.spacing)
     }
     /// Whether an absolute index lies in the layer.
-    #[inline]
+    #[inline(always)]
     pub fn contains(&self, idx: [i64; 3]) -> bool {
         (0..3).all(|a| idx[a] >= self.lo[a] && idx[a] < self.lo[a] + self.n[a] as i64)
     }
     /// Flat index of the node's first basis (x-aligned), if the node is in the layer.
-    #[inline]
+    #[inline(always)]
     pub fn node_flat(&self, idx: [i64; 3]) -> Option<usize> {
         if !self.contains(idx) {
             return None;
         }
-        let r = [0, 1, 2].map(|a| (idx[a] - self.lo[a]) as usize);
+        // Written out, not `[0, 1, 2].map(..)`: the array map is not always inlined, and a
+        // call inside an entry loop moves the loop's sums out of the registers.
+        let r = [
+            (idx[0] - self.lo[0]) as usize,
+            (idx[1] - self.lo[1]) as usize,
+            (idx[2] - self.lo[2]) as usize,
+        ];
         Some(self.first + 3 * ((r[2] * self.n[1] + r[1]) * self.n[0] + r[0]))
     }
     /// Linear node offset of a relative index vector (may be negative).
-    #[inline]
+    #[inline(always)]
     pub fn lin(&self, d: [i64; 3]) -> i64 {
         (d[2] * self.n[1] as i64 + d[1]) * self.n[0] as i64 + d[0]
     }

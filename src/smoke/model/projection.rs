@@ -348,7 +348,7 @@ impl Line {
 /// storage order changes no result.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Assembled {
-    chunks: Vec<RowChunk>,
+    chunks: Vec<Rows>,
     /// Where each basis' row is stored (`u32::MAX`: inactive, no row): rows sit in the
     /// order the sweeps visit them, so a colour group's rows are read in one run.
     pos: Vec<u32>,
@@ -363,23 +363,109 @@ pub struct Assembled {
     filled: Option<(u64, Blocks, bool, usize)>,
 }
 
+/// Rows of sparse entries, their values stored once per distinct row. Gram rows are
+/// translates of a few stencils: where a row's neighbourhood is whole (every column
+/// active, none cut by the box) its values equal those of every other row of its class
+/// (layer, axis, residue, colour), bit for bit. A row whose values equal an earlier row's
+/// of the same [`Rows`] points at that row's values, so a product streams the columns
+/// (4 bytes an entry) and reads the shared values from cache. On the Table 3.3 plume
+/// 9 % of the entries keep their values (210M entries, 19.8M stored values in chunks of
+/// [`CHUNK`] rows); on the bench plume, whose rows are cut by the walls and by the
+/// active set, almost every row is distinct.
 #[derive(Clone, Debug, Default, PartialEq)]
-struct RowChunk {
-    /// Start of each row of the chunk in `cols`/`vals`, and the end of the last.
-    offsets: Vec<u32>,
+pub(crate) struct Rows {
+    /// Start of each row in `cols`, and the end of the last.
+    start: Vec<u32>,
     cols: Vec<u32>,
+    /// Start of each row's values in `vals` (as long as the row).
+    vstart: Vec<u32>,
     vals: Vec<Real>,
+    /// Sampled-value hash → where the distinct rows that have it keep their values (only
+    /// while filling).
+    seen: std::collections::HashMap<u64, Vec<u32>>,
 }
 
-impl RowChunk {
-    /// Row r of the chunk: its columns and values.
-    fn row(&self, r: usize) -> (&[u32], &[Real]) {
-        let (a, b) = (self.offsets[r] as usize, self.offsets[r + 1] as usize);
-        (&self.cols[a..b], &self.vals[a..b])
+impl Rows {
+    pub(crate) fn clear(&mut self) {
+        self.start.clear();
+        self.cols.clear();
+        self.vstart.clear();
+        self.vals.clear();
+        self.seen.clear();
+        self.start.push(0);
     }
-    fn rows(&self) -> usize {
-        self.offsets.len().saturating_sub(1)
+    /// Room for `entries` entries without moving (untouched pages cost nothing).
+    pub(crate) fn reserve(&mut self, entries: usize) {
+        self.cols.reserve(entries);
+        self.vals.reserve(entries);
     }
+    /// Appends an entry to the row being built.
+    #[inline(always)]
+    pub(crate) fn push(&mut self, col: u32, val: Real) {
+        self.cols.push(col);
+        self.vals.push(val);
+    }
+    /// Closes the row being built: its values are kept unless an earlier row of `self` has
+    /// the same values (bit for bit), whose copy it then shares.
+    pub(crate) fn end_row(&mut self) {
+        let s = *self.start.last().unwrap_or(&0) as usize;
+        let v0 = self.vals.len() - (self.cols.len() - s);
+        let own = &self.vals[v0..];
+        let mut at = v0 as u32;
+        if !own.is_empty() {
+            let same = |w: &u32| {
+                let w = *w as usize;
+                (self.vals[w..w + own.len()].iter().zip(own))
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            };
+            let earlier = self.seen.entry(sample_hash(own)).or_default();
+            match earlier.iter().find(|w| same(w)) {
+                Some(&w) => {
+                    at = w;
+                    self.vals.truncate(v0);
+                }
+                None => earlier.push(v0 as u32),
+            }
+        }
+        self.vstart.push(at);
+        self.start.push(self.cols.len() as u32);
+    }
+    /// Row r: its columns and values.
+    #[inline(always)]
+    pub(crate) fn row(&self, r: usize) -> (&[u32], &[Real]) {
+        let (a, b) = (self.start[r] as usize, self.start[r + 1] as usize);
+        let v = self.vstart[r] as usize;
+        (&self.cols[a..b], &self.vals[v..v + (b - a)])
+    }
+    pub(crate) fn rows(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+    /// Entries (columns) stored.
+    pub(crate) fn entries(&self) -> usize {
+        self.cols.len()
+    }
+    /// Values stored (distinct rows' entries).
+    pub(crate) fn values(&self) -> usize {
+        self.vals.len()
+    }
+    /// Drops the lookup of the last fill (the rows stay).
+    pub(crate) fn seal(&mut self) {
+        self.seen = Default::default();
+    }
+}
+
+/// A hash of a row's length and of up to 16 of its values (the first and last eight):
+/// rows of one class agree on all of them, rows of different classes rarely do, and a
+/// match is confirmed on every value.
+fn sample_hash(v: &[Real]) -> u64 {
+    let n = v.len();
+    let mut h = (n as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let head = &v[..n.min(8)];
+    let tail = &v[n.saturating_sub(8)..];
+    for x in head.iter().chain(tail) {
+        h = (h.rotate_left(23) ^ x.to_bits()).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+    h
 }
 
 /// Bytes per stored entry of [`Assembled`] (a u32 column and an f64 value).
@@ -425,33 +511,34 @@ impl Assembled {
             self.clear_rows();
             return false;
         };
-        self.chunks.resize_with(bounds.len(), RowChunk::default);
+        self.chunks.resize_with(bounds.len(), Rows::default);
         self.chunks
             .par_iter_mut()
             .zip(bounds.par_iter())
             .enumerate()
             .for_each(|(k, (ch, &b))| {
-                ch.offsets.clear();
-                ch.cols.clear();
-                ch.vals.clear();
-                ch.cols.reserve(b);
-                ch.vals.reserve(b);
-                ch.offsets.push(0);
+                ch.clear();
+                ch.reserve(b);
                 for &i in &order[k * CHUNK..((k + 1) * CHUNK).min(rows)] {
                     a.row_entries(i as usize, |j, g| {
                         if a.is_active(j) {
-                            ch.cols.push(j as u32);
-                            ch.vals.push(g);
+                            ch.push(j as u32, g);
                         }
                     });
-                    ch.offsets.push(ch.cols.len() as u32);
+                    ch.end_row();
                 }
+                ch.seal();
             });
         true
     }
     /// Stored entries (model-order rows and split rows).
     pub fn entries(&self) -> usize {
-        self.chunks.iter().map(|c| c.vals.len()).sum::<usize>() + self.split.entries()
+        self.chunks.iter().map(Rows::entries).sum::<usize>() + self.split.entries()
+    }
+    /// Values held for the stored entries (rows of one class share theirs: [`Rows`]), model-order
+    /// rows and split rows.
+    pub fn values(&self) -> usize {
+        self.chunks.iter().map(Rows::values).sum::<usize>() + self.split.values()
     }
     /// Entries of the split rows of [`Solver::Cg`].
     pub fn split_entries(&self) -> usize {
@@ -1147,6 +1234,52 @@ fn pcg(a: &impl ActiveGram, rhs: &[Real], c: &mut [Real], norm: Real, p: GsParam
 mod tests {
     use super::*;
     use crate::smoke::model::interactions_2d::fixture;
+
+    /// Rows with bit-equal values share one copy; any other row keeps its own, including
+    /// one that differs only in the sign of a zero or only between the sampled values.
+    #[test]
+    fn rows_share_the_values_of_equal_rows_only() {
+        let long: Vec<Real> = (0..20).map(|k| 1.0 / (k + 1) as Real).collect();
+        let mut middle = long.clone();
+        middle[10] = 7.0;
+        let rows: Vec<(Vec<u32>, Vec<Real>)> = vec![
+            (vec![1, 2, 3], vec![0.5, 0.25, -0.0]),
+            (vec![4, 5, 6], vec![0.5, 0.25, -0.0]),
+            (vec![1, 2, 3], vec![0.5, 0.25, 0.0]),
+            (vec![], vec![]),
+            ((0..20).collect(), long.clone()),
+            ((20..40).collect(), middle.clone()),
+            ((40..60).collect(), middle.clone()),
+            ((60..80).collect(), long.clone()),
+            (vec![9, 8], vec![0.5, 0.25]),
+        ];
+        let mut r = Rows::default();
+        r.clear();
+        r.reserve(100);
+        for (cols, vals) in &rows {
+            for (&c, &v) in cols.iter().zip(vals) {
+                r.push(c, v);
+            }
+            r.end_row();
+        }
+        r.seal();
+        assert_eq!(r.rows(), rows.len());
+        for (k, (cols, vals)) in rows.iter().enumerate() {
+            let (c, v) = r.row(k);
+            assert_eq!(c, &cols[..]);
+            let bits = |x: &[Real]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(v), bits(vals), "row {k}");
+        }
+        assert_eq!(r.entries(), 3 * 3 + 20 * 4 + 2);
+        // Kept: rows 0, 2 (+0 is not −0), 4 and 5 (one middle value apart), and 8 (a
+        // prefix of row 0's values is not row 0); rows 1, 6 and 7 share.
+        assert_eq!(r.values(), 3 + 3 + 20 + 20 + 2);
+        // A refill starts afresh.
+        r.clear();
+        r.push(4, 0.5);
+        r.end_row();
+        assert_eq!((r.rows(), r.entries(), r.values()), (1, 1, 1));
+    }
 
     /// The three forms of the four-lane sum (slices, column/value rows, terms one at a
     /// time) give the same bits at every length, remainders included; the lanes are the

@@ -351,15 +351,21 @@ impl Model3 {
     /// [`crate::smoke::model::projection::sum4`] (the bits of the assembled rows).
     #[inline(always)]
     pub fn gram_dot(&self, i: usize, c: &[Real]) -> Real {
-        let (li, idx, ai) = self.lat.locate(i);
-        let mut s = crate::smoke::model::projection::Lanes::default();
-        self.st
-            .gram_row(&self.lat, li, idx, ai, 0..self.st.layers, |j, g| {
-                if self.active[j] {
-                    s.add(g * c[j])
-                }
-            });
-        s.sum()
+        let lanes = crate::smoke::model::projection::Lanes::default();
+        (self.st)
+            .gram_fold(
+                &self.lat,
+                self.lat.locate(i),
+                0..self.st.layers,
+                lanes,
+                |mut s, j, g| {
+                    if self.active[j] {
+                        s.add(g * c[j])
+                    }
+                    s
+                },
+            )
+            .sum()
     }
     /// G_ij from the stencils (0 when not overlapping or structurally zero).
     pub fn gram(&self, i: usize, j: usize) -> Real {
@@ -401,18 +407,22 @@ impl Model3 {
     /// Eq. 3.21 and 3.24: (Δt Σ_j c_j t_ij, Δt Σ_j c_j r_ij) for basis i (active j only).
     pub fn motion(&self, i: usize, c: &[Real], dt: Real) -> ([Real; 3], [Real; 3]) {
         let (li, idx, _) = self.lat.locate(i);
-        let mut d = [0.0; 3];
-        let mut w = [0.0; 3];
-        self.st.tr_row(&self.lat, li, idx, |j, t, r| {
-            let cj = c[j];
-            if cj != 0.0 && self.active[j] {
-                for a in 0..3 {
-                    d[a] += cj * t[a];
-                    w[a] += cj * r[a];
-                }
-            }
-        });
-        (d.map(|v| v * dt), w.map(|v| v * dt))
+        // The sums are threaded through the visit, not captured ([`visit_fold`]).
+        let [d0, d1, d2, w0, w1, w2] =
+            self.st
+                .tr_fold(&self.lat, li, idx, [0.0; 6], |mut s: [Real; 6], j, t, r| {
+                    let cj = c[j];
+                    if cj != 0.0 && self.active[j] {
+                        s[0] += cj * t[0];
+                        s[1] += cj * t[1];
+                        s[2] += cj * t[2];
+                        s[3] += cj * r[0];
+                        s[4] += cj * r[1];
+                        s[5] += cj * r[2];
+                    }
+                    s
+                });
+        ([d0, d1, d2].map(|v| v * dt), [w0, w1, w2].map(|v| v * dt))
     }
 
     /// Targets of basis i moved by `d` and rotated by `w`: trilinear corner weights
@@ -748,14 +758,13 @@ impl Model for Model3 {
                 if li + 1 >= nl || !self.active[i] || c[i] == 0.0 {
                     return 0.0;
                 }
-                let mut s = 0.0;
-                self.st
-                    .gram_row(&self.lat, li, idx, ai, li + 1..li + 2, |j, g| {
-                        if self.active[j] {
-                            s += g.abs();
-                        }
-                    });
-                s
+                (self.st).gram_fold(&self.lat, (li, idx, ai), li + 1..li + 2, 0.0, |s, j, g| {
+                    if self.active[j] {
+                        s + g.abs()
+                    } else {
+                        s
+                    }
+                })
             })
             .collect();
         Ok((0..n)
@@ -765,17 +774,18 @@ impl Model for Model3 {
                     return 0.0;
                 }
                 let (lj, idx, aj) = self.lat.locate(j);
-                let mut v = c[j] * (1.0 - self.tau[lj]);
-                if lj > 0 {
-                    let t = self.tau[lj - 1];
-                    self.st
-                        .gram_row(&self.lat, lj, idx, aj, lj - 1..lj, |i, g| {
-                            if denom[i] > 0.0 {
-                                v += c[i] * t * g / denom[i];
-                            }
-                        });
+                let v = c[j] * (1.0 - self.tau[lj]);
+                if lj == 0 {
+                    return v;
                 }
-                v
+                let t = self.tau[lj - 1];
+                (self.st).gram_fold(&self.lat, (lj, idx, aj), lj - 1..lj, v, |v, i, g| {
+                    if denom[i] > 0.0 {
+                        v + c[i] * t * g / denom[i]
+                    } else {
+                        v
+                    }
+                })
             })
             .collect())
     }
@@ -1426,6 +1436,46 @@ mod tests {
         // Stored in sweep order: colour group by colour group, or line by line.
         let groups: Vec<usize> = m.groups().iter().flatten().copied().collect();
         assert_eq!(rows.stored_order(), groups);
+        // Values are kept once per distinct row of a chunk of CHUNK stored rows.
+        let distinct_values = |m: &Model3, order: &[usize]| -> usize {
+            let chunk = crate::smoke::model::projection::CHUNK;
+            (order.chunks(chunk))
+                .map(|ch| {
+                    let mut seen = std::collections::HashSet::new();
+                    for &i in ch {
+                        let mut bits = Vec::new();
+                        m.row_entries(i, |j, g| {
+                            if m.is_active(j) {
+                                bits.push(g.to_bits())
+                            }
+                        });
+                        seen.insert(bits);
+                    }
+                    seen.iter().map(Vec::len).sum::<usize>()
+                })
+                .sum()
+        };
+        assert_eq!(rows.values(), distinct_values(&m, &groups));
+        // A box with whole neighbourhoods inside (the fixture's rows are all cut by its
+        // walls, so none repeats).
+        let whole = &Model3::new(
+            Lattice3Spec {
+                hi: [3.0; 3],
+                ..Lattice3Spec::default()
+            },
+            CascadeParams::default(),
+        )
+        .unwrap();
+        assert!(whole.active().iter().all(|&a| a));
+        let every: Vec<usize> = whole.groups().iter().flatten().copied().collect();
+        let full = Assembled::build(whole, usize::MAX).unwrap();
+        let shared = distinct_values(whole, &every);
+        assert_eq!(full.values(), shared);
+        assert!(
+            2 * shared < full.entries(),
+            "{shared} of {}",
+            full.entries()
+        );
         let mut by_line = Assembled::default();
         assert!(by_line.fill(&m, m.lines(), usize::MAX));
         let lines = m.lines().unwrap().groups.iter().flatten();

@@ -28,7 +28,7 @@ use crate::math::Real;
 // CHUNK: positions per chunk of stored rows (built in parallel), those of `chunk_bounds`.
 use crate::smoke::model::projection::{
     cg_loop, chunk_bounds, dot4_from, dot4_lanes, sum_fixed, ActiveGram, Blocks, CgOps, GsParams,
-    GsReport, Line, Lines, BAND, CHUNK,
+    GsReport, Line, Lines, Rows, BAND, CHUNK,
 };
 use rayon::prelude::*;
 
@@ -55,38 +55,15 @@ pub struct Split {
     chunks: Vec<SplitChunk>,
 }
 
-/// One part (L, D or Lᵀ) of the rows of a chunk: row r's entries at
-/// `start[r]..start[r + 1]`. The three parts live in separate arrays so that a triangular
-/// solve, which reads one part, streams through that part alone: with the parts of a row
+/// The rows of a chunk in three parts ([`Rows`], values shared between rows of one class).
+/// The parts live in separate arrays so that a triangular solve, which reads one part, streams through that part alone: with the parts of a row
 /// side by side it ran at the speed of a whole product (the prefetcher fetched the part it
 /// skipped), 4.1–4.4 ms against 4.0 ms for every entry on the 3D bench.
-#[derive(Clone, Debug, Default, PartialEq)]
-struct RowPart {
-    start: Vec<u32>,
-    /// Column positions.
-    cols: Vec<u32>,
-    vals: Vec<Real>,
-}
-
-impl RowPart {
-    fn clear(&mut self) {
-        self.start.clear();
-        self.cols.clear();
-        self.vals.clear();
-        self.start.push(0);
-    }
-    #[inline(always)]
-    fn row(&self, r: usize) -> (&[u32], &[Real]) {
-        let (s, e) = (self.start[r] as usize, self.start[r + 1] as usize);
-        (&self.cols[s..e], &self.vals[s..e])
-    }
-}
-
 #[derive(Clone, Debug, Default, PartialEq)]
 struct SplitChunk {
     /// L (entries to earlier groups), D (the row's own block, its diagonal included) and
     /// Lᵀ (entries to later groups), each in column order.
-    parts: [RowPart; 3],
+    parts: [Rows; 3],
 }
 
 const LOWER: usize = 0;
@@ -205,8 +182,7 @@ impl Split {
                 // A row's own block is a line: its entries lie within BAND of the diagonal.
                 let rows = ((k + 1) * CHUNK).min(m) - k * CHUNK;
                 for (part, cap) in [(LOWER, b), (DIAG, b.min(rows * (2 * BAND + 1))), (UPPER, b)] {
-                    ch.parts[part].cols.reserve(cap);
-                    ch.parts[part].vals.reserve(cap);
+                    ch.parts[part].reserve(cap);
                 }
                 let mut ok = true;
                 for p in k * CHUNK..((k + 1) * CHUNK).min(m) {
@@ -228,13 +204,15 @@ impl Split {
                             ok &= v == 0.0;
                             return;
                         };
-                        ch.parts[part].cols.push(q);
-                        ch.parts[part].vals.push(v);
+                        ch.parts[part].push(q, v);
                     });
                     // Each part in the order the row was visited.
                     for part in &mut ch.parts {
-                        part.start.push(part.cols.len() as u32);
+                        part.end_row();
                     }
+                }
+                for part in &mut ch.parts {
+                    part.seal();
                 }
                 ok
             })
@@ -253,7 +231,14 @@ impl Split {
     pub fn entries(&self) -> usize {
         (self.chunks.iter())
             .flat_map(|c| c.parts.iter())
-            .map(|p| p.vals.len())
+            .map(Rows::entries)
+            .sum()
+    }
+    /// Values held for the stored entries ([`Rows`]: rows of one class share theirs).
+    pub fn values(&self) -> usize {
+        (self.chunks.iter())
+            .flat_map(|c| c.parts.iter())
+            .map(Rows::values)
             .sum()
     }
 
