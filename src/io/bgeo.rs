@@ -1103,7 +1103,7 @@ mod tests {
     }
 
     #[test]
-    fn non_finite_positions_and_velocities_name_the_particle() {
+    fn non_finite_positions_velocities_and_ages_name_the_particle() {
         let (mut pts, attrs) = sample();
         pts[1][2] = f32::NAN;
         let m = message(&write_bgeo(&pts, &attrs, None));
@@ -1120,6 +1120,10 @@ mod tests {
             m.ends_with("particle 2: velocity is not finite (inf, 1.5, 2)"),
             "{m}"
         );
+        let (pts, mut attrs) = sample();
+        attrs.push(Attr::floats("age", 1, &[0.5, f32::NAN, 3.0]));
+        let m = message(&write_bgeo(&pts, &attrs, None));
+        assert!(m.ends_with("frame.bgeo: particle 1: age is not finite (NaN)"), "{m}");
     }
 
     #[test]

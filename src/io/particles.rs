@@ -147,7 +147,7 @@ fn particle_format(path: &Path) -> Result<Format, IoError> {
     }
 }
 
-/// Checks lengths agree and that every position and velocity is finite.
+/// Checks lengths agree and that every position, velocity and age is finite.
 pub(crate) fn validate(path: &Path, frame: &ParticleFrame) -> Result<(), IoError> {
     let invalid = |detail: String| IoError::Invalid {
         path: path.to_path_buf(),
@@ -162,6 +162,14 @@ pub(crate) fn validate(path: &Path, frame: &ParticleFrame) -> Result<(), IoError
     if let Some(ids) = &frame.ids {
         if ids.len() != n {
             return Err(invalid(format!("{} ids for {n} particles", ids.len())));
+        }
+    }
+    if let Some(ages) = &frame.ages {
+        if ages.len() != n {
+            return Err(invalid(format!("{} ages for {n} particles", ages.len())));
+        }
+        if let Some(i) = ages.iter().position(|a| !a.is_finite()) {
+            return Err(invalid(format!("particle {i}: age is not finite ({})", ages[i])));
         }
     }
     let finite = |p: &[Real; 3]| p.iter().all(|c| c.is_finite());
