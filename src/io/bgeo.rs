@@ -1123,7 +1123,10 @@ mod tests {
         let (pts, mut attrs) = sample();
         attrs.push(Attr::floats("age", 1, &[0.5, f32::NAN, 3.0]));
         let m = message(&write_bgeo(&pts, &attrs, None));
-        assert!(m.ends_with("frame.bgeo: particle 1: age is not finite (NaN)"), "{m}");
+        assert!(
+            m.ends_with("frame.bgeo: particle 1: age is not finite (NaN)"),
+            "{m}"
+        );
     }
 
     #[test]

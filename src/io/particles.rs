@@ -169,7 +169,10 @@ pub(crate) fn validate(path: &Path, frame: &ParticleFrame) -> Result<(), IoError
             return Err(invalid(format!("{} ages for {n} particles", ages.len())));
         }
         if let Some(i) = ages.iter().position(|a| !a.is_finite()) {
-            return Err(invalid(format!("particle {i}: age is not finite ({})", ages[i])));
+            return Err(invalid(format!(
+                "particle {i}: age is not finite ({})",
+                ages[i]
+            )));
         }
     }
     let finite = |p: &[Real; 3]| p.iter().all(|c| c.is_finite());

@@ -572,13 +572,21 @@ pub(crate) mod tests {
     fn non_finite_age_names_the_particle() {
         let dir = tempfile::tempdir().unwrap();
         let path = tmp(&dir, "age.ply");
-        let p = [("float", "x"), ("float", "y"), ("float", "z"), ("float", "age")];
+        let p = [
+            ("float", "x"),
+            ("float", "y"),
+            ("float", "z"),
+            ("float", "age"),
+        ];
         for (bad, shown) in [(f64::NAN, "NaN"), (f64::NEG_INFINITY, "-inf")] {
             let rows = [vec![0.0, 1.0, 2.0, 0.5], vec![3.0, 4.0, 5.0, bad]];
             for enc in [Enc::Le, Enc::Be] {
                 write_test_ply(&path, enc, &p, &rows, None);
                 let e = read_particles(&path).unwrap_err().to_string();
-                let want = format!("{}: particle 1: age is not finite ({shown})", path.display());
+                let want = format!(
+                    "{}: particle 1: age is not finite ({shown})",
+                    path.display()
+                );
                 assert_eq!(e, want);
             }
         }

@@ -377,12 +377,33 @@ pub(crate) struct Rows {
     /// Start of each row in `cols`, and the end of the last.
     start: Vec<u32>,
     cols: Vec<u32>,
-    /// Start of each row's values in `vals` (as long as the row).
+    /// Start of each row's values in `vals` (as long as the row); empty when no row shares
+    /// (the values then sit at the columns' offsets).
     vstart: Vec<u32>,
     vals: Vec<Real>,
-    /// Sampled-value hash → where the distinct rows that have it keep their values (only
-    /// while filling).
-    seen: std::collections::HashMap<u64, Vec<u32>>,
+    /// While filling: sampled-value hash → the last distinct row with it, an index into
+    /// `distinct`, which holds (where its values start, the previous distinct row with the
+    /// same hash or `u32::MAX`).
+    seen: std::collections::HashMap<u64, u32, std::hash::BuildHasherDefault<KeyHasher>>,
+    distinct: Vec<(u32, u32)>,
+}
+
+/// The hasher of keys that are hashes already ([`sample_hash`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct KeyHasher(u64);
+
+impl std::hash::Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = self.0.rotate_left(8) ^ b as u64;
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = v;
+    }
 }
 
 impl Rows {
@@ -392,6 +413,7 @@ impl Rows {
         self.vstart.clear();
         self.vals.clear();
         self.seen.clear();
+        self.distinct.clear();
         self.start.push(0);
     }
     /// Room for `entries` entries without moving (untouched pages cost nothing).
@@ -408,23 +430,30 @@ impl Rows {
     /// Closes the row being built: its values are kept unless an earlier row of `self` has
     /// the same values (bit for bit), whose copy it then shares.
     pub(crate) fn end_row(&mut self) {
+        const NONE: u32 = u32::MAX;
         let s = *self.start.last().unwrap_or(&0) as usize;
         let v0 = self.vals.len() - (self.cols.len() - s);
         let own = &self.vals[v0..];
         let mut at = v0 as u32;
         if !own.is_empty() {
-            let same = |w: &u32| {
-                let w = *w as usize;
-                (self.vals[w..w + own.len()].iter().zip(own))
-                    .all(|(x, y)| x.to_bits() == y.to_bits())
-            };
-            let earlier = self.seen.entry(sample_hash(own)).or_default();
-            match earlier.iter().find(|w| same(w)) {
-                Some(&w) => {
-                    at = w;
-                    self.vals.truncate(v0);
+            let head = self.seen.entry(sample_hash(own)).or_insert(NONE);
+            let mut k = *head;
+            while k != NONE {
+                let (w, next) = self.distinct[k as usize];
+                let w = w as usize;
+                let same = (self.vals[w..w + own.len()].iter().zip(own))
+                    .all(|(x, y)| x.to_bits() == y.to_bits());
+                if same {
+                    break;
                 }
-                None => earlier.push(v0 as u32),
+                k = next;
+            }
+            if k == NONE {
+                self.distinct.push((v0 as u32, *head));
+                *head = (self.distinct.len() - 1) as u32;
+            } else {
+                at = self.distinct[k as usize].0;
+                self.vals.truncate(v0);
             }
         }
         self.vstart.push(at);
@@ -434,7 +463,11 @@ impl Rows {
     #[inline(always)]
     pub(crate) fn row(&self, r: usize) -> (&[u32], &[Real]) {
         let (a, b) = (self.start[r] as usize, self.start[r + 1] as usize);
-        let v = self.vstart[r] as usize;
+        let v = if self.vstart.is_empty() {
+            a
+        } else {
+            self.vstart[r] as usize
+        };
         (&self.cols[a..b], &self.vals[v..v + (b - a)])
     }
     pub(crate) fn rows(&self) -> usize {
@@ -448,9 +481,14 @@ impl Rows {
     pub(crate) fn values(&self) -> usize {
         self.vals.len()
     }
-    /// Drops the lookup of the last fill (the rows stay).
+    /// Ends a fill: drops the lookup, and the value starts when no row shares (the rows
+    /// then read as plain compressed rows).
     pub(crate) fn seal(&mut self) {
         self.seen = Default::default();
+        self.distinct = Vec::new();
+        if self.vals.len() == self.cols.len() {
+            self.vstart.clear();
+        }
     }
 }
 
@@ -1278,7 +1316,15 @@ mod tests {
         r.clear();
         r.push(4, 0.5);
         r.end_row();
-        assert_eq!((r.rows(), r.entries(), r.values()), (1, 1, 1));
+        r.push(5, 0.25);
+        r.end_row();
+        r.seal();
+        assert_eq!((r.rows(), r.entries(), r.values()), (2, 2, 2));
+        // No row shares: the values are read at the columns' offsets.
+        assert_eq!(
+            (r.row(0), r.row(1)),
+            ((&[4][..], &[0.5][..]), (&[5][..], &[0.25][..]))
+        );
     }
 
     /// The three forms of the four-lane sum (slices, column/value rows, terms one at a
