@@ -368,7 +368,8 @@ pub struct Assembled {
 /// active, none cut by the box) its values equal those of every other row of its class
 /// (layer, axis, residue, colour), bit for bit. A row whose values equal an earlier row's
 /// of the same [`Rows`] points at that row's values, so a product streams the columns
-/// (4 bytes an entry) and reads the shared values from cache. On the Table 3.3 plume
+/// (4 bytes an entry) and reads the shared values from cache. A fill stops looking after
+/// [`GIVE_UP`] distinct rows in a row, so a row may keep values equal to an earlier one's. On the Table 3.3 plume
 /// 9 % of the entries keep their values (210M entries, 19.8M stored values in chunks of
 /// [`CHUNK`] rows); on the bench plume, whose rows are cut by the walls and by the
 /// active set, almost every row is distinct.
@@ -386,7 +387,14 @@ pub(crate) struct Rows {
     /// same hash or `u32::MAX`).
     seen: std::collections::HashMap<u64, u32, std::hash::BuildHasherDefault<KeyHasher>>,
     distinct: Vec<(u32, u32)>,
+    /// Rows since the last one that shared: after [`GIVE_UP`] of them the fill stops
+    /// looking (a chunk of rows cut by walls or by the active set's edge shares nothing,
+    /// and the lookups cost 5 % of the bench plume's projection).
+    misses: usize,
 }
+
+/// Distinct rows in a row after which a fill stops looking for equal rows ([`Rows`]).
+const GIVE_UP: usize = 64;
 
 /// The hasher of keys that are hashes already ([`sample_hash`]).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -414,6 +422,7 @@ impl Rows {
         self.vals.clear();
         self.seen.clear();
         self.distinct.clear();
+        self.misses = 0;
         self.start.push(0);
     }
     /// Room for `entries` entries without moving (untouched pages cost nothing).
@@ -435,7 +444,7 @@ impl Rows {
         let v0 = self.vals.len() - (self.cols.len() - s);
         let own = &self.vals[v0..];
         let mut at = v0 as u32;
-        if !own.is_empty() {
+        if !own.is_empty() && self.misses < GIVE_UP {
             let head = self.seen.entry(sample_hash(own)).or_insert(NONE);
             let mut k = *head;
             while k != NONE {
@@ -451,9 +460,11 @@ impl Rows {
             if k == NONE {
                 self.distinct.push((v0 as u32, *head));
                 *head = (self.distinct.len() - 1) as u32;
+                self.misses += 1;
             } else {
                 at = self.distinct[k as usize].0;
                 self.vals.truncate(v0);
+                self.misses = 0;
             }
         }
         self.vstart.push(at);
@@ -1325,6 +1336,18 @@ mod tests {
             (r.row(0), r.row(1)),
             ((&[4][..], &[0.5][..]), (&[5][..], &[0.25][..]))
         );
+        // After GIVE_UP distinct rows in a row the fill stops looking: a repeat of the first
+        // row then keeps its own values.
+        r.clear();
+        for k in 0..=GIVE_UP {
+            r.push(0, k as Real);
+            r.end_row();
+        }
+        r.push(0, 0.0);
+        r.end_row();
+        r.seal();
+        assert_eq!((r.entries(), r.values()), (GIVE_UP + 2, GIVE_UP + 2));
+        assert_eq!(r.row(GIVE_UP + 1).1, &[0.0]);
     }
 
     /// The three forms of the four-lane sum (slices, column/value rows, terms one at a

@@ -1436,7 +1436,8 @@ mod tests {
         // Stored in sweep order: colour group by colour group, or line by line.
         let groups: Vec<usize> = m.groups().iter().flatten().copied().collect();
         assert_eq!(rows.stored_order(), groups);
-        // Values are kept once per distinct row of a chunk of CHUNK stored rows.
+        // Values are kept once per distinct row of a chunk of CHUNK stored rows (the
+        // fixture's rows are all distinct: the fill gives up looking, and keeps them all).
         let distinct_values = |m: &Model3, order: &[usize]| -> usize {
             let chunk = crate::smoke::model::projection::CHUNK;
             (order.chunks(chunk))
@@ -1469,11 +1470,14 @@ mod tests {
         assert!(whole.active().iter().all(|&a| a));
         let every: Vec<usize> = whole.groups().iter().flatten().copied().collect();
         let full = Assembled::build(whole, usize::MAX).unwrap();
+        // Past a run of distinct rows the fill stops looking: at least the distinct values
+        // are kept, and most rows still share theirs.
         let shared = distinct_values(whole, &every);
-        assert_eq!(full.values(), shared);
+        assert!(full.values() >= shared);
         assert!(
-            2 * shared < full.entries(),
-            "{shared} of {}",
+            2 * full.values() < full.entries(),
+            "{} of {}",
+            full.values(),
             full.entries()
         );
         let mut by_line = Assembled::default();
