@@ -367,12 +367,12 @@ pub struct Assembled {
 /// translates of a few stencils: where a row's neighbourhood is whole (every column
 /// active, none cut by the box) its values equal those of every other row of its class
 /// (layer, axis, residue, colour), bit for bit. A row whose values equal an earlier row's
-/// of the same [`Rows`] points at that row's values, so a product streams the columns
-/// (4 bytes an entry) and reads the shared values from cache. A fill stops looking after
-/// [`GIVE_UP`] distinct rows in a row, so a row may keep values equal to an earlier one's. On the Table 3.3 plume
-/// 9 % of the entries keep their values (210M entries, 19.8M stored values in chunks of
-/// [`CHUNK`] rows); on the bench plume, whose rows are cut by the walls and by the
-/// active set, almost every row is distinct.
+/// of the same [`Rows`] points at that row's values. On the Table 3.3 plume 210M entries
+/// have 19.8M distinct values within chunks of [`CHUNK`] rows, and the run's peak memory
+/// halves (2.72 → 1.24 GB); on the bench plume, whose rows are cut by the walls and by the
+/// active set, almost every row is distinct. A fill stops looking after [`GIVE_UP`]
+/// distinct rows in a row, so a row may keep values equal to an earlier one's. Products are
+/// no faster for streaming 4 bytes an entry instead of 12 (0.84 ns an entry either way).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub(crate) struct Rows {
     /// Start of each row in `cols`, and the end of the last.

@@ -56,9 +56,10 @@ pub struct Split {
 }
 
 /// The rows of a chunk in three parts ([`Rows`], values shared between rows of one class).
-/// The parts live in separate arrays so that a triangular solve, which reads one part, streams through that part alone: with the parts of a row
-/// side by side it ran at the speed of a whole product (the prefetcher fetched the part it
-/// skipped), 4.1–4.4 ms against 4.0 ms for every entry on the 3D bench.
+/// The parts live in separate arrays so that a triangular solve, which reads one part,
+/// streams through that part alone: with the parts of a row side by side it ran at the speed
+/// of a whole product (the prefetcher fetched the part it skipped), 4.1–4.4 ms against
+/// 4.0 ms for every entry on the 3D bench.
 #[derive(Clone, Debug, Default, PartialEq)]
 struct SplitChunk {
     /// L (entries to earlier groups), D (the row's own block, its diagonal included) and
