@@ -360,6 +360,24 @@ pub fn visit<E>(
     visit_fold(layer, list, j0, lin, (), |(), j, e| f(j, e))
 }
 
+/// The flat index of column node J0 when every entry of `list` lands inside `layer` (the
+/// fast path: column j = base + the entry's flat offset), else `None` (each entry's node is
+/// checked).
+#[inline(always)]
+fn whole_base<E>(layer: &Layer3, list: &List<E>, j0: [i64; 3]) -> Option<i64> {
+    let inside = (0..3).all(|a| {
+        j0[a] + list.dmin[a] >= layer.lo[a]
+            && j0[a] + list.dmax[a] < layer.lo[a] + layer.n[a] as i64
+    });
+    // Written out, not with an array map ([`Layer3::node_flat`]).
+    let rel = [
+        j0[0] - layer.lo[0],
+        j0[1] - layer.lo[1],
+        j0[2] - layer.lo[2],
+    ];
+    inside.then(|| layer.first as i64 + 3 * layer.lin(rel))
+}
+
 /// [`visit`] that threads `acc` through the calls (`acc = f(acc, flat_j, entry)`) and
 /// returns it. Sums carried this way stay in registers: captured by a closure, some builds
 /// kept them in memory across the loop (a store and reload per entry), and basis
@@ -377,17 +395,7 @@ pub fn visit_fold<E, A>(
     if list.entries.is_empty() {
         return acc;
     }
-    let inside = (0..3).all(|a| {
-        j0[a] + list.dmin[a] >= layer.lo[a]
-            && j0[a] + list.dmax[a] < layer.lo[a] + layer.n[a] as i64
-    });
-    if inside {
-        let rel = [
-            j0[0] - layer.lo[0],
-            j0[1] - layer.lo[1],
-            j0[2] - layer.lo[2],
-        ];
-        let base = layer.first as i64 + 3 * layer.lin(rel);
+    if let Some(base) = whole_base(layer, list, j0) {
         for e in &list.entries {
             acc = f(acc, (base + lin(e).0) as usize, e);
         }
@@ -893,17 +901,7 @@ impl Stencils {
             if list.entries.is_empty() {
                 continue;
             }
-            let inside = (0..3).all(|a| {
-                j0[a] + list.dmin[a] >= layer.lo[a]
-                    && j0[a] + list.dmax[a] < layer.lo[a] + layer.n[a] as i64
-            });
-            if inside {
-                let rel = [
-                    j0[0] - layer.lo[0],
-                    j0[1] - layer.lo[1],
-                    j0[2] - layer.lo[2],
-                ];
-                let base = layer.first as i64 + 3 * layer.lin(rel);
+            if let Some(base) = whole_base(layer, list, j0) {
                 for &(l, v) in &list.packed {
                     acc = f(acc, (base + l) as usize, v);
                 }
